@@ -1,0 +1,93 @@
+"""Format adapters behind one registry keyed by file suffix.
+
+An adapter is a name, the suffixes it owns, and read/write functions (after OpenTimelineIO's
+adapters). Built-ins are registered first; third-party adapters join through the entry-point group
+``fmc_pipeline.adapters`` (each entry point returns an :class:`Adapter`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+from ..errors import AssetError, OutputError
+from ..model import FaceAsset
+
+
+@dataclass(frozen=True)
+class ReadOptions:
+    """What to read from a file.
+
+    mesh : which mesh inside the file (OBJ object/material group names, glTF mesh names, USD prim
+        path); None = everything the file holds.
+    blendshapes : for formats that keep shapes in separate files (OBJ): name -> path.
+    """
+
+    mesh: str | list[str] | None = None
+    blendshapes: dict[str, Path] | None = None
+
+
+@dataclass(frozen=True)
+class Adapter:
+    name: str
+    suffixes: tuple[str, ...]
+    read: Callable[[Path, ReadOptions], FaceAsset] | None = None
+    write: Callable[[Path, FaceAsset, dict[str, Any]], list[Path]] | None = None
+
+
+_REGISTRY: dict[str, Adapter] = {}
+_LOADED = False
+
+
+def register(adapter: Adapter) -> None:
+    for suffix in adapter.suffixes:
+        _REGISTRY[suffix.lower()] = adapter
+
+
+def _load() -> None:
+    global _LOADED
+    if _LOADED:
+        return
+    _LOADED = True
+    from . import gltf, obj  # noqa: F401  (built-ins register themselves on import)
+
+    for entry in metadata.entry_points(group="fmc_pipeline.adapters"):
+        register(entry.load()())
+
+
+def adapter_for(path: str | Path) -> Adapter:
+    _load()
+    suffix = Path(path).suffix.lower()
+    try:
+        return _REGISTRY[suffix]
+    except KeyError:
+        known = ", ".join(sorted(_REGISTRY))
+        raise AssetError(f"no reader/writer for '{suffix or '(no suffix)'}' files (known: {known})",
+                         file=str(path)) from None
+
+
+def read_face(path: str | Path, options: ReadOptions | None = None) -> FaceAsset:
+    path = Path(path)
+    adapter = adapter_for(path)
+    if adapter.read is None:
+        raise AssetError(f"the {adapter.name} adapter cannot read", file=str(path))
+    if not path.is_file():
+        raise AssetError("file not found", file=str(path))
+    return adapter.read(path, options or ReadOptions())
+
+
+def write_face(path: str | Path, asset: FaceAsset, options: dict[str, Any] | None = None) -> list[Path]:
+    """Write ``asset`` to ``path`` atomically; returns every file written."""
+    path = Path(path)
+    adapter = adapter_for(path)
+    if adapter.write is None:
+        raise OutputError(f"the {adapter.name} adapter cannot write", file=str(path))
+    return adapter.write(path, asset, dict(options or {}))
+
+
+def known_suffixes() -> list[str]:
+    _load()
+    return sorted(_REGISTRY)
