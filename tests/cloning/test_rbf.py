@@ -1,0 +1,74 @@
+"""The Hardy RBF reproduces its data and any affine map, and rejects what it cannot solve."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from fmc_pipeline.cloning.rbf import fit_hardy_rbf, nearest_other_distance
+from fmc_pipeline.errors import CloningError
+
+
+def _random_centres(seed, n=40):
+    return np.random.default_rng(seed).normal(size=(n, 3)) * 5.0
+
+
+def test_reproduces_its_centres_to_round_off():
+    rng = np.random.default_rng(1)
+    centres = _random_centres(1)
+    targets = centres + rng.normal(size=centres.shape)
+    rbf = fit_hardy_rbf(centres, targets)
+    np.testing.assert_allclose(rbf(centres), targets, atol=1e-9)
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), scale=st.floats(0.01, 100.0))
+def test_reproduces_any_affine_map_exactly(seed, scale):
+    rng = np.random.default_rng(seed)
+    centres = rng.normal(size=(30, 3)) * scale
+    matrix = rng.normal(size=(3, 3)) + 3 * np.eye(3)
+    shift = rng.normal(size=3) * scale
+    rbf = fit_hardy_rbf(centres, centres @ matrix.T + shift)
+    # Away from the centres too: the kernel weights must vanish, leaving the affine part.
+    probes = rng.normal(size=(200, 3)) * scale * 2
+    np.testing.assert_allclose(rbf(probes), probes @ matrix.T + shift,
+                               atol=1e-8 * scale * np.abs(matrix).max() + 1e-9)
+    assert np.abs(rbf.weights).max() < 1e-8 * max(1.0, np.abs(matrix).max())
+
+
+def test_radius_is_distance_to_nearest_other_centre():
+    centres = np.array([[0, 0, 0], [1, 0, 0], [0, 3, 0], [0, 0, 10.0]])
+    np.testing.assert_allclose(nearest_other_distance(centres), [1, 1, 3, np.sqrt(100 - 0)])
+    rbf = fit_hardy_rbf(centres, centres)
+    np.testing.assert_allclose(rbf.radii, [1, 1, 3, 10])
+
+
+def test_interpolates_smoothly_between_centres():
+    # A bump: one centre displaced; points next to it move, far points barely do.
+    centres = np.stack(np.meshgrid(*[np.linspace(-1, 1, 4)] * 3), -1).reshape(-1, 3)
+    targets = centres.copy()
+    targets[0] += [0, 0, 0.1]
+    rbf = fit_hardy_rbf(centres, targets)
+    near = rbf(centres[:1] * 0.9)[0] - centres[0] * 0.9
+    assert 0 < near[2] < 0.1
+
+
+def test_coincident_centres_are_rejected():
+    centres = _random_centres(2, 10)
+    centres[3] = centres[7]
+    with pytest.raises(CloningError, match="coincides"):
+        fit_hardy_rbf(centres, centres)
+
+
+def test_planar_centres_are_rejected():
+    centres = _random_centres(3, 20)
+    centres[:, 2] = 0.0
+    with pytest.raises(CloningError, match="singular|finite"):
+        fit_hardy_rbf(centres, centres)
+
+
+def test_too_few_and_mismatched_inputs():
+    with pytest.raises(CloningError, match="at least 4"):
+        fit_hardy_rbf(np.eye(3), np.eye(3))
+    with pytest.raises(CloningError, match=r"must both be \(n, 3\)"):
+        fit_hardy_rbf(np.zeros((5, 3)), np.zeros((4, 3)))
