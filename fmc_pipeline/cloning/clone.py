@@ -1,0 +1,213 @@
+"""The whole method on plain arrays: fit G, project the target, transfer every shape.
+
+This is the numerical core's one entry point. It knows nothing of files: the pipeline reads the
+faces, hands points, triangles and feature points here, and writes what comes back.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import CloningError, LandmarkError
+from ..geometry import face_normals, vertex_normals
+from ..mpeg4.fapu import Fapu, compute_fapu
+from . import fit as fitting
+from .contours import MeshGraph, Opening, find_openings
+from .project import Projection, project
+from .raycast import Surface
+from .rbf import HardyRBF
+from .regions import side_labels
+from .rigid import fit_affine, transfer_part
+from .transfer import transfer_shape
+
+Progress = Callable[[str, int, int], None]
+
+
+@dataclass(frozen=True)
+class Face:
+    """One face for the core. parts: rigid part name -> vertex indices (not cloned as skin)."""
+
+    points: np.ndarray
+    triangles: np.ndarray
+    landmarks: dict[str, int]
+    parts: dict[str, np.ndarray] = field(default_factory=dict)
+    label: str = "face"
+
+
+@dataclass(frozen=True)
+class CloneSettings:
+    """Lengths relative to ENS0 (eye-nose separation): of the source for what is measured on the
+    source, of the target for rays cast in target space."""
+
+    moving_threshold: float = 0.001
+    ray_length: float = 0.3125
+    refine: bool = True
+    pairs_per_round: int = 125
+    max_rounds: int = 20
+    min_spacing: float = 0.05
+    projection_ray_length: float | None = None
+
+
+@dataclass(frozen=True)
+class PartPair:
+    name: str
+    motion: str = "rigid"
+
+
+@dataclass
+class CloneResult:
+    deltas: dict[str, np.ndarray]
+    rbf: HardyRBF
+    projection: Projection
+    report: dict
+    warnings: list[str]
+
+
+def _skin(face: Face, warnings: list[str]) -> tuple[np.ndarray, np.ndarray]:
+    """(skin vertex mask, skin triangles): everything not in a rigid part, minus zero-area
+    triangles (they have no normal and no barycentric coordinates)."""
+    mask = np.ones(len(face.points), dtype=bool)
+    for indices in face.parts.values():
+        mask[indices] = False
+    triangles = face.triangles[mask[face.triangles].all(axis=1)]
+    area2 = np.linalg.norm(face_normals(face.points, triangles), axis=1)
+    scale = np.ptp(face.points, axis=0).max() if len(face.points) else 1.0
+    degenerate = area2 <= 1e-12 * scale * scale
+    if degenerate.all():
+        raise CloningError(f"{face.label}: every skin triangle has zero area")
+    if degenerate.any():
+        warnings.append(f"{face.label}: {int(degenerate.sum())} zero-area triangles ignored")
+    return mask, triangles[~degenerate]
+
+
+def _fapu(face: Face, warnings: list[str]) -> Fapu:
+    fapu, notes = compute_fapu({k: face.points[v] for k, v in face.landmarks.items()})
+    warnings.extend(f"{face.label}: {n}" for n in notes)
+    return fapu
+
+
+def _snap(points: np.ndarray, quantum: float) -> np.ndarray:
+    return np.round(points / quantum) * quantum
+
+
+def _labels(graph: MeshGraph, openings: dict[str, Opening], fapu: Fapu) -> list[np.ndarray]:
+    """Upper/lower side of each opening, within half the mouth-nose separation of the lips and
+    one iris diameter of the lids: far enough to cover lips and lids, not the nose or brows."""
+    bands = {"mouth": 0.5 * fapu.mns0, "eye_left": fapu.irisd0, "eye_right": fapu.irisd0}
+    return [side_labels(graph, openings[name], bands[name]) for name in openings]
+
+
+def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
+          fit_fdps: Sequence[str], settings: CloneSettings = CloneSettings(),
+          parts: Sequence[PartPair] = (), progress: Progress | None = None) -> CloneResult:
+    """Clone ``shapes`` (name, (N_source, 3) deltas) from ``source`` onto ``target``.
+
+    Returns (N_target, 3) deltas per shape, the fitted morph, the projection and a report with
+    the paper's Table 1 columns.
+    """
+    warnings: list[str] = []
+    started = time.perf_counter()
+    source_fapu, target_fapu = _fapu(source, warnings), _fapu(target, warnings)
+    source_skin, source_triangles = _skin(source, warnings)
+    target_skin, target_triangles = _skin(target, warnings)
+
+    # Stage 1: the feature points on the skin of both faces.
+    fdps = [f for f in fit_fdps if f in source.landmarks and f in target.landmarks
+            and source_skin[source.landmarks[f]] and target_skin[target.landmarks[f]]]
+    if len(fdps) < 4:
+        raise LandmarkError(f"only {len(fdps)} feature points lie on the skin of both faces; "
+                            "the fit needs at least 4")
+    pairs = fitting.Correspondences(fixed={source.landmarks[f]: target.points[target.landmarks[f]]
+                                           for f in fdps})
+    rbf = fitting.solve(source.points, pairs)
+    stages = {"feature_points": len(pairs)}
+
+    # Stage 2: eye and lip contours.
+    # The target's contours and sides are found in the source's frame (the least-squares affine
+    # map of the target's feature points onto the source's): the walks then make the same choices
+    # on both faces wherever the faces agree, and an affine copy of the source gets exactly the
+    # source's contours.
+    to_source_frame = fit_affine(target.points[[target.landmarks[f] for f in fdps]],
+                                 source.points[[source.landmarks[f] for f in fdps]])
+    target_in_source_frame = target.points @ to_source_frame[:3, :3].T + to_source_frame[:3, 3]
+    # Both are snapped to a grid of 1e-9 of the face's size, so the round-off of that map never
+    # tips a tie between two equally good steps of a walk.
+    quantum = 1e-9 * float(np.ptp(source.points, axis=0).max())
+    source_graph = MeshGraph(_snap(source.points, quantum), source_triangles)
+    target_graph = MeshGraph(_snap(target_in_source_frame, quantum), target_triangles)
+    source_openings = find_openings(source_graph, source.landmarks, warnings, source.label)
+    target_openings = find_openings(target_graph, target.landmarks, warnings, target.label)
+    pairs.fixed.update({v: p for v, p in fitting.contour_pairs(
+        rbf, source.points, source_openings, target.points, target_openings,
+        skip=set(pairs.fixed)).items()})
+    rbf = fitting.solve(source.points, pairs)
+    stages["contours"] = len(pairs)
+
+    # Stage 3: refinement along the normals of the vertices that move.
+    threshold = settings.moving_threshold * source_fapu.ens0
+    movable_mask = np.zeros(len(source.points), dtype=bool)
+    for _, deltas in shapes:
+        movable_mask |= np.linalg.norm(deltas, axis=1) > threshold
+    movable = np.flatnonzero(movable_mask & source_skin)
+    target_surface = Surface(target.points, target_triangles)
+    source_labels = _labels(source_graph, source_openings, source_fapu)
+    target_labels = _labels(target_graph, target_openings, source_fapu)
+    refine_settings = fitting.RefineSettings(
+        enabled=settings.refine, pairs_per_round=settings.pairs_per_round,
+        max_rounds=settings.max_rounds, ray_length=settings.ray_length * target_fapu.ens0,
+        min_spacing=settings.min_spacing * source_fapu.ens0,
+        tolerance=1e-6 * target_fapu.ens0)
+    rbf, rounds = fitting.refine(
+        rbf, pairs, source.points, source_triangles, movable, target_surface, refine_settings,
+        source_labels, target_labels,
+        progress=None if progress is None else lambda k, n: progress("refine", k, n))
+    stages["refined"] = len(pairs)
+    fitted_at = time.perf_counter()
+
+    # Projection of the target skin onto the fitted source skin (section 6).
+    fitted_source = rbf(source.points)
+    fitted_surface = Surface(fitted_source, source_triangles)
+    target_vertices = np.flatnonzero(target_skin)
+    normals = vertex_normals(target.points, target_triangles)[target_vertices]
+    projection_length = (settings.projection_ray_length or settings.ray_length) * target_fapu.ens0
+    projection = project(target.points[target_vertices], normals, fitted_surface,
+                         projection_length,
+                         [(t[target_vertices], s) for t, s in zip(target_labels, source_labels)])
+    weights = projection.weights(source_triangles, len(source.points))
+
+    # Transfer every shape: skin by the barycentric mapping, rigid parts by one transform each.
+    out: dict[str, np.ndarray] = {}
+    for k, (name, deltas) in enumerate(shapes):
+        target_deltas = np.zeros_like(target.points)
+        # Every vertex that moves at all: the threshold only picks refinement rays (cost), while
+        # dropping small motions here would show as error in every shape.
+        moving = np.flatnonzero(np.any(deltas != 0, axis=1) & source_skin)
+        target_deltas[target_vertices] = transfer_shape(rbf, source.points, fitted_source,
+                                                        deltas, moving, weights)
+        for part in parts:
+            src, tgt = source.parts[part.name], target.parts[part.name]
+            target_deltas[tgt] = transfer_part(rbf, source.points[src], deltas[src],
+                                               target.points[tgt], part.motion)
+        out[name] = target_deltas
+        if progress is not None:
+            progress("transfer", k + 1, len(shapes))
+    finished = time.perf_counter()
+
+    report = {
+        "moving_vertices": int(len(movable)),
+        "correspondences": int(len(pairs)),
+        "correspondences_by_stage": stages,
+        "iterations": int(rounds),
+        "feature_points_used": fdps,
+        "fallback_vertices": int(projection.fallback.sum()),
+        "timings_s": {"fit": fitted_at - started, "clone": finished - fitted_at},
+        "fapu": {"source": source_fapu.to_dict(), "target": target_fapu.to_dict()},
+        "contours": {face.label: {name: {"slit": o.slit, "upper": len(o.upper),
+                                         "lower": len(o.lower)} for name, o in ops.items()}
+                     for face, ops in ((source, source_openings), (target, target_openings))},
+    }
+    return CloneResult(out, rbf, projection, report, warnings)

@@ -1,0 +1,163 @@
+"""Fitting the source face onto the target (paper, sections 5.2 and 5.3).
+
+Three stages, each re-solving G from the *neutral* source with all correspondences so far:
+1. the feature points alone;
+2. plus every source eye/lip contour vertex, paired with the nearest point of the target's
+   matching contour (upper with upper, lower with lower);
+3. refinement: rays of fixed length along the normals of the fitted source's movable vertices
+   find the target surface; the worst pairs are added, round after round, until none is added.
+
+Stage 3 can hurt (FINDINGS.md, pitfall 2: tiny radii between close centres make G oscillate just
+off the surface). ``min_spacing`` keeps new centres apart and ``max_rounds`` bounds the cost; both
+are config knobs, and the report records how many centres each stage ended with.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ..geometry import vertex_normals
+from .contours import Opening
+from .raycast import Surface
+from .rbf import HardyRBF, fit_hardy_rbf
+from .regions import forbidden_triangles
+
+
+@dataclass(frozen=True)
+class RefineSettings:
+    """Absolute lengths: ray_length in target units, min_spacing in source units."""
+
+    enabled: bool = True
+    pairs_per_round: int = 125
+    max_rounds: int = 20
+    ray_length: float = 1.0
+    min_spacing: float = 0.0
+    tolerance: float = 0.0
+
+
+@dataclass
+class Correspondences:
+    """Source vertex index -> target point, kept by kind so refinement never moves a feature point."""
+
+    fixed: dict[int, np.ndarray] = field(default_factory=dict)
+    refined: dict[int, np.ndarray] = field(default_factory=dict)
+
+    def arrays(self, source_points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        merged = {**self.refined, **self.fixed}
+        index = np.fromiter(merged, dtype=np.int64, count=len(merged))
+        targets = np.array([merged[i] for i in index]).reshape(-1, 3)
+        return index, source_points[index], targets
+
+    def __len__(self) -> int:
+        return len({**self.refined, **self.fixed})
+
+
+def solve(source_points: np.ndarray, pairs: Correspondences) -> HardyRBF:
+    _, centres, targets = pairs.arrays(source_points)
+    return fit_hardy_rbf(centres, targets)
+
+
+def closest_on_polyline(queries: np.ndarray, polyline: np.ndarray) -> np.ndarray:
+    """(q, 3) nearest point to each query on the open polyline through (k, 3) points."""
+    a, b = polyline[:-1], polyline[1:]
+    ab = b - a
+    length2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300)
+    t = np.einsum("qij,ij->qi", queries[:, None, :] - a[None], ab) / length2
+    t = np.clip(t, 0.0, 1.0)
+    candidates = a[None] + t[..., None] * ab[None]
+    distance = np.linalg.norm(candidates - queries[:, None, :], axis=2)
+    return candidates[np.arange(len(queries)), distance.argmin(axis=1)]
+
+
+def contour_pairs(rbf: HardyRBF, source_points: np.ndarray, source_openings: dict[str, Opening],
+                  target_points: np.ndarray, target_openings: dict[str, Opening],
+                  skip: set[int]) -> dict[int, np.ndarray]:
+    """Source contour vertex -> nearest point on the target's matching contour (section 5.2).
+
+    The nearest point is sought from G(source vertex), the first fit's guess of where the vertex
+    belongs, so each source contour vertex slides to its own place along the target's contour.
+    """
+    pairs: dict[int, np.ndarray] = {}
+    for name, opening in source_openings.items():
+        for side in ("upper", "lower"):
+            path = getattr(opening, side)
+            path = np.array([v for v in path if v not in skip])
+            if len(path) == 0:
+                continue
+            target_path = target_points[getattr(target_openings[name], side)]
+            nearest = closest_on_polyline(rbf(source_points[path]), target_path)
+            pairs.update(zip(path.tolist(), nearest))
+    return pairs
+
+
+def refine(rbf: HardyRBF, pairs: Correspondences, source_points: np.ndarray,
+           source_triangles: np.ndarray, movable: np.ndarray, target: Surface,
+           settings: RefineSettings, source_labels: list[np.ndarray],
+           target_labels: list[np.ndarray], progress=None) -> tuple[HardyRBF, int]:
+    """Section 5.3's loop; returns the final G and the number of rounds that added pairs."""
+    if not settings.enabled or len(movable) == 0:
+        return rbf, 0
+    rounds = 0
+    forbidden_by_side = [(labels, {side: forbidden_triangles(target.triangles, t_labels, side)
+                                   for side in (1, -1)})
+                         for labels, t_labels in zip(source_labels, target_labels)]
+    for _ in range(settings.max_rounds):
+        fitted = rbf(source_points)
+        normals = vertex_normals(fitted, source_triangles)[movable]
+        hits = target.cast_both_ways(fitted[movable], normals, settings.ray_length)
+        ok = hits.triangle >= 0
+        for labels, forbidden in forbidden_by_side:
+            for side in (1, -1):
+                on_side = labels[movable] == side
+                ok[on_side & ok] &= ~forbidden[side][hits.triangle[on_side & ok]]
+        ok &= hits.distance > settings.tolerance
+        # A vertex already on the target needs no pair, whatever its ray found: a ray that slips
+        # between the triangles meeting at a vertex hits some other surface further on.
+        off = np.flatnonzero(ok)
+        if len(off):
+            ok[off] = target.closest(fitted[movable[off]]).distance > settings.tolerance
+        candidates = np.flatnonzero(ok)
+        candidates = candidates[np.argsort(-hits.distance[candidates], kind="stable")]
+        added = _add_worst(pairs, movable, candidates, hits.point, source_points, settings)
+        if added == 0:
+            break
+        rounds += 1
+        rbf = solve(source_points, pairs)
+        if progress is not None:
+            progress(rounds, len(pairs))
+    return rbf, rounds
+
+
+def _add_worst(pairs: Correspondences, movable: np.ndarray, candidates: np.ndarray,
+               hit_points: np.ndarray, source_points: np.ndarray,
+               settings: RefineSettings) -> int:
+    """Take up to pairs_per_round candidates (worst first); returns how many are new."""
+    index, centres, _ = pairs.arrays(source_points)
+    tree = cKDTree(centres)
+    taken_points: list[np.ndarray] = []
+    added = taken = 0
+    for c in candidates:
+        if taken >= settings.pairs_per_round:
+            break
+        vertex = int(movable[c])
+        if vertex in pairs.fixed:
+            continue
+        if vertex in pairs.refined:
+            pairs.refined[vertex] = hit_points[c]  # update a pair already present
+            taken += 1
+            continue
+        position = source_points[vertex]
+        if settings.min_spacing > 0:
+            if tree.query(position)[0] < settings.min_spacing:
+                continue
+            if taken_points and np.min(np.linalg.norm(np.array(taken_points) - position,
+                                                      axis=1)) < settings.min_spacing:
+                continue
+        pairs.refined[vertex] = hit_points[c]
+        taken_points.append(position)
+        taken += 1
+        added += 1
+    return added
