@@ -1,1 +1,1143 @@
-"""placeholder: being written"""
+"""glTF 2.0 adapter: ``.gltf`` (external ``.bin`` files or data URIs) and ``.glb``.
+
+Reading
+    Every TRIANGLES primitive that has POSITION, of every mesh (or of the meshes named by
+    ``ReadOptions.mesh``), once per node that instances it in the default scene (all root nodes
+    when the file names no scene), in depth-first node order; meshes that no node of that
+    hierarchy uses follow in mesh order, untransformed. All of it becomes ONE :class:`Mesh` in
+    world space: node matrices / TRS are composed down the hierarchy, except on skinned nodes,
+    whose bind-pose positions are used as stored (the spec ignores a skinned node's transform).
+    Instances whose world transform mirrors get their triangle winding flipped, so that faces are
+    counter-clockwise in world space as the spec's renderers show them.
+
+    Morph target names come from ``mesh.extras.targetNames`` (the convention of Blender, three.js
+    and Babylon.js). A target without a name there is called ``target_<i>`` (``i`` = its index in
+    the mesh); a name repeated within one mesh gets ``_<i>`` appended. Targets of different meshes
+    with the same name merge into one :class:`BlendShape`. ``mesh.extras.fmc`` (written by this
+    adapter) gives each shape back its metadata; ``FaceAsset.metadata["default_weights"]`` holds
+    the file's default weights by name.
+
+Writing
+    A face read from glTF is written back into its own document: everything but the morph targets
+    (and the weights that depend on them) is kept, the neutral included. Other faces get a new
+    minimal document. Either way the output holds exactly ``asset.blendshapes`` as morph targets
+    (float32 POSITION deltas, sparse when few vertices move, and NORMAL deltas recomputed from the
+    geometry), and all binary data goes in one buffer: the GLB's binary chunk, or ``<stem>.bin``
+    next to a ``.gltf``. External images are embedded in that buffer so the output is
+    self-contained.
+
+Left out: reading EXT_meshopt_compression / KHR_draco_mesh_compression data (decompress first),
+EXT_mesh_gpu_instancing instances, primitive modes other than TRIANGLES.
+"""
+
+from __future__ import annotations
+
+import base64
+import binascii
+import copy
+import json
+import struct
+import urllib.parse
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pygltflib
+from pygltflib import (
+    GLTF2,
+    Accessor,
+    AccessorSparseIndices,
+    AccessorSparseValues,
+    Attributes,
+    Buffer,
+    BufferView,
+    Node,
+    Primitive,
+    Scene,
+    Sparse,
+)
+
+from .. import __version__
+from ..errors import AssetError, OutputError
+from ..geometry import vertex_normals
+from ..model import BlendShape, FaceAsset, Mesh
+from . import Adapter, ReadOptions, register
+from .atomic import atomic_write_bytes, atomic_write_text
+
+_DTYPES = {5120: "<i1", 5121: "<u1", 5122: "<i2", 5123: "<u2", 5124: "<i4", 5125: "<u4",
+           5126: "<f4"}
+# glTF 2.0 spec, "Animations" / KHR_mesh_quantization: normalized integer c -> float.
+_NORMALIZE_SIGNED = {5120: 127.0, 5122: 32767.0}
+_NORMALIZE_UNSIGNED = {5121: 255.0, 5123: 65535.0}
+_INDEX_TYPES = (5121, 5123, 5125)
+_WIDTHS = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4}
+_MODES = {0: "POINTS", 1: "LINES", 2: "LINE_LOOP", 3: "LINE_STRIP", 4: "TRIANGLES",
+          5: "TRIANGLE_STRIP", 6: "TRIANGLE_FAN"}
+_TRIANGLES = 4
+_FLOAT = 5126
+_ARRAY_BUFFER = 34962
+_ELEMENT_ARRAY_BUFFER = 34963
+_MAX_ELEMENTS = 1 << 28  # more than any face mesh; stops a hostile count from allocating terabytes
+
+_COMPRESSION = ("EXT_meshopt_compression", "KHR_meshopt_compression",
+                "KHR_draco_mesh_compression")
+_DECOMPRESS_HINT = ("decompress it first, e.g. with glTF-Transform: "
+                    "`npx @gltf-transform/cli copy in.glb out.glb` (copying decodes Draco); "
+                    "for meshopt, `gltfpack -i in.glb -o out.glb` without -c/-cc also works")
+# Required extensions that do not change how geometry is stored, so reading can ignore them.
+_REQUIRED_OK = ("KHR_mesh_quantization", "KHR_materials_", "KHR_texture_", "EXT_texture_",
+                "KHR_lights_punctual", "KHR_xmp_json_ld", "KHR_node_visibility")
+# Extensions known to hold no accessor/bufferView index we do not remap, so the writer may
+# renumber accessors and bufferViews to drop the morph data it replaced.
+_RENUMBER_SAFE = _REQUIRED_OK + ("EXT_mesh_gpu_instancing", "KHR_animation_pointer")
+_IMAGE_MAGIC = ((b"\x89PNG", "image/png"), (b"\xff\xd8\xff", "image/jpeg"),
+                (b"\xabKTX 20", "image/ktx2"))
+
+
+# ----------------------------------------------------------------------------------------------
+# The handle a read leaves in FaceAsset.document
+
+
+@dataclass(frozen=True, eq=False)
+class PrimitiveSpan:
+    """Where one instance of one primitive landed in the concatenated mesh.
+
+    node : the instancing node, or None for a mesh no node uses. world : its (4, 4) world matrix
+    (identity for skinned nodes and unused meshes); points[start:stop] = POSITION under it.
+    """
+
+    node: int | None
+    mesh: int
+    primitive: int
+    start: int
+    stop: int
+    world: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class GltfDocument:
+    """What the writer needs to put a face back into the file it came from.
+
+    gltf : the parsed pygltflib document, never modified (the writer works on a deep copy).
+    json : the raw JSON, for the properties pygltflib does not model (node.weights,
+        sampler.name), which the writer puts back.
+    buffers : the bytes of each ``gltf.buffers[i]`` (a GLB's binary chunk too), as long as its
+        byteLength says.
+    spans : how the concatenated vertex ranges map back to (node, mesh, primitive, world matrix).
+    source : the file read; external images are resolved next to it.
+    """
+
+    gltf: GLTF2
+    json: dict[str, Any]
+    buffers: tuple[bytes, ...]
+    spans: tuple[PrimitiveSpan, ...]
+    source: Path
+
+    @property
+    def vertex_count(self) -> int:
+        return self.spans[-1].stop if self.spans else 0
+
+
+# ----------------------------------------------------------------------------------------------
+# Accessor decoding (pygltflib parses the JSON and GLB container but decodes no accessor data)
+
+
+class _Decoder:
+    """Bounds-checked accessor reads; every failure is an AssetError naming the JSON path."""
+
+    def __init__(self, gltf: GLTF2, buffers: tuple[bytes, ...], file: str):
+        self.gltf, self.buffers, self.file = gltf, buffers, file
+
+    def fail(self, field: str, message: str) -> AssetError:
+        return AssetError(message, file=self.file, field=field)
+
+    def integer(self, value, field: str, minimum: int = 0, default: int | None = None) -> int:
+        if value is None and default is not None:
+            return default
+        if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+            raise self.fail(field, f"must be an integer >= {minimum}, got {value!r}")
+        return value
+
+    def item(self, kind: str, index, referrer: str):
+        items = getattr(self.gltf, kind) or []
+        if isinstance(index, bool) or not isinstance(index, int) or not 0 <= index < len(items):
+            raise self.fail(referrer, f"refers to {kind}[{index!r}], but the file has "
+                                      f"{len(items)} {kind}")
+        return items[index]
+
+    def accessor(self, index, referrer: str, *, finite: bool = False) -> np.ndarray:
+        """(count, width) float64 (floats, normalized ints) or int64 (plain ints)."""
+        acc = self.item("accessors", index, referrer)
+        where = f"accessors[{index}]"
+        if acc.componentType not in _DTYPES:
+            raise self.fail(f"{where}.componentType",
+                            f"unknown componentType {acc.componentType!r} (used by {referrer})")
+        width = _WIDTHS.get(acc.type)
+        if width is None:
+            raise self.fail(f"{where}.type", f"type {acc.type!r} cannot be read here "
+                                             f"(used by {referrer})")
+        count = self.integer(acc.count, f"{where}.count", 1)
+        if count * width > _MAX_ELEMENTS:
+            raise self.fail(f"{where}.count", f"count {count} is implausibly large")
+        dtype = np.dtype(_DTYPES[acc.componentType])
+        if acc.bufferView is None:
+            values = np.zeros((count, width), dtype)
+        else:
+            values = self._strided(acc.bufferView, acc.byteOffset, count, width, dtype, where)
+        if acc.sparse is not None:
+            self._apply_sparse(values, acc.sparse, dtype, where)
+        out = self._normalize(values, acc.componentType, bool(acc.normalized), where)
+        if finite:
+            self._check_finite(out, where)
+        return out
+
+    def _view_bytes(self, view_index, referrer: str) -> memoryview:
+        view = self.item("bufferViews", view_index, referrer)
+        where = f"bufferViews[{view_index}]"
+        buffer = self.integer(view.buffer, f"{where}.buffer")
+        if buffer >= len(self.buffers):
+            raise self.fail(f"{where}.buffer", f"refers to buffers[{buffer}], but the file has "
+                                               f"{len(self.buffers)} buffers")
+        start = self.integer(view.byteOffset, f"{where}.byteOffset", default=0)
+        length = self.integer(view.byteLength, f"{where}.byteLength", 1)
+        size = len(self.buffers[buffer])
+        if start + length > size:
+            raise self.fail(where, f"bytes {start}..{start + length} reach beyond "
+                                   f"buffers[{buffer}], which holds {size} bytes")
+        return memoryview(self.buffers[buffer])[start:start + length]
+
+    def _strided(self, view_index, byte_offset, count: int, width: int, dtype: np.dtype,
+                 where: str, *, packed: bool = False) -> np.ndarray:
+        data = self._view_bytes(view_index, f"{where}.bufferView")
+        view = self.gltf.bufferViews[view_index]
+        offset = self.integer(byte_offset, f"{where}.byteOffset", default=0)
+        element = dtype.itemsize * width
+        stride = element
+        if not packed and view.byteStride is not None:
+            stride = self.integer(view.byteStride, f"bufferViews[{view_index}].byteStride", 1)
+        if stride < element:
+            raise self.fail(f"bufferViews[{view_index}].byteStride",
+                            f"byteStride {stride} is shorter than one element of {where} "
+                            f"({element} bytes)")
+        needed = offset + stride * (count - 1) + element
+        if needed > len(data):
+            raise self.fail(where, f"needs {needed} bytes of bufferViews[{view_index}], which "
+                                   f"holds {len(data)}: it reaches beyond its buffer view")
+        return np.ndarray((count, width), dtype, buffer=data, offset=offset,
+                          strides=(stride, dtype.itemsize)).copy()
+
+    def _apply_sparse(self, values: np.ndarray, sparse, dtype: np.dtype, where: str) -> None:
+        where = f"{where}.sparse"
+        count = self.integer(sparse.count, f"{where}.count", 1)
+        if count > len(values):
+            raise self.fail(f"{where}.count", f"{count} sparse values for {len(values)} elements")
+        indices, vals = sparse.indices, sparse.values
+        if indices is None or vals is None:
+            raise self.fail(where, "needs both indices and values")
+        if indices.componentType not in _INDEX_TYPES:
+            raise self.fail(f"{where}.indices.componentType",
+                            f"must be 5121, 5123 or 5125, got {indices.componentType!r}")
+        rows = self._strided(indices.bufferView, indices.byteOffset, count, 1,
+                             np.dtype(_DTYPES[indices.componentType]), f"{where}.indices",
+                             packed=True)[:, 0].astype(np.int64)
+        if rows.max() >= len(values):
+            raise self.fail(f"{where}.indices", f"index {int(rows.max())} is outside the "
+                                                f"accessor's {len(values)} elements")
+        values[rows] = self._strided(vals.bufferView, vals.byteOffset, count, values.shape[1],
+                                     dtype, f"{where}.values", packed=True)
+
+    def _normalize(self, values: np.ndarray, component: int, normalized: bool,
+                   where: str) -> np.ndarray:
+        if not normalized:
+            return values.astype(np.float64 if component == _FLOAT else np.int64)
+        if component in _NORMALIZE_SIGNED:
+            return np.maximum(values / _NORMALIZE_SIGNED[component], -1.0)
+        if component in _NORMALIZE_UNSIGNED:
+            return values / _NORMALIZE_UNSIGNED[component]
+        raise self.fail(f"{where}.normalized", "normalized is only defined for 8- and 16-bit "
+                                               "integer components")
+
+    def _check_finite(self, values: np.ndarray, where: str) -> None:
+        bad = ~np.isfinite(values).all(axis=1)
+        if bad.any():
+            raise self.fail(where, f"has {int(bad.sum())} non-finite (NaN/inf) elements "
+                                   f"(first: element {int(np.flatnonzero(bad)[0])})")
+
+    def positions(self, index, referrer: str) -> np.ndarray:
+        points = self.accessor(index, referrer, finite=True)
+        if points.shape[1] != 3:
+            raise self.fail(f"accessors[{index}].type", f"{referrer} must be VEC3")
+        return points.astype(np.float64)
+
+    def triangles(self, prim: Primitive, where: str, n_vertices: int) -> np.ndarray:
+        """(T, 3) int64 local triangles: from the indices, or sequential when there are none."""
+        if prim.indices is None:
+            if n_vertices % 3:
+                raise self.fail(where, f"has {n_vertices} vertices and no indices; TRIANGLES "
+                                       "needs a multiple of 3")
+            return np.arange(n_vertices, dtype=np.int64).reshape(-1, 3)
+        acc_where = f"accessors[{prim.indices}]"
+        flat = self.accessor(prim.indices, f"{where}.indices")
+        acc = self.gltf.accessors[prim.indices]
+        if acc.componentType not in _INDEX_TYPES or acc.normalized or flat.shape[1] != 1:
+            raise self.fail(acc_where, "indices must be unsigned-integer SCALARs")
+        flat = flat[:, 0]
+        if flat.size % 3:
+            raise self.fail(acc_where, f"holds {flat.size} indices, not a multiple of 3 "
+                                       "(TRIANGLES)")
+        if flat.size and flat.max() >= n_vertices:
+            raise self.fail(acc_where, f"index {int(flat.max())} is out of range: {where} has "
+                                       f"{n_vertices} vertices")
+        return flat.reshape(-1, 3)
+
+
+def _attribute(attributes, key: str):
+    """Attributes are pygltflib objects for primitives but plain dicts for morph targets."""
+    if isinstance(attributes, dict):
+        return attributes.get(key)
+    return getattr(attributes, key, None)
+
+
+# ----------------------------------------------------------------------------------------------
+# Loading a file into (GLTF2, buffer bytes)
+
+
+def _load(path: Path) -> tuple[GLTF2, dict[str, Any], tuple[bytes, ...]]:
+    file = str(path)
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise AssetError(f"cannot read: {exc.strerror}", file=file) from exc
+    if raw[:4] == b"glTF" or path.suffix.lower() == ".glb":
+        text = _glb_json(raw, file)
+    else:
+        try:
+            text = raw.decode("utf-8-sig")
+        except UnicodeDecodeError as exc:
+            raise AssetError(f"not UTF-8 JSON: {exc.reason} at byte {exc.start}", file=file,
+                             field="(JSON)") from exc
+    document = _check_json(text, file)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            if raw[:4] == b"glTF":
+                gltf = GLTF2.load_from_bytes(raw)
+                blob = gltf.binary_blob()
+            else:
+                gltf, blob = GLTF2.gltf_from_json(text), None
+    except Exception as exc:  # pygltflib raises whatever dataclasses-json hits on odd types
+        raise AssetError(f"not a glTF 2.0 document ({type(exc).__name__}: {exc})", file=file,
+                         field=_unparsable(document)) from exc
+    _check_extensions(gltf, file)
+    return gltf, document, _buffers(gltf, blob, path)
+
+
+def _parses(fragment: dict[str, Any]) -> bool:
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            GLTF2.gltf_from_json(json.dumps(fragment))
+        return True
+    except Exception:  # same reason as in _load
+        return False
+
+
+def _unparsable(document: dict[str, Any]) -> str | None:
+    """The JSON path (``nodes[2]``) of the first part pygltflib cannot parse, for the message."""
+    for key, value in document.items():
+        if _parses({key: value}):
+            continue
+        if isinstance(value, list):
+            bad = next((i for i, item in enumerate(value) if not _parses({key: [item]})), None)
+            return key if bad is None else f"{key}[{bad}]"
+        return key
+    return None
+
+
+def _glb_json(raw: bytes, file: str) -> str:
+    """Check the GLB container and return its JSON chunk.
+
+    pygltflib parses GLB but trusts every length in it, so truncation would surface as
+    struct.error or silently short data: the lengths are checked here first.
+    """
+    def fail(field, message):
+        return AssetError(message, file=file, field=field)
+
+    if len(raw) < 20:
+        raise fail("header", f"truncated GLB: {len(raw)} bytes, too short for a header")
+    magic, version, length = struct.unpack_from("<4sII", raw)
+    if magic != b"glTF":
+        raise fail("header.magic", "not a GLB file (the magic is not 'glTF')")
+    if version != 2:
+        raise fail("header.version", f"GLB version {version}; only version 2 is supported")
+    if length > len(raw):
+        raise fail("header.length", f"truncated GLB: the header says {length} bytes, the file "
+                                    f"has {len(raw)}")
+    offset, chunks = 12, []
+    while offset < length:
+        if offset + 8 > length:
+            raise fail(f"chunks[{len(chunks)}]", "truncated GLB: incomplete chunk header")
+        size, kind = struct.unpack_from("<I4s", raw, offset)
+        if offset + 8 + size > length:
+            raise fail(f"chunks[{len(chunks)}]", f"truncated GLB: a {size}-byte chunk runs past "
+                                                 f"the end of the file ({length} bytes)")
+        chunks.append((kind, raw[offset + 8:offset + 8 + size]))
+        offset += 8 + size
+    if not chunks or chunks[0][0] != b"JSON":
+        raise fail("chunks[0]", "the first GLB chunk must be JSON")
+    try:
+        return chunks[0][1].decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise fail("chunks[0]", f"JSON chunk is not UTF-8 ({exc.reason})") from exc
+
+
+def _check_json(text: str, file: str) -> dict[str, Any]:
+    try:
+        document = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise AssetError(f"invalid JSON: {exc.msg}", file=file,
+                         field=f"line {exc.lineno} column {exc.colno}") from exc
+    if not isinstance(document, dict):
+        raise AssetError("the JSON top level must be an object", file=file, field="(root)")
+    asset = document.get("asset")
+    version = str(asset.get("version", "")) if isinstance(asset, dict) else ""
+    if not version.startswith("2."):
+        raise AssetError(f"glTF version {version or '(missing)'}; only 2.x is supported",
+                         file=file, field="asset.version")
+    return document
+
+
+def _check_extensions(gltf: GLTF2, file: str) -> None:
+    for name in gltf.extensionsRequired or []:
+        if name in _COMPRESSION:
+            raise AssetError(f"requires {name}, which this reader does not decode; "
+                             f"{_DECOMPRESS_HINT}", file=file, field="extensionsRequired")
+        if not isinstance(name, str) or not name.startswith(_REQUIRED_OK):
+            raise AssetError(f"requires extension {name!r}, which this reader does not support "
+                             f"(supported: KHR_mesh_quantization and material/texture "
+                             f"extensions)", file=file, field="extensionsRequired")
+    for name in gltf.extensionsUsed or []:
+        if name in _COMPRESSION:  # optional, but its fallback buffers usually hold no data
+            raise AssetError(f"uses {name}, which this reader does not decode; {_DECOMPRESS_HINT}",
+                             file=file, field="extensionsUsed")
+
+
+def _buffers(gltf: GLTF2, blob: bytes | None, path: Path) -> tuple[bytes, ...]:
+    out = []
+    for i, buffer in enumerate(gltf.buffers or []):
+        where = f"buffers[{i}]"
+        length = _Decoder(gltf, (), str(path)).integer(buffer.byteLength, f"{where}.byteLength", 1)
+        data = _buffer_bytes(buffer.uri, i, blob, path, where)
+        if len(data) < length:
+            raise AssetError(f"holds {len(data)} bytes but byteLength is {length} (truncated?)",
+                             file=str(path), field=where)
+        out.append(bytes(data[:length]))
+    return tuple(out)
+
+
+def _buffer_bytes(uri, index: int, blob: bytes | None, path: Path, where: str) -> bytes:
+    file = str(path)
+    if uri is None:
+        if index == 0 and blob is not None:
+            return blob
+        raise AssetError("has no uri and there is no GLB binary chunk for it", file=file,
+                         field=where)
+    if not isinstance(uri, str):
+        raise AssetError(f"uri must be a string, got {uri!r}", file=file, field=f"{where}.uri")
+    if uri.startswith("data:"):
+        return _data_uri(uri, file, f"{where}.uri")
+    return _read_relative(uri, path, f"{where}.uri", AssetError)
+
+
+def _data_uri(uri: str, file: str, field: str) -> bytes:
+    header, _, payload = uri.partition(",")
+    if not header.endswith(";base64"):
+        raise AssetError("only base64 data URIs are supported", file=file, field=field)
+    try:
+        return base64.b64decode(payload, validate=True)
+    except (binascii.Error, ValueError) as exc:
+        raise AssetError(f"bad base64 data URI ({exc})", file=file, field=field) from exc
+
+
+def _read_relative(uri: str, document: Path, field: str, error: type) -> bytes:
+    if urllib.parse.urlsplit(uri).scheme:
+        raise error(f"only relative file URIs and data URIs are supported, got '{uri[:60]}'",
+                    file=str(document), field=field)
+    target = document.parent / urllib.parse.unquote(uri)
+    try:
+        return target.read_bytes()
+    except OSError as exc:
+        raise error(f"cannot read '{target}': {exc.strerror}", file=str(document),
+                    field=field) from exc
+
+
+# ----------------------------------------------------------------------------------------------
+# Scene traversal
+
+
+def _floats(dec: _Decoder, value, size: int, field: str) -> np.ndarray:
+    try:
+        array = np.asarray(value, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        array = np.zeros(0)
+    if array.size != size or not np.isfinite(array).all():
+        raise dec.fail(field, f"must be {size} finite numbers, got {value!r}")
+    return array
+
+
+def _quaternion_matrix(dec: _Decoder, q: np.ndarray, field: str) -> np.ndarray:
+    norm = np.linalg.norm(q)
+    if norm == 0:
+        raise dec.fail(field, "rotation quaternion has zero length")
+    x, y, z, w = q / norm
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+def _local_matrix(dec: _Decoder, node: Node, index: int) -> np.ndarray:
+    where = f"nodes[{index}]"
+    if node.matrix is not None:
+        return _floats(dec, node.matrix, 16, f"{where}.matrix").reshape(4, 4).T  # column-major
+    t = _floats(dec, node.translation if node.translation is not None else [0, 0, 0], 3,
+                f"{where}.translation")
+    q = _floats(dec, node.rotation if node.rotation is not None else [0, 0, 0, 1], 4,
+                f"{where}.rotation")
+    s = _floats(dec, node.scale if node.scale is not None else [1, 1, 1], 3, f"{where}.scale")
+    matrix = np.eye(4)
+    matrix[:3, :3] = _quaternion_matrix(dec, q, f"{where}.rotation") * s  # R @ diag(S)
+    matrix[:3, 3] = t
+    return matrix
+
+
+def _roots(dec: _Decoder) -> tuple[list[int], str]:
+    gltf = dec.gltf
+    if gltf.scene is not None:
+        scene = dec.item("scenes", gltf.scene, "scene")
+        return list(scene.nodes or []), f"scenes[{gltf.scene}].nodes"
+    children = {c for node in gltf.nodes or [] for c in node.children or []}
+    return [i for i in range(len(gltf.nodes or [])) if i not in children], "nodes"
+
+
+def _node_worlds(dec: _Decoder) -> list[tuple[int, np.ndarray]]:
+    """(node index, world matrix) for every node of the scene, depth first."""
+    roots, referrer = _roots(dec)
+    stack = [(root, np.eye(4), referrer) for root in reversed(roots)]
+    seen, out = set(), []
+    while stack:
+        index, parent, referrer = stack.pop()
+        node = dec.item("nodes", index, referrer)
+        if index in seen:
+            raise dec.fail(f"nodes[{index}]", "appears twice in the node hierarchy (a cycle or "
+                                              "a node with two parents)")
+        seen.add(index)
+        world = parent @ _local_matrix(dec, node, index)
+        out.append((index, world))
+        stack.extend((child, world, f"nodes[{index}].children")
+                     for child in reversed(node.children or []))
+    return out
+
+
+def _mesh_name(mesh, index: int) -> str:
+    return mesh.name if isinstance(mesh.name, str) and mesh.name else f"mesh_{index}"
+
+
+def _selected_meshes(dec: _Decoder, wanted) -> list[int]:
+    names = [_mesh_name(mesh, i) for i, mesh in enumerate(dec.gltf.meshes or [])]
+    if wanted is None:
+        return list(range(len(names)))
+    wanted = [wanted] if isinstance(wanted, str) else list(wanted)
+    missing = [w for w in wanted if w not in names]
+    if missing:
+        raise dec.fail("meshes", f"no mesh named {', '.join(map(repr, missing))}; the file has: "
+                                 f"{', '.join(map(repr, names)) or '(no meshes)'}")
+    return [i for i, name in enumerate(names) if name in wanted]
+
+
+def _instances(dec: _Decoder, meshes: list[int]) -> list[tuple[int | None, int, np.ndarray]]:
+    """(node, mesh, world) for each use of a selected mesh; unused meshes last, untransformed."""
+    selected, out = set(meshes), []
+    for index, world in _node_worlds(dec):
+        node = dec.gltf.nodes[index]
+        if node.mesh is None:
+            continue
+        dec.item("meshes", node.mesh, f"nodes[{index}].mesh")
+        if node.mesh in selected:
+            out.append((index, node.mesh, np.eye(4) if node.skin is not None else world))
+    used = {mesh for _, mesh, _ in out}
+    out.extend((None, mesh, np.eye(4)) for mesh in meshes if mesh not in used)
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# Reading
+
+
+def _target_count(mesh) -> int:
+    return max((len(p.targets or []) for p in mesh.primitives or []), default=0)
+
+
+def _target_names(mesh) -> list[str]:
+    """Names from mesh.extras.targetNames; ``target_<i>`` where missing, ``_<i>`` for repeats."""
+    extras = mesh.extras if isinstance(mesh.extras, dict) else {}
+    given = extras.get("targetNames")
+    given = given if isinstance(given, list) else []
+    names: list[str] = []
+    for i in range(_target_count(mesh)):
+        name = given[i] if i < len(given) and isinstance(given[i], str) and given[i] else None
+        name = name or f"target_{i}"
+        while name in names:
+            name = f"{name}_{i}"
+        names.append(name)
+    return names
+
+
+class _ShapeCollector:
+    """Gathers each named target's world-space deltas, instance by instance."""
+
+    def __init__(self):
+        self.parts: dict[str, list[tuple[int, np.ndarray]]] = {}
+        self.metadata: dict[str, dict] = {}
+        self.weights: dict[str, float] = {}
+
+    def add(self, name: str, start: int, deltas: np.ndarray) -> None:
+        self.parts.setdefault(name, []).append((start, deltas))
+
+    def describe(self, names: list[str], mesh, node_weights) -> None:
+        extras = mesh.extras if isinstance(mesh.extras, dict) else {}
+        meta = extras.get("fmc") if isinstance(extras.get("fmc"), list) else []
+        weights = node_weights if isinstance(node_weights, list) else mesh.weights
+        for i, name in enumerate(names):
+            self.parts.setdefault(name, [])  # a target with no POSITION is still a shape
+            if name not in self.metadata and i < len(meta) and isinstance(meta[i], dict):
+                self.metadata[name] = meta[i]
+            if name not in self.weights and weights and i < len(weights):
+                if isinstance(weights[i], (int, float)) and not isinstance(weights[i], bool):
+                    self.weights[name] = float(weights[i])
+
+    def shapes(self, n_vertices: int) -> list[BlendShape]:
+        out = []
+        for name, parts in self.parts.items():
+            deltas = np.zeros((n_vertices, 3))
+            for start, part in parts:
+                deltas[start:start + len(part)] = part
+            out.append(BlendShape(name, deltas, dict(self.metadata.get(name, {}))))
+        return out
+
+
+def _read_primitive(dec, prim, where, world, names, start, shapes):
+    """World points and triangles of one primitive instance; records its targets' deltas."""
+    points = dec.positions(_attribute(prim.attributes, "POSITION"), f"{where}.attributes.POSITION")
+    triangles = dec.triangles(prim, where, len(points))
+    linear = world[:3, :3]
+    if np.linalg.det(linear) < 0:
+        triangles = triangles[:, [0, 2, 1]]
+    for t, target in enumerate(prim.targets or []):
+        index = _attribute(target, "POSITION")
+        if index is None or t >= len(names):
+            continue
+        deltas = dec.positions(index, f"{where}.targets[{t}].POSITION")
+        if len(deltas) != len(points):
+            raise dec.fail(f"accessors[{index}]", f"{where}.targets[{t}].POSITION has "
+                                                  f"{len(deltas)} elements, POSITION has "
+                                                  f"{len(points)}")
+        shapes.add(names[t], start, deltas @ linear.T)
+    return points @ linear.T + world[:3, 3], triangles + start
+
+
+def read_gltf(path: Path, options: ReadOptions) -> FaceAsset:
+    """Read every triangle mesh instance of ``path`` into one world-space face (module doc)."""
+    path = Path(path)
+    try:
+        gltf, document, buffers = _load(path)
+        return _read(_Decoder(gltf, buffers, str(path)), document, path, options)
+    except AssetError:
+        raise
+    except (IndexError, KeyError, TypeError, ValueError, AttributeError) as exc:
+        # Explicit checks cover the known ways a file can be broken; this catches the rest.
+        raise AssetError(f"malformed glTF ({type(exc).__name__}: {exc})", file=str(path)) from exc
+
+
+def _node_json(document: dict[str, Any], index: int | None) -> dict[str, Any]:
+    nodes = document.get("nodes") if isinstance(document.get("nodes"), list) else []
+    node = nodes[index] if index is not None and index < len(nodes) else None
+    return node if isinstance(node, dict) else {}
+
+
+def _read(dec: _Decoder, document: dict[str, Any], path: Path, options: ReadOptions) -> FaceAsset:
+    gltf = dec.gltf
+    points, triangles, spans, groups = [], [], [], {}
+    shapes, start = _ShapeCollector(), 0
+    for node, m, world in _instances(dec, _selected_meshes(dec, options.mesh)):
+        mesh, name = gltf.meshes[m], _mesh_name(gltf.meshes[m], m)
+        names = _target_names(mesh)
+        shapes.describe(names, mesh, _node_json(document, node).get("weights"))
+        for p, prim in enumerate(mesh.primitives or []):
+            where = f"meshes[{m}].primitives[{p}]"
+            mode = _TRIANGLES if prim.mode is None else prim.mode
+            if mode != _TRIANGLES:
+                raise dec.fail(f"{where}.mode", f"mesh '{name}' uses mode {mode} "
+                                                f"({_MODES.get(mode, 'unknown')}); only "
+                                                "TRIANGLES (4) can be read")
+            if _attribute(prim.attributes, "POSITION") is None:
+                continue
+            pts, tris = _read_primitive(dec, prim, where, world, names, start, shapes)
+            stop = start + len(pts)
+            spans.append(PrimitiveSpan(node, m, p, start, stop, world))
+            for group in (name, f"{name}/{p}"):
+                groups.setdefault(group, []).append(np.arange(start, stop))
+            points.append(pts)
+            triangles.append(tris)
+            start = stop
+    if not spans:
+        raise dec.fail("meshes", "no TRIANGLES primitive with POSITION to read")
+    face = _face_mesh(points, triangles, groups, spans, gltf, path)
+    handle = GltfDocument(gltf, document, dec.buffers, tuple(spans), path)
+    return FaceAsset(face, tuple(shapes.shapes(face.vertex_count)), path=str(path),
+                     format="gltf", document=handle,
+                     metadata={"default_weights": shapes.weights})
+
+
+def _face_mesh(points, triangles, groups, spans, gltf, path) -> Mesh:
+    names = {_mesh_name(gltf.meshes[s.mesh], s.mesh) for s in spans}
+    tris = np.concatenate(triangles)
+    return Mesh(np.concatenate(points), np.full(len(tris), 3), tris.reshape(-1),
+                name=names.pop() if len(names) == 1 else path.stem,
+                groups={k: np.concatenate(v) for k, v in groups.items()}, source=str(path))
+
+
+# ----------------------------------------------------------------------------------------------
+# Writing: staging new binary data, then packing everything into one buffer
+
+
+class _Stage:
+    """Appends accessors and bufferViews whose bytes are packed into the single output buffer."""
+
+    def __init__(self, gltf: GLTF2):
+        self.gltf = gltf
+        self.data: dict[int, bytes] = {}  # id(BufferView) -> its bytes, for the new views
+
+    def view(self, data: bytes, target: int | None = None) -> int:
+        view = BufferView(buffer=0, byteOffset=0, byteLength=len(data), target=target)
+        self.gltf.bufferViews.append(view)
+        self.data[id(view)] = data
+        return len(self.gltf.bufferViews) - 1
+
+    def accessor(self, **fields) -> int:
+        self.gltf.accessors.append(Accessor(**fields))
+        return len(self.gltf.accessors) - 1
+
+    def dense(self, values: np.ndarray, kind: str, target: int | None = _ARRAY_BUFFER,
+              bounds: bool = False) -> int:
+        values = np.ascontiguousarray(values, dtype=np.float32)
+        extra = _bounds(values) if bounds else {}
+        return self.accessor(bufferView=self.view(values.tobytes(), target), componentType=_FLOAT,
+                             count=len(values), type=kind, **extra)
+
+    def indices(self, triangles: np.ndarray, n_vertices: int) -> int:
+        # 65535 / 2**32-1 are primitive-restart values, which glTF forbids in indices.
+        dtype, ctype = (np.uint16, 5123) if n_vertices <= 65535 else (np.uint32, 5125)
+        flat = np.ascontiguousarray(triangles.reshape(-1), dtype=dtype)
+        return self.accessor(bufferView=self.view(flat.tobytes(), _ELEMENT_ARRAY_BUFFER),
+                             componentType=ctype, count=len(flat), type="SCALAR")
+
+    def delta(self, deltas: np.ndarray, bounds: bool) -> int:
+        """A VEC3 morph delta: sparse when under a third of the vertices move, else dense."""
+        values = np.ascontiguousarray(deltas, dtype=np.float32)
+        moving = np.flatnonzero((values != 0).any(axis=1))
+        extra = _bounds(values) if bounds else {}
+        if moving.size * 3 >= len(values):
+            return self.dense(values, "VEC3", bounds=bounds)
+        sparse = None
+        if moving.size:  # no moving vertex: no bufferView and no sparse means all zeros
+            dtype, ctype = next((d, c) for d, c in ((np.uint8, 5121), (np.uint16, 5123),
+                                                    (np.uint32, 5125))
+                                if moving[-1] <= np.iinfo(d).max)
+            rows = self.view(moving.astype(dtype).tobytes())
+            vals = self.view(np.ascontiguousarray(values[moving]).tobytes())
+            sparse = Sparse(count=int(moving.size),
+                            indices=AccessorSparseIndices(bufferView=rows, componentType=ctype),
+                            values=AccessorSparseValues(bufferView=vals))
+        return self.accessor(byteOffset=None, componentType=_FLOAT, count=len(values),
+                             type="VEC3", sparse=sparse, **extra)
+
+
+def _bounds(values: np.ndarray) -> dict[str, list[float]]:
+    """min/max exactly as the validator recomputes them from the float32 data."""
+    return {"min": [float(v) for v in values.min(axis=0)],
+            "max": [float(v) for v in values.max(axis=0)]}
+
+
+def _pack(gltf: GLTF2, sources: tuple[bytes, ...], stage: _Stage) -> bytes:
+    """Copy every bufferView (old or staged) into one buffer, 4-byte aligned, and point at it."""
+    align = gltf.required_alignment()
+    blob = bytearray()
+    for view in gltf.bufferViews:
+        data = stage.data.get(id(view))
+        if data is None:
+            start = view.byteOffset or 0
+            data = sources[view.buffer][start:start + view.byteLength]
+        blob += b"\0" * (-len(blob) % align)
+        view.buffer, view.byteOffset = 0, len(blob)
+        blob += data
+    blob += b"\0" * (-len(blob) % 4)
+    return bytes(blob)
+
+
+def _target(stage: _Stage, deltas, points, triangles, base_normals) -> dict[str, int]:
+    """POSITION (+ NORMAL when the base has normals) accessors of one morph target."""
+    target = {"POSITION": stage.delta(deltas, bounds=True)}
+    if base_normals is not None:
+        moved = vertex_normals(points + deltas, triangles) - base_normals
+        target["NORMAL"] = stage.delta(moved, bounds=False)
+    return target
+
+
+def _unit_normals(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """Vertex normals with (0, 0, 1) for vertices on no triangle: glTF needs unit normals."""
+    normals = vertex_normals(points, triangles)
+    normals[np.linalg.norm(normals, axis=1) == 0] = (0.0, 0.0, 1.0)
+    return normals
+
+
+def _jsonable(value):
+    if isinstance(value, np.generic | np.ndarray):
+        return value.tolist()
+    raise TypeError(f"{type(value).__name__} is not JSON-serialisable")
+
+
+def _check_writable(asset: FaceAsset, path: Path) -> list[Any] | None:
+    """Fail before any byte is written; returns the shapes' metadata as plain JSON values."""
+    for shape in asset.blendshapes:
+        if not np.isfinite(shape.deltas).all():
+            raise OutputError(f"blendshape '{shape.name}' has non-finite deltas", file=str(path),
+                              field="blendshapes")
+    if not any(shape.metadata for shape in asset.blendshapes):
+        return None
+    try:
+        return json.loads(json.dumps([s.metadata for s in asset.blendshapes], allow_nan=False,
+                                     default=_jsonable))
+    except (TypeError, ValueError) as exc:
+        raise OutputError(f"blendshape metadata is not JSON-serialisable ({exc})",
+                          file=str(path), field="blendshapes.metadata") from exc
+
+
+def _set_targets_extras(mesh, names: list[str], metadata: list[Any] | None) -> None:
+    extras = dict(mesh.extras) if isinstance(mesh.extras, dict) else {}
+    extras.pop("fmc", None)
+    extras.pop("targetNames", None)
+    if names:
+        extras["targetNames"] = names
+    if metadata is not None:
+        extras["fmc"] = metadata
+    mesh.extras = extras
+
+
+def _default_weights(asset: FaceAsset) -> list[float]:
+    known = asset.metadata.get("default_weights") or {}
+    return [float(known.get(s.name, 0.0)) for s in asset.blendshapes]
+
+
+def _fresh(asset: FaceAsset, metadata, path: Path) -> tuple[GLTF2, bytes, dict[tuple, Any]]:
+    """A new one-node, one-mesh, one-primitive document for a face that did not come from glTF."""
+    gltf = GLTF2()
+    stage = _Stage(gltf)
+    points, triangles = asset.mesh.points, asset.mesh.triangles()
+    if not len(triangles):
+        raise OutputError("the mesh has no faces to write", file=str(path), field="mesh")
+    base = vertex_normals(points, triangles)
+    attributes = Attributes(POSITION=stage.dense(points, "VEC3", bounds=True),
+                            NORMAL=stage.dense(_unit_normals(points, triangles), "VEC3"))
+    indices = stage.indices(triangles, len(points))
+    targets = [_target(stage, s.deltas, points, triangles, base) for s in asset.blendshapes]
+    mesh = pygltflib.Mesh(name=asset.mesh.name, weights=_default_weights(asset),
+                          primitives=[Primitive(attributes=attributes, indices=indices,
+                                                mode=_TRIANGLES, targets=targets)])
+    _set_targets_extras(mesh, [s.name for s in asset.blendshapes], metadata)
+    gltf.meshes = [mesh]
+    gltf.nodes = [Node(mesh=0, name=asset.mesh.name)]
+    gltf.scenes = [Scene(nodes=[0])]
+    gltf.scene = 0
+    return gltf, _pack(gltf, (), stage), {}
+
+
+# ----------------------------------------------------------------------------------------------
+# Writing back into the source document
+
+
+def _first_instances(doc: GltfDocument) -> dict[int, list[PrimitiveSpan]]:
+    """mesh -> the spans of its first instance (later instances' deltas are not written)."""
+    out: dict[int, list[PrimitiveSpan]] = {}
+    first_node: dict[int, int | None] = {}
+    for span in doc.spans:
+        if first_node.setdefault(span.mesh, span.node) == span.node:
+            out.setdefault(span.mesh, []).append(span)
+    return out
+
+
+def _inverse_linear(span: PrimitiveSpan, path: Path) -> np.ndarray:
+    linear = span.world[:3, :3]
+    if abs(np.linalg.det(linear)) < 1e-300:
+        raise OutputError(f"nodes[{span.node}] has a singular world transform; its deltas "
+                          "cannot be put back in mesh space", file=str(path),
+                          field=f"nodes[{span.node}]")
+    return np.linalg.inv(linear)
+
+
+def _rewrite_mesh(dec, stage, gltf, m, spans, asset, metadata, path) -> list[str]:
+    """Replace mesh m's targets on every covered primitive; returns its old target names."""
+    mesh = gltf.meshes[m]
+    old = _target_names(dec.gltf.meshes[m])
+    for span in spans:
+        prim = mesh.primitives[span.primitive]
+        where = f"meshes[{m}].primitives[{span.primitive}]"
+        points = dec.positions(_attribute(prim.attributes, "POSITION"),
+                               f"{where}.attributes.POSITION")
+        triangles = dec.triangles(prim, where, len(points))
+        base = None
+        if _attribute(prim.attributes, "NORMAL") is not None:
+            base = vertex_normals(points, triangles)
+        to_local = _inverse_linear(span, path).T
+        prim.targets = [_target(stage, s.deltas[span.start:span.stop] @ to_local, points,
+                                triangles, base) for s in asset.blendshapes]
+    names = [s.name for s in asset.blendshapes]
+    mesh.weights = _relaid(mesh.weights, old, names)
+    _set_targets_extras(mesh, names, metadata)
+    return old
+
+
+def _relaid(weights, old: list[str], new: list[str]) -> list[float]:
+    """Weights per new name: the old value for a name that stays, 0 for a new one."""
+    weights = list(weights or [])
+    by_name = {name: weights[i] for i, name in enumerate(old) if i < len(weights)}
+    return [float(by_name.get(name, 0.0)) for name in new]
+
+
+def _relay_animations(dec, stage, gltf, relaid: dict[int, tuple[list[str], list[str]]],
+                      path: Path) -> None:
+    """Re-lay every weights sampler of a rewritten mesh's node for the new target list."""
+    for a, animation in enumerate(gltf.animations or []):
+        done: set[int] = set()
+        channels = list(animation.channels or [])
+        for channel in channels:
+            target = channel.target
+            if target is None or target.path != "weights" or target.node is None:
+                continue
+            mesh = gltf.nodes[target.node].mesh
+            if mesh not in relaid or relaid[mesh][0] == relaid[mesh][1]:
+                continue
+            if not relaid[mesh][1]:
+                animation.channels.remove(channel)
+            elif channel.sampler not in done:
+                done.add(channel.sampler)
+                _relay_sampler(dec, stage, animation.samplers[channel.sampler], *relaid[mesh],
+                               f"animations[{a}].samplers[{channel.sampler}]", path)
+        if len(animation.channels) < len(channels):
+            _drop_unused_samplers(animation)
+    gltf.animations = [a for a in gltf.animations or [] if a.channels]
+
+
+def _relay_sampler(dec, stage, sampler, old, new, where: str, path: Path) -> None:
+    frames = dec.accessor(sampler.input, f"{where}.input").shape[0]
+    values = dec.accessor(sampler.output, f"{where}.output")[:, 0]
+    rows = frames * (3 if sampler.interpolation == "CUBICSPLINE" else 1)
+    if values.size != rows * len(old):
+        raise OutputError(f"output has {values.size} values, expected {rows} x {len(old)} "
+                          "weights", file=str(path), field=where)
+    table = values.reshape(rows, len(old))
+    out = np.zeros((rows, len(new)), np.float32)
+    for j, name in enumerate(new):
+        if name in old:
+            out[:, j] = table[:, old.index(name)]
+    sampler.output = stage.dense(out.reshape(-1, 1), "SCALAR", target=None)
+
+
+def _drop_unused_samplers(animation) -> None:
+    """Remove the samplers a shape-less rewrite left without a channel."""
+    used = sorted({c.sampler for c in animation.channels})
+    renumber = {old: new for new, old in enumerate(used)}
+    animation.samplers = [animation.samplers[i] for i in used]
+    for channel in animation.channels:
+        channel.sampler = renumber[channel.sampler]
+
+
+def _unmodelled(doc: GltfDocument, relaid) -> dict[tuple, Any]:
+    """What pygltflib drops, to patch back into the JSON: node.weights (re-laid), sampler names."""
+    patches: dict[tuple, Any] = {}
+    for i, node in enumerate(doc.json.get("nodes") or []):
+        if isinstance(node, dict) and isinstance(node.get("weights"), list):
+            weights = node["weights"]
+            if node.get("mesh") in relaid:
+                weights = _relaid(weights, *relaid[node["mesh"]])
+            if weights:  # a mesh left without targets takes no weights
+                patches[("nodes", i, "weights")] = weights
+    for i, sampler in enumerate(doc.json.get("samplers") or []):
+        if isinstance(sampler, dict) and isinstance(sampler.get("name"), str):
+            patches[("samplers", i, "name")] = sampler["name"]
+    return patches
+
+
+def _embed_images(gltf: GLTF2, stage: _Stage, source: Path, path: Path) -> None:
+    """External image files go into the buffer: the output must not depend on its folder."""
+    for i, image in enumerate(gltf.images or []):
+        if not isinstance(image.uri, str) or image.uri.startswith("data:"):
+            continue
+        data = _read_relative(image.uri, source, f"images[{i}].uri", OutputError)
+        mime = image.mimeType or next((m for magic, m in _IMAGE_MAGIC if data.startswith(magic)),
+                                      "image/webp" if data[8:12] == b"WEBP" else None)
+        if mime is None:
+            raise OutputError(f"cannot tell the type of image '{image.uri}'", file=str(path),
+                              field=f"images[{i}]")
+        image.uri, image.mimeType, image.bufferView = None, mime, stage.view(data)
+
+
+def _rewrite(doc: GltfDocument, asset: FaceAsset, metadata,
+             path: Path) -> tuple[GLTF2, bytes, dict[tuple, Any]]:
+    """The source document with the covered meshes' morph targets replaced (module doc)."""
+    if doc.vertex_count != asset.mesh.vertex_count:
+        raise OutputError(f"the face has {asset.mesh.vertex_count} vertices but its glTF "
+                          f"document covers {doc.vertex_count}", file=str(path), field="mesh")
+    gltf = copy.deepcopy(doc.gltf)
+    dec = _Decoder(doc.gltf, doc.buffers, str(doc.source))
+    stage = _Stage(gltf)
+    before = _references(gltf)
+    names = [s.name for s in asset.blendshapes]
+    relaid = {m: (_rewrite_mesh(dec, stage, gltf, m, spans, asset, metadata, path), names)
+              for m, spans in _first_instances(doc).items()}
+    _relay_animations(dec, stage, gltf, relaid, path)
+    _embed_images(gltf, stage, doc.source, path)
+    if all(name.startswith(_RENUMBER_SAFE) for name in gltf.extensionsUsed or []):
+        _drop_orphans(gltf, before)
+    for accessor in gltf.accessors:  # pygltflib fills in byteOffset 0, invalid without a view
+        if accessor.bufferView is None:
+            accessor.byteOffset = None
+    return gltf, _pack(gltf, doc.buffers, stage), _unmodelled(doc, relaid)
+
+
+# ----------------------------------------------------------------------------------------------
+# Dropping the accessors / bufferViews the rewrite orphaned (renumbering every reference)
+
+
+def _accessor_slots(gltf: GLTF2) -> list[tuple[Any, str]]:
+    """(holder, key) of every accessor index in the core schema and EXT_mesh_gpu_instancing."""
+    slots: list[tuple[Any, str]] = []
+    for mesh in gltf.meshes or []:
+        for prim in mesh.primitives or []:
+            attributes = prim.attributes
+            holder = attributes if isinstance(attributes, dict) else attributes.__dict__
+            slots += [(holder, k) for k, v in holder.items() if v is not None]
+            slots += [(prim.__dict__, "indices")] if prim.indices is not None else []
+            slots += [(t, k) for t in prim.targets or [] for k in t]
+    for animation in gltf.animations or []:
+        for sampler in animation.samplers or []:
+            slots += [(sampler.__dict__, "input"), (sampler.__dict__, "output")]
+    for skin in gltf.skins or []:
+        if skin.inverseBindMatrices is not None:
+            slots.append((skin.__dict__, "inverseBindMatrices"))
+    for node in gltf.nodes or []:
+        instancing = (node.extensions or {}).get("EXT_mesh_gpu_instancing") or {}
+        holder = instancing.get("attributes") or {}
+        slots += [(holder, k) for k in holder]
+    return slots
+
+
+def _view_slots(gltf: GLTF2) -> list[tuple[Any, str]]:
+    slots: list[tuple[Any, str]] = []
+    for accessor in gltf.accessors:
+        if accessor.bufferView is not None:
+            slots.append((accessor.__dict__, "bufferView"))
+        if accessor.sparse is not None:
+            slots += [(accessor.sparse.indices.__dict__, "bufferView"),
+                      (accessor.sparse.values.__dict__, "bufferView")]
+    slots += [(image.__dict__, "bufferView") for image in gltf.images or []
+              if image.bufferView is not None]
+    return slots
+
+
+def _references(gltf: GLTF2) -> tuple[set[int], set[int]]:
+    return ({h[k] for h, k in _accessor_slots(gltf)}, {h[k] for h, k in _view_slots(gltf)})
+
+
+def _drop_orphans(gltf: GLTF2, before: tuple[set[int], set[int]]) -> None:
+    """Remove what was referenced before the rewrite and is not now; other unused objects stay."""
+    used = {h[k] for h, k in _accessor_slots(gltf)}
+    keep = [i for i in range(len(gltf.accessors)) if i in used or i not in before[0]]
+    _renumber(gltf, "accessors", keep, _accessor_slots(gltf))
+    used = {h[k] for h, k in _view_slots(gltf)}
+    keep = [i for i in range(len(gltf.bufferViews)) if i in used or i not in before[1]]
+    _renumber(gltf, "bufferViews", keep, _view_slots(gltf))
+
+
+def _renumber(gltf: GLTF2, kind: str, keep: list[int], slots) -> None:
+    mapping = {old: new for new, old in enumerate(keep)}
+    items = getattr(gltf, kind)
+    setattr(gltf, kind, [items[i] for i in keep])
+    for holder, key in slots:
+        holder[key] = mapping[holder[key]]
+
+
+# ----------------------------------------------------------------------------------------------
+# Entry point and serialisation
+
+
+def write_gltf(path: Path, asset: FaceAsset, options: dict[str, Any]) -> list[Path]:
+    """Write ``asset`` as .gltf (+ <stem>.bin) or .glb; every file is replaced atomically.
+
+    A face read from glTF goes back into its document; a mesh instanced by several nodes takes
+    its deltas from the first instance only (the others would be the same shape transformed).
+    """
+    path = Path(path)
+    if path.suffix.lower() not in (".gltf", ".glb"):
+        raise OutputError("glTF output must end in .gltf or .glb", file=str(path))
+    metadata = _check_writable(asset, path)
+    if isinstance(asset.document, GltfDocument):
+        try:
+            gltf, blob, patches = _rewrite(asset.document, asset, metadata, path)
+        except (IndexError, KeyError, TypeError, AttributeError) as exc:
+            # The reader checked what it read; parts it never touched may still be broken.
+            raise OutputError(f"the source glTF {asset.document.source} is malformed outside "
+                              f"its meshes ({type(exc).__name__}: {exc})", file=str(path)) from exc
+    else:
+        gltf, blob, patches = _fresh(asset, metadata, path)
+    gltf.asset.generator = f"fmc-pipeline {__version__}"
+    return _save(gltf, blob, patches, path)
+
+
+def _json_text(gltf: GLTF2, patches: dict[tuple, Any]) -> str:
+    """pygltflib's JSON, plus the properties it does not model."""
+    document = json.loads(gltf.gltf_to_json())
+    for (kind, index, key), value in patches.items():
+        document[kind][index][key] = value
+    return json.dumps(document, allow_nan=False, separators=(",", ":"))
+
+
+def _glb(text: str, blob: bytes) -> bytes:
+    """The GLB container, written here because pygltflib's own would drop the patched JSON."""
+    data = text.encode("utf-8")
+    data += b" " * (-len(data) % 4)
+    chunks = struct.pack("<I4s", len(data), b"JSON") + data
+    chunks += struct.pack("<I4s", len(blob), b"BIN\0") + blob
+    return struct.pack("<4sII", b"glTF", 2, 12 + len(chunks)) + chunks
+
+
+def _save(gltf: GLTF2, blob: bytes, patches: dict[tuple, Any], path: Path) -> list[Path]:
+    """Serialise fully in memory first, so a failure leaves every existing file untouched."""
+    glb = path.suffix.lower() == ".glb"
+    bin_path = path.with_name(f"{path.stem}.bin")
+    uri = None if glb else urllib.parse.quote(bin_path.name)
+    gltf.buffers = [Buffer(uri=uri, byteLength=len(blob))]
+    try:
+        text = _json_text(gltf, patches)
+    except (TypeError, ValueError) as exc:
+        raise OutputError(f"cannot serialise the glTF document ({exc})", file=str(path)) from exc
+    if glb:
+        atomic_write_bytes(path, _glb(text, blob))
+        return [path]
+    atomic_write_bytes(bin_path, blob)
+    atomic_write_text(path, text)
+    return [path, bin_path]
+
+
+register(Adapter("gltf", (".gltf", ".glb"), read=read_gltf, write=write_gltf))
