@@ -75,7 +75,7 @@ class PartSpec:
 class RefineOptions:
     """Iterative refinement of the RBF fit. ``min_spacing`` is a multiple of ENS0."""
 
-    enabled: bool = True
+    enabled: bool = False  # measured harmful by default: docs/decisions/001-...
     pairs_per_round: int = 125  # the paper's value
     max_rounds: int = 20
     min_spacing: float = 0.05
@@ -513,14 +513,14 @@ class _Builder:
                                ("parts", index, "name"))
             first_index[name] = index
             for side in ("source", "target"):
-                for group in _as_list(item[side]):
+                for group in _as_list(item.get(side, [])):
                     if group in owner[side]:
                         self.doc.error(f"group {_show(group)} is already in part "
                                        f"{_show(items[owner[side][group]]['name'])}",
                                        ("parts", index, side))
                     owner[side][group] = index
             parts.append(PartSpec(name=name, source=_as_list(item["source"]),
-                                  target=_as_list(item["target"]),
+                                  target=_as_list(item.get("target", [])),
                                   motion=item.get("motion", PartSpec.motion)))
         return tuple(parts)
 

@@ -45,7 +45,7 @@ class CloneSettings:
 
     moving_threshold: float = 0.001
     ray_length: float = 0.3125
-    refine: bool = True
+    refine: bool = False
     pairs_per_round: int = 125
     max_rounds: int = 20
     min_spacing: float = 0.05
