@@ -108,18 +108,20 @@ class MeshGraph:
             candidates = [int(v) for v in self.neighbours[current]
                           if v not in visited and (v not in forbidden or v == goal)]
             if not candidates:
-                return np.concatenate([path[:-1], self.shortest_path(current, goal, forbidden)])
+                return np.concatenate([np.array(path[:-1], dtype=np.int64),
+                                       self.shortest_path(current, goal, forbidden)])
             distances = np.linalg.norm(self.points[candidates, :2] - goal_xy, axis=1)
             # Near-ties go to the lowest index, so round-off (a face and a copy of it moved to
             # another frame) never changes the path.
             tied = distances <= distances.min() * (1 + 1e-9) + 1e-12 * self.scale
             best = min(c for c, t in zip(candidates, tied) if t)
             if distances.min() >= np.linalg.norm(self.points[current, :2] - goal_xy):
-                return np.concatenate([path[:-1], self.shortest_path(current, goal, forbidden)])
+                return np.concatenate([np.array(path[:-1], dtype=np.int64),
+                                       self.shortest_path(current, goal, forbidden)])
             path.append(best)
             visited.add(best)
             current = best
-        return np.array(path)
+        return np.array(path, dtype=np.int64)
 
     def shortest_path(self, start: int, goal: int, forbidden: set[int] = frozenset()) -> np.ndarray:
         graph = self.weighted
@@ -133,7 +135,7 @@ class MeshGraph:
         path = [goal]
         while path[-1] != start:
             path.append(int(predecessors[path[-1]]))
-        return np.array(path[::-1])
+        return np.array(path[::-1], dtype=np.int64)
 
 
 def _split_loop(loop: np.ndarray, a: int, b: int, through: int) -> tuple[np.ndarray, np.ndarray]:

@@ -840,14 +840,16 @@ def _default_weights(asset: FaceAsset) -> list[float]:
     return [float(known.get(s.name, 0.0)) for s in asset.blendshapes]
 
 
-def _fresh(asset: FaceAsset, metadata, path: Path) -> tuple[GLTF2, bytes, dict[tuple, Any]]:
+def _fresh(asset: FaceAsset, metadata, path: Path,
+           options: dict[str, Any]) -> tuple[GLTF2, bytes, dict[tuple, Any]]:
     """A new one-node, one-mesh, one-primitive document for a face that did not come from glTF."""
     gltf = GLTF2()
     stage = _Stage(gltf)
     points, triangles = asset.mesh.points, asset.mesh.triangles()
     if not len(triangles):
         raise OutputError("the mesh has no faces to write", file=str(path), field="mesh")
-    base = vertex_normals(points, triangles)
+    # Option normal_deltas=False leaves NORMAL out of the targets (a source-only asset needs none).
+    base = vertex_normals(points, triangles) if options.get("normal_deltas", True) else None
     attributes = Attributes(POSITION=stage.dense(points, "VEC3", bounds=True),
                             NORMAL=stage.dense(_unit_normals(points, triangles), "VEC3"))
     indices = stage.indices(triangles, len(points))
@@ -1100,7 +1102,7 @@ def write_gltf(path: Path, asset: FaceAsset, options: dict[str, Any]) -> list[Pa
             raise OutputError(f"the source glTF {asset.document.source} is malformed outside "
                               f"its meshes ({type(exc).__name__}: {exc})", file=str(path)) from exc
     else:
-        gltf, blob, patches = _fresh(asset, metadata, path)
+        gltf, blob, patches = _fresh(asset, metadata, path, options)
     gltf.asset.generator = f"fmc-pipeline {__version__}"
     return _save(gltf, blob, patches, path)
 

@@ -1,0 +1,17 @@
+# The shipped sample: clone ICT FaceKit's 53 ARKit-style blendshapes onto the MediaPipe canonical
+# face. Paths are relative to this file. Run: fmc-pipeline run configs/example.yaml
+version: 1
+source:
+  path: sample/ict_face.glb              # ICT face region + eyeballs, 53 shapes (tools/make_sample.py)
+  landmarks: sample/ict_face.landmarks.json
+target:
+  path: sample/mediapipe_face.obj        # 468 vertices, no eyes, lips closed
+  landmarks: sample/mediapipe_face.landmarks.json
+parts:
+  # ICT's eyeballs are vertices 9409.. of the sample; the MediaPipe face has no eyes, so they are
+  # kept out of the skin fit and their motion is not cloned.
+  - name: eyes
+    source: ["9409:12549"]
+outputs:
+  - path: ../out/mediapipe_face.glb
+report: ../out/mediapipe_face.report.json
