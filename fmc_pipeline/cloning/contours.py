@@ -19,11 +19,13 @@ from scipy.sparse.csgraph import dijkstra
 
 from ..errors import CloningError
 
-# Eye contour legs (section 5.1): right eye 3.2 > 3.8 > 3.4 > 3.12 > 3.2, left eye
-# 3.1 > 3.7 > 3.3 > 3.11 > 3.1. The opening's "corners" are where upper meets lower lid.
+# Eye contours (section 5.1): right eye 3.2 > 3.8 > 3.4 > 3.12 > 3.2, left eye
+# 3.1 > 3.7 > 3.3 > 3.11 > 3.1. Here each opening is two paths between its corners (where the
+# upper lid meets the lower), and every opening runs from its -X corner to its +X corner, like the
+# mouth from 2.5 to 2.4 (+X is the face's own left).
 EYES = {
-    "eye_right": {"upper": "3.2", "lower": "3.4", "corners": ("3.8", "3.12")},
-    "eye_left": {"upper": "3.1", "lower": "3.3", "corners": ("3.7", "3.11")},
+    "eye_right": {"upper": "3.2", "lower": "3.4", "corners": ("3.12", "3.8")},
+    "eye_left": {"upper": "3.1", "lower": "3.3", "corners": ("3.11", "3.7")},
 }
 # Inner lips: from the right corner 2.5 to the left corner 2.4, through 2.2 (upper) / 2.3 (lower).
 MOUTH = {"upper": "2.2", "lower": "2.3", "corners": ("2.5", "2.4")}

@@ -1,0 +1,161 @@
+"""The whole method against known answers: self-clones, affine copies, a known smooth warp.
+
+Errors are the paper's eq. 11 (sum |v_ref - v| / sum |v_ref|, on positions) and the motion error
+FINDINGS.md asks for beside it (sum |d_ref - d| / sum |d_ref| over the vertices that move), which
+eq. 11 hides.
+"""
+
+import json
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fmc_pipeline.cloning.clone import CloneSettings, Face, PartPair, clone
+from fmc_pipeline.io import read_face
+from fmc_pipeline.landmarks import fitting_fdps, load_landmarks
+from synthetic import slit_face
+
+ROOT = Path(__file__).resolve().parents[2]
+SAMPLE = ROOT / "configs" / "sample"
+EYES = np.arange(9409, 12549)  # the sample's eyeballs (tools/make_sample.py)
+EYE_PARTS = {"eye_a": EYES[:1570], "eye_b": EYES[1570:]}
+
+
+def eq11(reference_points, points):
+    return 100 * np.abs(reference_points - points).sum() / np.abs(reference_points).sum()
+
+
+def motion_error(reference, deltas):
+    moving = np.linalg.norm(reference, axis=1) > 1e-9
+    return 100 * (np.linalg.norm(reference - deltas, axis=1)[moving].sum()
+                  / np.linalg.norm(reference, axis=1)[moving].sum())
+
+
+@lru_cache(maxsize=None)
+def ict():
+    asset = read_face(SAMPLE / "ict_face.glb")
+    landmarks = load_landmarks(SAMPLE / "ict_face.landmarks.json")
+    return asset, dict(landmarks.points), fitting_fdps(landmarks)
+
+
+def ict_face(points=None, label="face"):
+    asset, landmarks, _ = ict()
+    points = asset.mesh.points if points is None else points
+    return Face(points, asset.mesh.triangles(), landmarks, EYE_PARTS, label)
+
+
+def eyes_turn():
+    """ICT's shapes never move the eyeballs (its rig turns them), so make a shape that does:
+    each eyeball rotated 10 degrees about its own centre."""
+    points = ict()[0].mesh.points
+    deltas = np.zeros_like(points)
+    angle = np.radians(10)
+    rotation = np.array([[np.cos(angle), 0, np.sin(angle)], [0, 1, 0],
+                         [-np.sin(angle), 0, np.cos(angle)]])
+    for eye in EYE_PARTS.values():
+        centre = points[eye].mean(axis=0)
+        deltas[eye] = (points[eye] - centre) @ rotation.T + centre - points[eye]
+    return "eyesTurn", deltas
+
+
+def shapes():
+    return [(s.name, s.deltas) for s in ict()[0].blendshapes] + [eyes_turn()]
+
+
+def test_ict_self_clone_returns_every_shape():
+    asset, _, fdps = ict()
+    result = clone(ict_face(label="source"), ict_face(label="target"), shapes(), fdps,
+                   parts=[PartPair(name, "rigid") for name in EYE_PARTS])
+    assert len(result.deltas) == 54
+    neutral = asset.mesh.points
+    worst = max(eq11(neutral + d, neutral + result.deltas[n]) for n, d in shapes())
+    assert worst < 0.001  # the issue's bar; the paper reports 0.028-0.28 %
+    assert max(motion_error(d, result.deltas[n]) for n, d in shapes()) < 1e-6
+    # the eyeballs turn rigidly: reproduced by the part transfer, not the skin
+    turn = eyes_turn()[1]
+    np.testing.assert_allclose(result.deltas["eyesTurn"], turn, atol=1e-9)
+
+
+def test_affine_target_gets_the_affine_transformed_shapes():
+    asset, _, fdps = ict()
+    matrix = np.array([[1.3, 0.1, 0.0], [-0.05, 0.9, 0.1], [0.02, 0.0, 1.1]])
+    shift = np.array([3.0, -2.0, 5.0])
+    target = ict_face(asset.mesh.points @ matrix.T + shift, "target")
+    picked = [s for s in shapes() if s[0] in ("jawOpen", "eyeBlink_L", "mouthSmile_R",
+                                              "eyesTurn", "browInnerUp_L")]
+    result = clone(ict_face(label="source"), target, picked, fdps,
+                   parts=[PartPair(name, "affine") for name in EYE_PARTS])
+    for name, deltas in picked:
+        expected = deltas @ matrix.T
+        np.testing.assert_allclose(result.deltas[name], expected, atol=1e-9 * np.abs(expected).max())
+
+
+def test_second_face_self_clone():
+    """The MediaPipe face, with the blendshapes the sample gives it, cloned onto itself."""
+    source_asset, _, fdps = ict()
+    target_asset = read_face(SAMPLE / "mediapipe_face.obj")
+    target_landmarks = dict(load_landmarks(SAMPLE / "mediapipe_face.landmarks.json").points)
+    mediapipe = Face(target_asset.mesh.points, target_asset.mesh.triangles(), target_landmarks,
+                     label="mediapipe")
+    source = ict_face(label="source")
+    source = Face(source.points, source.triangles, source.landmarks, {"eyes": EYES}, "source")
+    cloned = clone(source, mediapipe, shapes(), fdps).deltas
+    again = clone(mediapipe, mediapipe, list(cloned.items()), fdps).deltas
+    neutral = target_asset.mesh.points
+    assert max(eq11(neutral + d, neutral + again[n]) for n, d in cloned.items()) < 0.001
+    assert max(motion_error(d, again[n]) for n, d in cloned.items() if np.any(d)) < 1e-6
+
+
+def smooth_warp(points):
+    """A known non-rigid, smooth map of the ICT face (cm): a different face of the same mesh."""
+    x, y, z = points.T
+    return np.stack([1.1 * x + 0.3 * np.sin(y / 6), 0.95 * y + 0.4 * np.sin(x / 5) + 0.02 * z,
+                     1.05 * z + 0.5 * np.cos(x / 7) * np.sin(y / 9)], axis=1)
+
+
+def test_smooth_warp_motion_error_is_pinned():
+    """Cross-shape case: reference shapes = the warp applied to the source shapes.
+
+    The bound pins today's accuracy (about 2-3 %, see the benchmarks) so a regression fails.
+    """
+    asset, _, fdps = ict()
+    neutral = asset.mesh.points
+    target = ict_face(smooth_warp(neutral), "target")
+    picked = [s for s in shapes() if s[0] in ("jawOpen", "eyeBlink_L", "mouthSmile_L",
+                                              "mouthFunnel", "browInnerUp_R")]
+    result = clone(ict_face(label="source"), target, picked, fdps,
+                   parts=[PartPair(name, "rigid") for name in EYE_PARTS])
+    errors = {}
+    for name, deltas in picked:
+        reference = smooth_warp(neutral + deltas) - target.points
+        skin = np.setdiff1d(np.arange(len(neutral)), EYES)
+        errors[name] = motion_error(reference[skin], result.deltas[name][skin])
+    assert max(errors.values()) < 5.0, errors
+
+
+def test_paper_refinement_runs_and_is_recorded():
+    points, triangles, landmarks, _ = slit_face()
+    bump = np.zeros_like(points)
+    bump[:, 2] = 0.05 * np.exp(-((points[:, 0]) ** 2 + (points[:, 1] + 0.4) ** 2) / 0.05)
+    target_points = points.copy()
+    target_points[:, 2] += 0.1 * np.sin(3 * points[:, 0])  # a target the FDPs alone miss
+    fdps = list(landmarks)
+    result = clone(Face(points, triangles, landmarks, label="source"),
+                   Face(target_points, triangles, landmarks, label="target"),
+                   [("bump", bump)], fdps,
+                   CloneSettings(refine=True, pairs_per_round=50, max_rounds=4, min_spacing=0.0))
+    report = result.report
+    assert 1 <= report["iterations"] <= 4
+    assert report["correspondences_by_stage"]["refined"] > report["correspondences_by_stage"]["contours"]
+    assert report["correspondences"] == report["correspondences_by_stage"]["refined"]
+
+
+def test_too_few_shared_feature_points_is_an_error():
+    from fmc_pipeline.errors import LandmarkError
+
+    points, triangles, landmarks, _ = slit_face()
+    face = Face(points, triangles, landmarks)
+    with pytest.raises(LandmarkError, match="at least 4"):
+        clone(face, face, [("none", np.zeros_like(points))], ["2.1", "2.2", "9.3"])
