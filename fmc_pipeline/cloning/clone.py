@@ -178,6 +178,10 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
                          projection_length,
                          [(t[target_vertices], s) for t, s in zip(target_labels, source_labels)])
     weights = projection.weights(source_triangles, len(source.points))
+    # Only source vertices some target vertex hangs from need G applied: a low-resolution target
+    # uses a few hundred of the source's thousands.
+    used = np.zeros(len(source.points), dtype=bool)
+    used[source_triangles[projection.triangle].reshape(-1)] = True
 
     # Transfer every shape: skin by the barycentric mapping, rigid parts by one transform each.
     out: dict[str, np.ndarray] = {}
@@ -185,7 +189,7 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
         target_deltas = np.zeros_like(target.points)
         # Every vertex that moves at all: the threshold only picks refinement rays (cost), while
         # dropping small motions here would show as error in every shape.
-        moving = np.flatnonzero(np.any(deltas != 0, axis=1) & source_skin)
+        moving = np.flatnonzero(np.any(deltas != 0, axis=1) & used)
         target_deltas[target_vertices] = transfer_shape(rbf, source.points, fitted_source,
                                                         deltas, moving, weights)
         for part in parts:

@@ -1,8 +1,8 @@
 """Ray and closest-point queries on a triangle mesh, through trimesh.
 
 Embree (embreex) does the ray casting: trimesh's pure-numpy intersector is thousands of times
-slower and runs out of memory on tens of thousands of rays. Closest points use trimesh's
-proximity query (rtree). This is the only module of the core that touches trimesh.
+slower and runs out of memory on tens of thousands of rays. This is the only module of the core
+that touches trimesh.
 """
 
 from __future__ import annotations
@@ -11,7 +11,11 @@ from dataclasses import dataclass
 
 import numpy as np
 import trimesh
+from scipy.spatial import cKDTree
 from trimesh.ray.ray_pyembree import RayMeshIntersector
+
+# Nearest-centroid triangles examined per closest-point query.
+_CANDIDATES = 16
 
 
 @dataclass(frozen=True)
@@ -71,14 +75,25 @@ class Surface:
         return best
 
     def closest(self, points: np.ndarray, allowed: np.ndarray | None = None) -> Hits:
-        """Closest surface point to each point, optionally only on the ``allowed`` triangles."""
-        triangles = self.triangles if allowed is None else self.triangles[allowed]
-        mesh = self.mesh if allowed is None else trimesh.Trimesh(self.points, triangles,
-                                                                 process=False, validate=False)
-        where, distance, tri = trimesh.proximity.closest_point(mesh, points)
-        if allowed is not None:
-            tri = np.flatnonzero(allowed)[tri]
-        return Hits(np.asarray(tri), np.asarray(where), np.asarray(distance))
+        """Closest surface point to each point, optionally only on the ``allowed`` triangles.
+
+        Candidates are the triangles with the nearest centroids (a KD-tree per triangle subset
+        costs milliseconds, where trimesh's rtree costs ~60 ms per subset); the exact
+        point-triangle distance then picks among them.
+        """
+        points = np.asarray(points, dtype=np.float64)
+        candidates = np.arange(len(self.triangles)) if allowed is None else np.flatnonzero(allowed)
+        corners = self.points[self.triangles[candidates]]
+        k = min(_CANDIDATES, len(candidates))
+        _, nearest = cKDTree(corners.mean(axis=1)).query(points, k=k)
+        nearest = nearest.reshape(len(points), k)
+        flat = nearest.reshape(-1)
+        where = trimesh.triangles.closest_point(corners[flat], np.repeat(points, k, axis=0))
+        distance = np.linalg.norm(where - np.repeat(points, k, axis=0), axis=1).reshape(-1, k)
+        best = distance.argmin(axis=1)
+        rows = np.arange(len(points))
+        return Hits(candidates[nearest[rows, best]], where.reshape(-1, k, 3)[rows, best],
+                    distance[rows, best])
 
     def barycentric(self, triangle: np.ndarray, point: np.ndarray) -> np.ndarray:
         """(k, 3) barycentric coordinates of points on the given triangles."""
