@@ -22,7 +22,7 @@ from .raycast import Surface
 from .rbf import HardyRBF
 from .regions import side_labels
 from .rigid import fit_affine, transfer_part
-from .transfer import transfer_shape
+from .transfer import Transfer
 
 Progress = Callable[[str, int, int], None]
 
@@ -50,6 +50,7 @@ class CloneSettings:
     max_rounds: int = 20
     min_spacing: float = 0.05
     projection_ray_length: float | None = None
+    normal_offsets: bool = False
 
 
 @dataclass(frozen=True)
@@ -178,10 +179,8 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
                          projection_length,
                          [(t[target_vertices], s) for t, s in zip(target_labels, source_labels)])
     weights = projection.weights(source_triangles, len(source.points))
-    # Only source vertices some target vertex hangs from need G applied: a low-resolution target
-    # uses a few hundred of the source's thousands.
-    used = np.zeros(len(source.points), dtype=bool)
-    used[source_triangles[projection.triangle].reshape(-1)] = True
+    transfer = Transfer(rbf, source.points, fitted_source, source_triangles, weights,
+                        target.points[target_vertices], settings.normal_offsets)
 
     # Transfer every shape: skin by the barycentric mapping, rigid parts by one transform each.
     out: dict[str, np.ndarray] = {}
@@ -189,9 +188,7 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
         target_deltas = np.zeros_like(target.points)
         # Every vertex that moves at all: the threshold only picks refinement rays (cost), while
         # dropping small motions here would show as error in every shape.
-        moving = np.flatnonzero(np.any(deltas != 0, axis=1) & used)
-        target_deltas[target_vertices] = transfer_shape(rbf, source.points, fitted_source,
-                                                        deltas, moving, weights)
+        target_deltas[target_vertices] = transfer(np.where(source_skin[:, None], deltas, 0.0))
         for part in parts:
             src, tgt = source.parts[part.name], target.parts[part.name]
             target_deltas[tgt] = transfer_part(rbf, source.points[src], deltas[src],

@@ -1,8 +1,10 @@
 """Carry each source blendshape over to the target (paper, section 6).
 
 G is applied to the moved positions of the vertices a shape moves; every target vertex then
-follows its source triangle by its barycentric weights. The target delta is the weighted source
-delta *in fitted space*, so a target vertex keeps its offset from the fitted source surface.
+follows its source triangle by its barycentric weights, so it keeps its offset from the fitted
+source surface. With ``normal_offsets`` (beyond the paper, whose stated limitation is a target
+finer than the source), the part of that offset along the surface normal turns with the surface:
+detail that stands off the source's flat triangles rides along instead of sliding.
 """
 
 from __future__ import annotations
@@ -10,19 +12,53 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse
 
+from ..geometry import vertex_normals
 from .rbf import HardyRBF
 
 
-def transfer_shape(rbf: HardyRBF, source_points: np.ndarray, fitted_source: np.ndarray,
-                   deltas: np.ndarray, moving: np.ndarray,
-                   weights: scipy.sparse.csr_matrix) -> np.ndarray:
-    """(M, 3) target deltas for one source shape.
+def _unit(vectors: np.ndarray) -> np.ndarray:
+    length = np.linalg.norm(vectors, axis=1, keepdims=True)
+    return np.divide(vectors, length, out=np.zeros_like(vectors), where=length > 0)
+
+
+class Transfer:
+    """The per-target precomputation of section 6, applied to one shape at a time.
 
     source_points, fitted_source : (N, 3) neutral source and G(neutral source).
-    deltas : (N, 3) the shape's source deltas; moving : indices of the vertices it moves.
-    weights : (M, N) from Projection.weights.
+    source_triangles : (T, 3) the skin triangles the projection used.
+    weights : (M, N) barycentric weights from Projection.weights.
+    target_points : (M, 3) the projected target vertices.
     """
-    fitted_deltas = np.zeros_like(fitted_source)
-    if len(moving):
-        fitted_deltas[moving] = rbf(source_points[moving] + deltas[moving]) - fitted_source[moving]
-    return np.asarray(weights @ fitted_deltas)
+
+    def __init__(self, rbf: HardyRBF, source_points: np.ndarray, fitted_source: np.ndarray,
+                 source_triangles: np.ndarray, weights: scipy.sparse.csr_matrix,
+                 target_points: np.ndarray, normal_offsets: bool = False):
+        self.rbf, self.source_points, self.fitted = rbf, source_points, fitted_source
+        self.triangles, self.weights = source_triangles, weights
+        used = np.zeros(len(source_points), dtype=bool)
+        used[np.unique(weights.indices)] = True
+        self.normal_offsets = normal_offsets
+        if normal_offsets:
+            # A vertex normal depends on the vertex's one-ring, so G is needed there too.
+            ring = used[source_triangles].any(axis=1)
+            used[source_triangles[ring].reshape(-1)] = True
+            self.ring_triangles = source_triangles[ring]
+            self.base_normal = _unit(weights @ vertex_normals(fitted_source, self.ring_triangles))
+            offset = target_points - weights @ fitted_source
+            self.height = np.einsum("ij,ij->i", offset, self.base_normal)[:, None]
+        # Only source vertices some target vertex hangs from need G: a low-resolution target
+        # uses a few hundred of the source's thousands.
+        self.used = used
+
+    def __call__(self, deltas: np.ndarray) -> np.ndarray:
+        """(M, 3) target deltas for one shape's (N, 3) source deltas."""
+        moving = np.flatnonzero(np.any(deltas != 0, axis=1) & self.used)
+        fitted_deltas = np.zeros_like(self.fitted)
+        if len(moving):
+            fitted_deltas[moving] = (self.rbf(self.source_points[moving] + deltas[moving])
+                                     - self.fitted[moving])
+        target_deltas = np.asarray(self.weights @ fitted_deltas)
+        if self.normal_offsets and len(moving):
+            moved = vertex_normals(self.fitted + fitted_deltas, self.ring_triangles)
+            target_deltas += self.height * (_unit(self.weights @ moved) - self.base_normal)
+        return target_deltas
