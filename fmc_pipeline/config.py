@@ -88,12 +88,15 @@ class CloningOptions:
     moving_threshold : a vertex moves in a shape when |delta| > moving_threshold x ENS0.
     ray_length : refinement/projection ray length (the paper: ENS0 x 0.3125).
     projection_ray_length : projection ray length; None on construction = ``ray_length``.
+    normal_offsets : a target vertex's distance along the source normal turns with the surface
+        (beyond the paper; for targets finer than the source).
     """
 
     moving_threshold: float = 0.001
     ray_length: float = 0.3125
     refine: RefineOptions = field(default_factory=RefineOptions)
     projection_ray_length: float | None = None
+    normal_offsets: bool = False
 
     def __post_init__(self):
         if self.projection_ray_length is None:
@@ -534,6 +537,7 @@ class _Builder:
             refine=RefineOptions(**{k: _REFINE_TYPES[k](v) for k, v in refine.items()}),
             projection_ray_length=float(projection["ray_length"])
             if "ray_length" in projection else None,
+            **{k: bool(data[k]) for k in ("normal_offsets",) if k in data},
         )
 
     def _check_finite(self, value: Any, key: _KeyPath) -> None:

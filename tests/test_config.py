@@ -789,10 +789,11 @@ def test_schema_defaults_equal_the_dataclass_defaults():
 
 def test_every_cloning_option_is_in_the_schema_and_back():
     props = _schema_at("cloning")["properties"]
-    assert set(props) == {"moving_threshold", "ray_length", "refine", "projection"}
+    assert set(props) == {"moving_threshold", "ray_length", "refine", "projection",
+                          "normal_offsets"}
     assert set(props["refine"]["properties"]) == {f.name for f in dataclasses.fields(RefineOptions)}
     assert {f.name for f in dataclasses.fields(CloningOptions)} == \
-        {"moving_threshold", "ray_length", "refine", "projection_ray_length"}
+        {"moving_threshold", "ray_length", "refine", "projection_ray_length", "normal_offsets"}
 
 
 def test_config_fields():
