@@ -1,15 +1,22 @@
-"""The ordered stages of a run: read > validate > fit and clone > write (after pyblish).
+"""The ordered stages of a run: check > read > validate > fit and clone > write (after pyblish).
 
-Everything that can fail on bad input fails before the first byte is written, and every output
-is written atomically, so a failed run leaves the previous outputs exactly as they were.
+Everything that can fail on bad input fails before the first byte is written. Writing is staged:
+every output file and the report go into hidden folders beside their destinations first, and only
+when all of them exist are they renamed into place, so a failed run leaves the folders exactly as
+they were (only a killed process can leave a ``.fmc-staging-*`` folder behind).
 """
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import json
+import os
 import re
+import shutil
+import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -18,13 +25,22 @@ import numpy as np
 from . import __version__
 from .cloning.clone import CloneSettings, Face, PartPair, clone
 from .config import Config, FaceSpec, selected_shape_names
-from .errors import ConfigError
-from .io import ReadOptions, read_face, write_face
+from .errors import AssetError, ConfigError, FmcError, OutputError
+from .geometry import face_normals
+from .io import ReadOptions, adapter_for, read_face, write_face
 from .io.atomic import atomic_write_text
 from .landmarks import REQUIRED_FDPS, fitting_fdps, load_landmarks, validate_landmarks
 from .model import BlendShape, FaceAsset, Landmarks
+from .mpeg4.fapu import compute_fapu
 
 Progress = Callable[[str, int, int], None]
+
+
+def clean(path: str | os.PathLike[str]) -> Path:
+    """``path`` with its folder resolved (no ``configs/../out``); the name itself is kept, so a
+    symlinked file is shown, and replaced, as the link the user named."""
+    path = Path(path).absolute()
+    return path.parent.resolve() / path.name
 
 
 @dataclass(frozen=True)
@@ -34,13 +50,68 @@ class LoadedFace:
     spec: FaceSpec
 
 
+@dataclass(frozen=True)
+class Job:
+    """What :func:`prepare` checked: both faces, the shapes to clone and the parts' vertices."""
+
+    source: LoadedFace
+    target: LoadedFace
+    names: list[str]
+    source_parts: dict[str, np.ndarray]
+    target_parts: dict[str, np.ndarray]
+
+
+# --------------------------------------------------------------------------------- reading
+
+def _located(error: FmcError, file: Path | None, field: str | None) -> FmcError:
+    """``error``, or a copy that names ``file`` and ``field`` where it named none."""
+    if (error.file or not file) and (error.field or not field):
+        return error
+    return type(error)(error.bare_message, file=error.file or str(file),
+                       field=error.field or field, hint=error.hint)
+
+
+@contextlib.contextmanager
+def _blame(file: Path | None, field: str | None) -> Iterator[None]:
+    try:
+        yield
+    except FmcError as error:
+        raise _located(error, file, field) from None
+
+
 def load_face(spec: FaceSpec, label: str) -> LoadedFace:
-    """Read a face and its feature points, and check they belong together."""
-    asset = read_face(spec.path, ReadOptions(mesh=spec.mesh, blendshapes=spec.blendshapes))
-    landmarks = load_landmarks(spec.landmarks)
-    validate_landmarks(landmarks, asset.mesh.vertex_count, required=REQUIRED_FDPS,
-                       mesh_label=label)
+    """Read a face and its feature points, and check they belong together.
+
+    An error that names no field gets the config key that named the file (``target.path``).
+    """
+    path, landmarks_path = clean(spec.path), clean(spec.landmarks)
+    shapes = None if spec.blendshapes is None else {n: clean(p)
+                                                     for n, p in spec.blendshapes.items()}
+    try:
+        asset = read_face(path, ReadOptions(mesh=spec.mesh, blendshapes=shapes))
+    except FmcError as error:
+        shape_files = [str(p) for p in (shapes or {}).values()]
+        key = f"{label}.blendshapes" if error.file in shape_files else f"{label}.path"
+        raise _located(error, path, key) from None
+    with _blame(landmarks_path, f"{label}.landmarks"):
+        landmarks = load_landmarks(landmarks_path)
+        validate_landmarks(landmarks, asset.mesh.vertex_count, required=REQUIRED_FDPS,
+                           mesh_label=label)
+        # measured again by the core; here an error can still name the file
+        compute_fapu({f: asset.mesh.points[v] for f, v in landmarks.points.items()})
+    _check_surface(asset, path)
     return LoadedFace(asset, landmarks, spec)
+
+
+def _check_surface(asset: FaceAsset, path: Path) -> None:
+    """A mesh without one triangle of non-zero area has no surface to fit or project onto (a few
+    degenerate triangles are fine: the core skips them and says so in the report)."""
+    points = asset.mesh.points
+    area2 = np.linalg.norm(face_normals(points, asset.mesh.triangles()), axis=1)
+    scale = float(np.ptp(points, axis=0).max()) if len(points) else 0.0
+    if not (area2 > 1e-12 * scale * scale).any():
+        raise AssetError(f"none of the {len(area2)} triangles of the mesh has a non-zero area",
+                         file=str(path), field="faces")
 
 
 _RANGE = re.compile(r"^(\d+):(\d+)$")
@@ -74,6 +145,39 @@ def _part_vertices(config: Config, face: LoadedFace, side: str) -> dict[str, np.
     return parts
 
 
+def check_outputs(config: Config) -> None:
+    """Every output suffix has a writer (the config loader leaves formats to the adapters), and
+    the report is not a folder."""
+    for k, output in enumerate(config.outputs):
+        field = f"outputs[{k}].path"
+        try:
+            adapter = adapter_for(output.path)
+        except FmcError as error:
+            raise ConfigError(error.bare_message, file=str(config.path), field=field) from None
+        if adapter.write is None:
+            raise ConfigError(f"the {adapter.name} adapter cannot write {output.path.suffix} "
+                              f"files", file=str(config.path), field=field)
+    if config.report.is_dir():
+        raise ConfigError(f"is a folder: {clean(config.report)}", file=str(config.path),
+                          field="report")
+
+
+def prepare(config: Config) -> Job:
+    """Every check that needs no fitting: outputs first, then both faces and the parts."""
+    check_outputs(config)
+    source = load_face(config.source, "source")
+    target = load_face(config.target, "target")
+    names = selected_shape_names([s.name for s in source.asset.blendshapes], config.source,
+                                 file=config.path)
+    if not names:
+        raise ConfigError(f"{config.source.path.name} has no blendshapes to clone",
+                          file=str(config.path), field="source")
+    return Job(source, target, names, _part_vertices(config, source, "source"),
+               _part_vertices(config, target, "target"))
+
+
+# ------------------------------------------------------------------------------- cloning
+
 def _core_face(face: LoadedFace, parts: dict[str, np.ndarray], label: str) -> Face:
     return Face(face.asset.mesh.points, face.asset.mesh.triangles(), dict(face.landmarks.points),
                 parts, label)
@@ -85,63 +189,180 @@ def settings_from(config: Config) -> CloneSettings:
         moving_threshold=options.moving_threshold, ray_length=options.ray_length,
         refine=options.refine.enabled, pairs_per_round=options.refine.pairs_per_round,
         max_rounds=options.refine.max_rounds, min_spacing=options.refine.min_spacing,
-        projection_ray_length=options.projection_ray_length)
-
-
-def prepare(config: Config) -> tuple[LoadedFace, LoadedFace, list[str]]:
-    """Read and validate both faces; returns them and the names of the shapes to clone."""
-    source = load_face(config.source, "source")
-    target = load_face(config.target, "target")
-    names = selected_shape_names([s.name for s in source.asset.blendshapes], config.source)
-    if not names:
-        raise ConfigError(f"{config.source.path.name} has no blendshapes to clone",
-                          file=str(config.path), field="source")
-    _part_vertices(config, source, "source")
-    _part_vertices(config, target, "target")
-    return source, target, names
+        projection_ray_length=options.projection_ray_length,
+        normal_offsets=options.normal_offsets)
 
 
 def run(config: Config, progress: Progress | None = None) -> dict:
     """Run the whole job; returns the report (also written to config.report)."""
     started = time.perf_counter()
-    source, target, names = prepare(config)
+    job = prepare(config)
+    source, target, names = job.source, job.target, job.names
     read_at = time.perf_counter()
     shapes = {s.name: s for s in source.asset.blendshapes}
-    result = clone(
-        _core_face(source, _part_vertices(config, source, "source"), "source"),
-        _core_face(target, _part_vertices(config, target, "target"), "target"),
-        [(n, shapes[n].deltas) for n in names],
-        fitting_fdps(source.landmarks), settings_from(config),
-        [PartPair(p.name, p.motion) for p in config.parts if p.target], progress)
+    # The core's errors know no file: they are about the pair of faces this config names.
+    with _blame(config.path, None):
+        result = clone(
+            _core_face(source, job.source_parts, "source"),
+            _core_face(target, job.target_parts, "target"),
+            [(n, shapes[n].deltas) for n in names],
+            fitting_fdps(source.landmarks), settings_from(config),
+            [PartPair(p.name, p.motion) for p in config.parts if p.target], progress)
     cloned_at = time.perf_counter()
 
-    origin = {"cloned_from": config.source.path.name}
-    cloned = [BlendShape(n, result.deltas[n], {**shapes[n].metadata, **origin, "source_shape": n})
+    # A reader's "source" is the file the shape came from: not true of the clone, and an absolute
+    # path of this machine has no place in the output.
+    cloned = [BlendShape(n, result.deltas[n],
+                         {**{k: v for k, v in shapes[n].metadata.items() if k != "source"},
+                          "cloned_from": config.source.path.name, "source_shape": n})
               for n in names]
     kept = [s for s in target.asset.blendshapes if s.name not in result.deltas]
     output_asset = FaceAsset(target.asset.mesh, tuple(kept + cloned), target.asset.path,
                              target.asset.format, target.asset.document, target.asset.metadata)
-    written: list[str] = []
-    for output in config.outputs:
-        written += [str(p) for p in write_face(output.path, output_asset, output.options)]
-    finished = time.perf_counter()
-
     report = {
         "fmc_pipeline": __version__,
         "config": str(config.path),
-        "source": {"path": str(config.source.path), "vertices": source.asset.mesh.vertex_count,
+        "source": {"path": str(clean(config.source.path)),
+                   "vertices": source.asset.mesh.vertex_count,
                    "blendshapes": len(source.asset.blendshapes)},
-        "target": {"path": str(config.target.path), "vertices": target.asset.mesh.vertex_count},
+        "target": {"path": str(clean(config.target.path)),
+                   "vertices": target.asset.mesh.vertex_count},
         **{k: v for k, v in result.report.items() if k != "timings_s"},
-        "timings_s": {**result.report["timings_s"], "read": read_at - started,
-                      "write": finished - cloned_at, "total": finished - started},
+        "timings_s": {**result.report["timings_s"], "read": read_at - started},
         "blendshapes": names,
         "kept_target_blendshapes": [s.name for s in kept],
-        "outputs": written,
+        "outputs": [],
         "warnings": result.warnings,
     }
-    atomic_write_text(config.report, json.dumps(report, indent=2, default=_json_default) + "\n")
+
+    def render(outputs: list[Path]) -> str:
+        report["outputs"] = [str(p) for p in outputs]
+        finished = time.perf_counter()
+        report["timings_s"].update(write=finished - cloned_at, total=finished - started)
+        return json.dumps(report, indent=2, default=_json_default) + "\n"
+
+    _write(config, output_asset, render)
     return report
+
+
+# ------------------------------------------------------------------------------- writing
+
+def _inputs(config: Config) -> list[Path]:
+    files = [config.path]
+    for face in (config.source, config.target):
+        files += [face.path, face.landmarks, *(face.blendshapes or {}).values()]
+    return [clean(p) for p in files]
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        return a.resolve() == b.resolve() or (a.exists() and b.exists() and os.path.samefile(a, b))
+    except OSError:
+        return False
+
+
+def _check_destinations(config: Config, destinations: list[tuple[Path, str]]) -> None:
+    """After staging, before any rename: no two files, and no input, in one place; no folder in
+    the way (writers add files beside an output, e.g. ``face.bin`` or ``face_jawOpen.obj``)."""
+    inputs = _inputs(config)
+    for k, (path, field) in enumerate(destinations):
+        for other, other_field in destinations[:k]:
+            if _same_file(path, other):
+                raise ConfigError(f"{path} would be written twice (also by {other_field})",
+                                  file=str(config.path), field=field)
+        for item in inputs:
+            if _same_file(path, item):
+                raise ConfigError(f"writing {path.name} would overwrite the input {item}",
+                                  file=str(config.path), field=field)
+        if path.is_dir():
+            raise OutputError(f"a folder is in the way of {path}", file=str(config.path),
+                              field=field)
+
+
+def _make_folder(folder: Path, created: list[Path]) -> None:
+    """mkdir -p that remembers what it created, so a failed run can take it away again."""
+    missing = [p for p in (folder, *folder.parents) if not p.exists()]
+    for path in reversed(missing):
+        path.mkdir()
+        created.append(path)
+
+
+class _Staging:
+    """Files written into hidden folders beside their destinations, renamed into place together
+    by :meth:`commit`; :meth:`clean_up` removes what is left (all of it, if nothing committed)."""
+
+    def __init__(self) -> None:
+        self.moves: list[tuple[Path, Path, str]] = []  # staged file, destination, config key
+        self.current: tuple[Path, str] = (Path(), "")  # what is being written, for errors
+        self._folders: list[Path] = []
+        self._created: list[Path] = []
+        self._committed = False
+
+    def _folder(self, destination: Path, field: str) -> Path:
+        self.current = (destination, field)
+        _make_folder(destination.parent, self._created)
+        if not destination.parent.is_dir():
+            raise NotADirectoryError(errno.ENOTDIR, f"{destination.parent} is not a folder")
+        self._folders.append(Path(tempfile.mkdtemp(prefix=".fmc-staging-",
+                                                   dir=destination.parent)))
+        return self._folders[-1]
+
+    def face(self, destination: Path, asset: FaceAsset, options: dict, field: str) -> None:
+        folder = self._folder(destination, field)
+        try:
+            files = write_face(folder / destination.name, asset, options)
+        except FmcError as error:  # it names the staged file: name the destination instead
+            def unstaged(text):
+                return text and text.replace(str(folder), str(destination.parent))
+            raise type(error)(unstaged(error.bare_message), file=unstaged(error.file),
+                              field=error.field or field, hint=error.hint) from None
+        self.moves += [(f, destination.parent / f.name, field) for f in files]
+
+    def text(self, destination: Path, text: str, field: str) -> None:
+        staged = self._folder(destination, field) / destination.name
+        atomic_write_text(staged, text)
+        self.moves.append((staged, destination, field))
+
+    def destinations(self) -> list[Path]:
+        return [destination for _, destination, _ in self.moves]
+
+    def commit(self) -> None:
+        for staged, destination, field in self.moves:
+            self.current = (destination, field)
+            os.replace(staged, destination)
+        self._committed = True
+
+    def replaced(self) -> list[Path]:
+        return [destination for staged, destination, _ in self.moves if not staged.exists()]
+
+    def clean_up(self) -> None:
+        for folder in self._folders:
+            shutil.rmtree(folder, ignore_errors=True)
+        if not self._committed:
+            for folder in reversed(self._created):
+                with contextlib.suppress(OSError):  # not empty: a file was replaced after all
+                    folder.rmdir()
+
+
+def _write(config: Config, asset: FaceAsset, render_report: Callable[[list[Path]], str]) -> None:
+    """Stage every output, then the report (which lists the outputs' final paths), check where
+    they land, and rename them all into place."""
+    staging = _Staging()
+    try:
+        for k, output in enumerate(config.outputs):
+            staging.face(clean(output.path), asset, output.options, f"outputs[{k}].path")
+        staging.text(clean(config.report), render_report(staging.destinations()), "report")
+        _check_destinations(config, [(d, field) for _, d, field in staging.moves])
+        staging.commit()
+    except OSError as error:
+        destination, field = staging.current
+        raise OutputError(f"cannot write {destination}: {error.strerror or error}",
+                          file=str(config.path), field=field) from None
+    except KeyboardInterrupt as error:
+        error.written = staging.replaced()  # the CLI says what was already replaced
+        raise
+    finally:
+        staging.clean_up()
 
 
 def _json_default(value):
