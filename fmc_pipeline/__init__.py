@@ -1,3 +1,3 @@
-"""fmc-pipeline: Facial Motion Cloning (Fratarcangeli, Schaerf, Forchheimer, Graphical Models 69, 2007)."""
+"""fmc-pipeline: Facial Motion Cloning (Fratarcangeli, Schaerf, Forchheimer, 2007)."""
 
 __version__ = "0.1.0"

@@ -54,7 +54,8 @@ def _validate(args) -> int:
 
 def _run(args) -> int:
     from .config import load_config
-    from .pipeline import clean, run
+    from .outputs import clean
+    from .pipeline import run
 
     config = load_config(args.config)
     progress = _Progress(not args.quiet)

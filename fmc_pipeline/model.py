@@ -57,7 +57,8 @@ class Mesh:
             raise AssetError(f"mesh '{self.name}' face counts sum to {counts.sum()} but there are "
                              f"{indices.size} face indices", file=self.source, field="faces")
         if indices.size and (indices.min() < 0 or indices.max() >= len(self.points)):
-            raise AssetError(f"mesh '{self.name}' has a face index outside 0..{len(self.points) - 1}",
+            raise AssetError(f"mesh '{self.name}' has a face index outside "
+                             f"0..{len(self.points) - 1}",
                              file=self.source, field="faces")
         for array in (counts, indices):
             array.setflags(write=False)

@@ -1,20 +1,14 @@
 """The ordered stages of a run: check > read > validate > fit and clone > write (after pyblish).
 
-Everything that can fail on bad input fails before the first byte is written. Writing is staged:
-every output file and the report go into hidden folders beside their destinations first, and only
-when all of them exist are they renamed into place, so a failed run leaves the folders exactly as
-they were (only a killed process can leave a ``.fmc-staging-*`` folder behind).
+Everything that can fail on bad input fails before the first byte is written; writing itself is
+all or nothing (:mod:`fmc_pipeline.outputs`).
 """
 
 from __future__ import annotations
 
 import contextlib
-import errno
 import json
-import os
 import re
-import shutil
-import tempfile
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -25,22 +19,15 @@ import numpy as np
 from . import __version__
 from .cloning.clone import CloneSettings, Face, PartPair, clone
 from .config import Config, FaceSpec, selected_shape_names
-from .errors import AssetError, ConfigError, FmcError, OutputError
+from .errors import AssetError, ConfigError, FmcError
 from .geometry import face_normals
-from .io import ReadOptions, adapter_for, read_face, write_face
-from .io.atomic import atomic_write_text
+from .io import ReadOptions, adapter_for, read_face
 from .landmarks import REQUIRED_FDPS, fitting_fdps, load_landmarks, validate_landmarks
 from .model import BlendShape, FaceAsset, Landmarks
 from .mpeg4.fapu import compute_fapu
+from .outputs import clean, write_all
 
 Progress = Callable[[str, int, int], None]
-
-
-def clean(path: str | os.PathLike[str]) -> Path:
-    """``path`` with its folder resolved (no ``configs/../out``); the name itself is kept, so a
-    symlinked file is shown, and replaced, as the link the user named."""
-    path = Path(path).absolute()
-    return path.parent.resolve() / path.name
 
 
 @dataclass(frozen=True)
@@ -241,128 +228,8 @@ def run(config: Config, progress: Progress | None = None) -> dict:
         report["timings_s"].update(write=finished - cloned_at, total=finished - started)
         return json.dumps(report, indent=2, default=_json_default) + "\n"
 
-    _write(config, output_asset, render)
+    write_all(config, output_asset, render)
     return report
-
-
-# ------------------------------------------------------------------------------- writing
-
-def _inputs(config: Config) -> list[Path]:
-    files = [config.path]
-    for face in (config.source, config.target):
-        files += [face.path, face.landmarks, *(face.blendshapes or {}).values()]
-    return [clean(p) for p in files]
-
-
-def _same_file(a: Path, b: Path) -> bool:
-    try:
-        return a.resolve() == b.resolve() or (a.exists() and b.exists() and os.path.samefile(a, b))
-    except OSError:
-        return False
-
-
-def _check_destinations(config: Config, destinations: list[tuple[Path, str]]) -> None:
-    """After staging, before any rename: no two files, and no input, in one place; no folder in
-    the way (writers add files beside an output, e.g. ``face.bin`` or ``face_jawOpen.obj``)."""
-    inputs = _inputs(config)
-    for k, (path, field) in enumerate(destinations):
-        for other, other_field in destinations[:k]:
-            if _same_file(path, other):
-                raise ConfigError(f"{path} would be written twice (also by {other_field})",
-                                  file=str(config.path), field=field)
-        for item in inputs:
-            if _same_file(path, item):
-                raise ConfigError(f"writing {path.name} would overwrite the input {item}",
-                                  file=str(config.path), field=field)
-        if path.is_dir():
-            raise OutputError(f"a folder is in the way of {path}", file=str(config.path),
-                              field=field)
-
-
-def _make_folder(folder: Path, created: list[Path]) -> None:
-    """mkdir -p that remembers what it created, so a failed run can take it away again."""
-    missing = [p for p in (folder, *folder.parents) if not p.exists()]
-    for path in reversed(missing):
-        path.mkdir()
-        created.append(path)
-
-
-class _Staging:
-    """Files written into hidden folders beside their destinations, renamed into place together
-    by :meth:`commit`; :meth:`clean_up` removes what is left (all of it, if nothing committed)."""
-
-    def __init__(self) -> None:
-        self.moves: list[tuple[Path, Path, str]] = []  # staged file, destination, config key
-        self.current: tuple[Path, str] = (Path(), "")  # what is being written, for errors
-        self._folders: list[Path] = []
-        self._created: list[Path] = []
-        self._committed = False
-
-    def _folder(self, destination: Path, field: str) -> Path:
-        self.current = (destination, field)
-        _make_folder(destination.parent, self._created)
-        if not destination.parent.is_dir():
-            raise NotADirectoryError(errno.ENOTDIR, f"{destination.parent} is not a folder")
-        self._folders.append(Path(tempfile.mkdtemp(prefix=".fmc-staging-",
-                                                   dir=destination.parent)))
-        return self._folders[-1]
-
-    def face(self, destination: Path, asset: FaceAsset, options: dict, field: str) -> None:
-        folder = self._folder(destination, field)
-        try:
-            files = write_face(folder / destination.name, asset, options)
-        except FmcError as error:  # it names the staged file: name the destination instead
-            def unstaged(text):
-                return text and text.replace(str(folder), str(destination.parent))
-            raise type(error)(unstaged(error.bare_message), file=unstaged(error.file),
-                              field=error.field or field, hint=error.hint) from None
-        self.moves += [(f, destination.parent / f.name, field) for f in files]
-
-    def text(self, destination: Path, text: str, field: str) -> None:
-        staged = self._folder(destination, field) / destination.name
-        atomic_write_text(staged, text)
-        self.moves.append((staged, destination, field))
-
-    def destinations(self) -> list[Path]:
-        return [destination for _, destination, _ in self.moves]
-
-    def commit(self) -> None:
-        for staged, destination, field in self.moves:
-            self.current = (destination, field)
-            os.replace(staged, destination)
-        self._committed = True
-
-    def replaced(self) -> list[Path]:
-        return [destination for staged, destination, _ in self.moves if not staged.exists()]
-
-    def clean_up(self) -> None:
-        for folder in self._folders:
-            shutil.rmtree(folder, ignore_errors=True)
-        if not self._committed:
-            for folder in reversed(self._created):
-                with contextlib.suppress(OSError):  # not empty: a file was replaced after all
-                    folder.rmdir()
-
-
-def _write(config: Config, asset: FaceAsset, render_report: Callable[[list[Path]], str]) -> None:
-    """Stage every output, then the report (which lists the outputs' final paths), check where
-    they land, and rename them all into place."""
-    staging = _Staging()
-    try:
-        for k, output in enumerate(config.outputs):
-            staging.face(clean(output.path), asset, output.options, f"outputs[{k}].path")
-        staging.text(clean(config.report), render_report(staging.destinations()), "report")
-        _check_destinations(config, [(d, field) for _, d, field in staging.moves])
-        staging.commit()
-    except OSError as error:
-        destination, field = staging.current
-        raise OutputError(f"cannot write {destination}: {error.strerror or error}",
-                          file=str(config.path), field=field) from None
-    except KeyboardInterrupt as error:
-        error.written = staging.replaced()  # the CLI says what was already replaced
-        raise
-    finally:
-        staging.clean_up()
 
 
 def _json_default(value):

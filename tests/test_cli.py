@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from fmc_pipeline import cli, pipeline
+from fmc_pipeline import cli, outputs, pipeline
 from fmc_pipeline.cli import main
 
 REPO = Path(__file__).resolve().parents[1]
@@ -199,10 +199,10 @@ def test_writers_are_checked_before_any_work(workspace, capsys, monkeypatch):
     def no_reading(*args, **kwargs):
         raise AssertionError("read a face before checking the outputs")
     monkeypatch.setattr(pipeline, "read_face", no_reading)
-    config = workspace.config(outputs=[{"path": "out/face.glb"}, {"path": "out/face.usdz"}])
+    config = workspace.config(outputs=[{"path": "out/face.glb"}, {"path": "out/face.fbx"}])
     assert main(["validate", config]) == 2
     assert_error(one_error_line(capsys), workspace.path(CONFIG), "outputs[1].path",
-                 r"no reader/writer for '\.usdz'")
+                 r"no reader/writer for '\.fbx'")
 
 
 def test_files_a_writer_adds_beside_an_output_must_not_collide(workspace, capsys):
@@ -358,7 +358,7 @@ def test_interrupt_while_replacing_says_what_was_replaced(workspace, capsys, mon
                 raise KeyboardInterrupt
         real_replace(src, dst)
     replace.moves = 0
-    monkeypatch.setattr(pipeline.os, "replace", replace)
+    monkeypatch.setattr(outputs.os, "replace", replace)
     config = workspace.small_config()
     assert main(["run", config]) == 130
     glb = workspace.path("out/face.glb")

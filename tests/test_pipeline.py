@@ -12,7 +12,8 @@ from gltf_validator import assert_valid
 from fmc_pipeline.cli import main
 from fmc_pipeline.cloning.clone import CloneSettings
 from fmc_pipeline.config import load_config
-from fmc_pipeline.pipeline import clean, prepare, settings_from
+from fmc_pipeline.outputs import clean
+from fmc_pipeline.pipeline import prepare, settings_from
 
 REPO = Path(__file__).resolve().parents[1]
 SOURCE_GLB = REPO / "configs" / "sample" / "ict_face.glb"

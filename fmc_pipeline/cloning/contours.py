@@ -141,7 +141,7 @@ class MeshGraph:
 
 
 def _split_loop(loop: np.ndarray, a: int, b: int, through: int) -> tuple[np.ndarray, np.ndarray]:
-    """Split a closed loop at a and b into (the arc from a to b containing ``through``, the other)."""
+    """Split a closed loop at a and b: (the arc from a to b through ``through``, the other)."""
     loop = np.roll(loop, -int(np.flatnonzero(loop == a)[0]))
     ib = int(np.flatnonzero(loop == b)[0])
     first = loop[:ib + 1]

@@ -40,7 +40,7 @@ class RefineSettings:
 
 @dataclass
 class Correspondences:
-    """Source vertex index -> target point, kept by kind so refinement never moves a feature point."""
+    """Source vertex -> target point, kept by kind so refinement never moves a feature point."""
 
     fixed: dict[int, np.ndarray] = field(default_factory=dict)
     refined: dict[int, np.ndarray] = field(default_factory=dict)

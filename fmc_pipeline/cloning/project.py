@@ -25,7 +25,8 @@ class Projection:
     barycentric: np.ndarray
     fallback: np.ndarray
 
-    def weights(self, source_triangles: np.ndarray, source_vertex_count: int) -> scipy.sparse.csr_matrix:
+    def weights(self, source_triangles: np.ndarray,
+                source_vertex_count: int) -> scipy.sparse.csr_matrix:
         """(M, N_source) sparse matrix: target vertex = weights @ source vertices."""
         rows = np.repeat(np.arange(len(self.triangle)), 3)
         columns = source_triangles[self.triangle].reshape(-1)

@@ -77,7 +77,8 @@ def fit_hardy_rbf(centres: np.ndarray, targets: np.ndarray,
     centres = np.asarray(centres, dtype=np.float64)
     targets = np.asarray(targets, dtype=np.float64)
     if centres.shape != targets.shape or centres.ndim != 2 or centres.shape[1] != 3:
-        raise CloningError(f"centres {centres.shape} and targets {targets.shape} must both be (n, 3)")
+        raise CloningError(f"centres {centres.shape} and targets {targets.shape} "
+                           "must both be (n, 3)")
     n = len(centres)
     if n < 4:
         raise CloningError(f"an RBF with an affine term needs at least 4 correspondences, got {n}")

@@ -79,7 +79,8 @@ def read_face(path: str | Path, options: ReadOptions | None = None) -> FaceAsset
     return adapter.read(path, options or ReadOptions())
 
 
-def write_face(path: str | Path, asset: FaceAsset, options: dict[str, Any] | None = None) -> list[Path]:
+def write_face(path: str | Path, asset: FaceAsset,
+               options: dict[str, Any] | None = None) -> list[Path]:
     """Write ``asset`` to ``path`` atomically; returns every file written."""
     path = Path(path)
     adapter = adapter_for(path)

@@ -5,6 +5,16 @@ flags as unverified are marked in the modules' comments.
 """
 
 from .faps import FAPS, MIRROR_NEGATES, UNITS, Fap, fap_by_name, mirrored
+from .fapstream import (
+    ExpressionFap,
+    FapFrame,
+    FapStream,
+    VisemeFap,
+    format_fap,
+    parse_fap,
+    read_fap,
+    write_fap,
+)
 from .fapu import AU, Fapu, compute_fapu
 from .fdps import (
     FDP_IDS,
@@ -15,6 +25,14 @@ from .fdps import (
     Fdp,
     is_fdp_id,
     standard_order,
+)
+from .playback import (
+    ROTATION_FAPS,
+    ShapeBinding,
+    authored_displacement,
+    parse_shape_metadata,
+    rotations,
+    stream_weights,
 )
 from .visemes import (
     BLEND_MAX,
@@ -31,4 +49,8 @@ __all__ = [
     "GROUP_SIZES", "MIRROR_NEGATES", "UNITS", "VISEMES", "Expression", "Fap", "Fapu", "Fdp",
     "Viseme", "compute_fapu", "expression_weights", "fap_by_name", "is_fdp_id", "mirrored",
     "standard_order", "viseme_weights",
+    # FAP streams (fapstream) and playback on blendshapes (playback)
+    "ExpressionFap", "FapFrame", "FapStream", "ROTATION_FAPS", "ShapeBinding", "VisemeFap",
+    "authored_displacement", "format_fap", "parse_fap", "parse_shape_metadata", "read_fap",
+    "rotations", "stream_weights", "write_fap",
 ]

@@ -23,7 +23,8 @@ def slit_sheet(slits=((14, 26, 12), (6, 16, 28), (24, 34, 28))):
     Returns per slit (upper vertex path, lower vertex path), both from corner i0 to corner i1.
     """
     xs, ys = np.meshgrid(np.linspace(-1, 1, NX), np.linspace(-1, 1, NY))
-    points = np.stack([xs.ravel(), ys.ravel(), 0.4 * (1 - xs.ravel() ** 2 - 0.5 * ys.ravel() ** 2)], 1)
+    x, y = xs.ravel(), ys.ravel()
+    points = np.stack([x, y, 0.4 * (1 - x**2 - 0.5 * y**2)], 1)
     copies: dict[int, int] = {}
     extra = []
     for i0, i1, j in slits:
@@ -56,9 +57,11 @@ def slit_face():
     g = _grid_index
     landmarks = {
         # mouth: from the right corner 2.5 (-x) to the left corner 2.4 (+x)
-        "2.5": int(mouth_up[0]), "2.4": int(mouth_up[-1]), "2.2": mid(mouth_up), "2.3": mid(mouth_low),
+        "2.5": int(mouth_up[0]), "2.4": int(mouth_up[-1]),
+        "2.2": mid(mouth_up), "2.3": mid(mouth_low),
         # right eye at -x: 3.12 outer (-x end), 3.8 inner; left eye at +x: 3.11 inner, 3.7 outer
-        "3.12": int(right_up[0]), "3.8": int(right_up[-1]), "3.2": mid(right_up), "3.4": mid(right_low),
+        "3.12": int(right_up[0]), "3.8": int(right_up[-1]),
+        "3.2": mid(right_up), "3.4": mid(right_low),
         "3.11": int(left_up[0]), "3.7": int(left_up[-1]), "3.1": mid(left_up), "3.3": mid(left_low),
         "2.1": g(20, 2), "8.1": g(20, 14), "8.2": g(20, 10), "8.3": g(28, 12), "8.4": g(12, 12),
         "9.3": g(20, 20), "9.15": g(20, 17), "4.1": g(23, 33), "4.2": g(17, 33),

@@ -5,17 +5,16 @@ FINDINGS.md asks for beside it (sum |d_ref - d| / sum |d_ref| over the vertices 
 eq. 11 hides.
 """
 
-import json
 from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
 import pytest
+from synthetic import slit_face
 
 from fmc_pipeline.cloning.clone import CloneSettings, Face, PartPair, clone
 from fmc_pipeline.io import read_face
 from fmc_pipeline.landmarks import fitting_fdps, load_landmarks
-from synthetic import slit_face
 
 ROOT = Path(__file__).resolve().parents[2]
 SAMPLE = ROOT / "configs" / "sample"
@@ -89,7 +88,8 @@ def test_affine_target_gets_the_affine_transformed_shapes():
                    parts=[PartPair(name, "affine") for name in EYE_PARTS])
     for name, deltas in picked:
         expected = deltas @ matrix.T
-        np.testing.assert_allclose(result.deltas[name], expected, atol=1e-9 * np.abs(expected).max())
+        np.testing.assert_allclose(result.deltas[name], expected,
+                                   atol=1e-9 * np.abs(expected).max())
 
 
 def test_second_face_self_clone():
@@ -148,7 +148,8 @@ def test_paper_refinement_runs_and_is_recorded():
                    CloneSettings(refine=True, pairs_per_round=50, max_rounds=4, min_spacing=0.0))
     report = result.report
     assert 1 <= report["iterations"] <= 4
-    assert report["correspondences_by_stage"]["refined"] > report["correspondences_by_stage"]["contours"]
+    stages = report["correspondences_by_stage"]
+    assert stages["refined"] > stages["contours"]
     assert report["correspondences"] == report["correspondences_by_stage"]["refined"]
 
 

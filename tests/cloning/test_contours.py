@@ -5,10 +5,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from synthetic import slit_face
 
 from fmc_pipeline.cloning.contours import MeshGraph, find_opening, find_openings
 from fmc_pipeline.cloning.regions import LOWER, UPPER, forbidden_triangles, side_labels
-from synthetic import slit_face
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -27,11 +27,12 @@ def test_slit_contours_are_the_boundary_arcs():
 
 
 def test_closed_mouth_falls_back_to_greedy_walk_and_warns():
-    from fmc_pipeline.io.obj import read_obj
     from fmc_pipeline.io import ReadOptions
+    from fmc_pipeline.io.obj import read_obj
 
     mesh = read_obj(ROOT / "configs/sample/mediapipe_face.obj", ReadOptions()).mesh
-    landmarks = json.loads((ROOT / "configs/sample/mediapipe_face.landmarks.json").read_text())["points"]
+    landmarks_file = ROOT / "configs/sample/mediapipe_face.landmarks.json"
+    landmarks = json.loads(landmarks_file.read_text())["points"]
     graph = MeshGraph(mesh.points, mesh.triangles())
     warnings = []
     openings = find_openings(graph, landmarks, warnings, "target")
