@@ -55,7 +55,7 @@ class FaceSpec:
 
     path: Path
     mesh: list[str] | None
-    landmarks: Path
+    landmarks: Path | None  # None: the feature points stored on the asset (USD)
     blendshapes: dict[str, Path] | None = None
     include: tuple[str, ...] = ()
     exclude: tuple[str, ...] = ()
@@ -462,7 +462,8 @@ class _Builder:
         return FaceSpec(
             path=self.input_file(data["path"], (key, "path")),
             mesh=None if mesh is None else _as_list(mesh),
-            landmarks=self.input_file(data["landmarks"], (key, "landmarks")),
+            landmarks=self.input_file(data["landmarks"], (key, "landmarks"))
+            if "landmarks" in data else None,
             blendshapes=self.blendshapes(data["blendshapes"], (key, "blendshapes"))
             if "blendshapes" in data else None,
             include=tuple(_as_list(data.get("include", FaceSpec.include))),

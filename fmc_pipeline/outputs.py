@@ -34,7 +34,8 @@ def clean(path: str | os.PathLike[str]) -> Path:
 def _inputs(config: Config) -> list[Path]:
     files = [config.path]
     for face in (config.source, config.target):
-        files += [face.path, face.landmarks, *(face.blendshapes or {}).values()]
+        files += [face.path, *([face.landmarks] if face.landmarks else []),
+                  *(face.blendshapes or {}).values()]
     return [clean(p) for p in files]
 
 
@@ -94,7 +95,10 @@ class _Staging:
     def face(self, destination: Path, asset: FaceAsset, options: dict, field: str) -> None:
         folder = self._folder(destination, field)
         try:
-            files = write_face(folder / destination.name, asset, options)
+            # final_path: where the file ends up, for writers that store relative paths (a USD
+            # layer's sublayer) while they write into the staging folder
+            files = write_face(folder / destination.name, asset,
+                               {**options, "final_path": str(destination)})
         except FmcError as error:  # it names the staged file: name the destination instead
             def unstaged(text):
                 return text and text.replace(str(folder), str(destination.parent))

@@ -71,7 +71,7 @@ def load_face(spec: FaceSpec, label: str) -> LoadedFace:
 
     An error that names no field gets the config key that named the file (``target.path``).
     """
-    path, landmarks_path = clean(spec.path), clean(spec.landmarks)
+    path = clean(spec.path)
     shapes = None if spec.blendshapes is None else {n: clean(p)
                                                      for n, p in spec.blendshapes.items()}
     try:
@@ -80,14 +80,29 @@ def load_face(spec: FaceSpec, label: str) -> LoadedFace:
         shape_files = [str(p) for p in (shapes or {}).values()]
         key = f"{label}.blendshapes" if error.file in shape_files else f"{label}.path"
         raise _located(error, path, key) from None
-    with _blame(landmarks_path, f"{label}.landmarks"):
-        landmarks = load_landmarks(landmarks_path)
+    landmarks, where = _landmarks(spec, asset, path, label)
+    with _blame(*where):
         validate_landmarks(landmarks, asset.mesh.vertex_count, required=REQUIRED_FDPS,
                            mesh_label=label)
         # measured again by the core; here an error can still name the file
         compute_fapu({f: asset.mesh.points[v] for f, v in landmarks.points.items()})
     _check_surface(asset, path)
     return LoadedFace(asset, landmarks, spec)
+
+
+def _landmarks(spec: FaceSpec, asset: FaceAsset, path: Path,
+               label: str) -> tuple[Landmarks, tuple[Path, str]]:
+    """The landmarks file when the config names one, else the points stored on the asset (USD);
+    returns them with the (file, field) to blame for what is wrong with them."""
+    if spec.landmarks is not None:
+        landmarks_path = clean(spec.landmarks)
+        with _blame(landmarks_path, f"{label}.landmarks"):
+            return load_landmarks(landmarks_path), (landmarks_path, f"{label}.landmarks")
+    stored = asset.metadata.get("landmarks")
+    if not stored:
+        raise ConfigError(f"{path.name} stores no feature points; give {label}.landmarks",
+                          file=str(path), field=f"{label}.landmarks")
+    return Landmarks(dict(stored), source=str(path)), (path, "fmc:landmarks")
 
 
 def _check_surface(asset: FaceAsset, path: Path) -> None:
@@ -165,6 +180,15 @@ def prepare(config: Config) -> Job:
 
 # ------------------------------------------------------------------------------- cloning
 
+# Source shape metadata that does not carry over to a clone: "source" is the file the shape came
+# from (an absolute path of this machine), inbetweens and normal offsets are per source vertex.
+_NOT_CARRIED = ("source", "inbetweens", "normal_offsets")
+
+
+def _carried(metadata: dict) -> dict:
+    return {k: v for k, v in metadata.items() if k not in _NOT_CARRIED}
+
+
 def _core_face(face: LoadedFace, parts: dict[str, np.ndarray], label: str) -> Face:
     return Face(face.asset.mesh.points, face.asset.mesh.triangles(), dict(face.landmarks.points),
                 parts, label)
@@ -197,15 +221,16 @@ def run(config: Config, progress: Progress | None = None) -> dict:
             [PartPair(p.name, p.motion) for p in config.parts if p.target], progress)
     cloned_at = time.perf_counter()
 
-    # A reader's "source" is the file the shape came from: not true of the clone, and an absolute
-    # path of this machine has no place in the output.
-    cloned = [BlendShape(n, result.deltas[n],
-                         {**{k: v for k, v in shapes[n].metadata.items() if k != "source"},
-                          "cloned_from": config.source.path.name, "source_shape": n})
+    cloned = [BlendShape(n, result.deltas[n], {**_carried(shapes[n].metadata),
+                                               "cloned_from": config.source.path.name,
+                                               "source_shape": n})
               for n in names]
     kept = [s for s in target.asset.blendshapes if s.name not in result.deltas]
+    # The target's feature points go along, so an annotated output (USD) needs no sidecar file.
     output_asset = FaceAsset(target.asset.mesh, tuple(kept + cloned), target.asset.path,
-                             target.asset.format, target.asset.document, target.asset.metadata)
+                             target.asset.format, target.asset.document,
+                             {**target.asset.metadata,
+                              "landmarks": dict(target.landmarks.points)})
     report = {
         "fmc_pipeline": __version__,
         "config": str(config.path),

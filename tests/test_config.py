@@ -480,11 +480,16 @@ def test_mesh_list_of_non_text(folder):
 
 
 def test_missing_required_key_points_at_its_section(folder):
-    text = MINIMAL.replace("  landmarks: ict.landmarks.json\n", "")
+    text = MINIMAL.replace("  path: ict_face.glb\n", "")
     path = write(folder, text)
-    with config_error(path, "source.landmarks", "missing required key 'landmarks'",
+    with config_error(path, "source.path", "missing required key 'path'",
                       line_of(text, "source")):
         load_config(path)
+
+
+def test_landmarks_may_come_from_the_asset(folder):
+    text = MINIMAL.replace("  landmarks: ict.landmarks.json\n", "")
+    assert load_config(write(folder, text)).source.landmarks is None
 
 
 def test_missing_top_level_key(folder):

@@ -52,7 +52,7 @@ def _load() -> None:
     if _LOADED:
         return
     _LOADED = True
-    from . import gltf, obj  # noqa: F401  (built-ins register themselves on import)
+    from . import gltf, obj, usd  # noqa: F401  (built-ins register themselves on import)
 
     for entry in metadata.entry_points(group="fmc_pipeline.adapters"):
         register(entry.load()())

@@ -1,0 +1,216 @@
+"""Blender as a real client: cloned shapes written as USD (standalone and layer) and as GLB are
+imported by Blender's own importers, and must come back as shape keys with the right names and
+deltas.
+
+bpy (the Blender module from PyPI, about 1 GB, pins numpy 1.26) lives in its own virtual
+environment, never in the project's: ``<repo>/.venv-bpy``, created here on first use
+(``python -m venv`` + ``pip install bpy==5.0.1``, unattended, so CI does it too) and reused
+after. The scripts in tests/blender/ run in that environment and print what Blender imported as
+JSON. Blender converts USD's Y-up to its Z-up with an object rotation (and metersPerUnit with an
+object scale), and glTF's Y-up by rewriting the vertex coordinates: deltas are compared after
+that axis change.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import hashlib
+import json
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from fmc_pipeline.io import read_face, write_face
+from fmc_pipeline.landmarks import load_landmarks
+from fmc_pipeline.model import FaceAsset
+
+REPO = Path(__file__).resolve().parents[1]
+SAMPLE = REPO / "configs" / "sample"
+SCRIPTS = Path(__file__).resolve().parent / "blender"
+BPY_VENV = REPO / ".venv-bpy"
+BPY_REQUIREMENT = "bpy==5.0.1"
+BPY_VERSION = "5.0.1"
+INSTALL_TIMEOUT = 3600
+RUN_TIMEOUT = 600
+# Blender's USD importer turns a Y-up stage Z-up by rotating +90 degrees about X.
+Y_UP_TO_Z_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+
+
+def _bpy_works(python: Path) -> bool:
+    if not python.is_file():
+        return False
+    try:
+        done = subprocess.run([str(python), "-c", "import bpy; print(bpy.app.version_string)"],
+                              capture_output=True, text=True, timeout=RUN_TIMEOUT)
+    except (OSError, subprocess.TimeoutExpired):
+        return False
+    return done.returncode == 0 and done.stdout.strip().endswith(BPY_VERSION)
+
+
+def _base_python() -> str:
+    """A Python 3.11 to make the venv from: bpy 5.0.1 has wheels for 3.11 only."""
+    if sys.version_info[:2] == (3, 11):
+        return sys.executable
+    found = shutil.which("python3.11")
+    if found is None:
+        pytest.fail(f"{BPY_REQUIREMENT} needs Python 3.11 and none is on PATH (this is "
+                    f"{sys.version.split()[0]})")
+    return found
+
+
+def _run(command: list[str], timeout: int) -> None:
+    done = subprocess.run(command, capture_output=True, text=True, timeout=timeout,
+                          stdin=subprocess.DEVNULL)
+    if done.returncode:
+        pytest.fail(f"{' '.join(command)} failed ({done.returncode}):\n"
+                    f"{done.stdout[-3000:]}\n{done.stderr[-3000:]}")
+
+
+@pytest.fixture(scope="session")
+def bpy_python() -> Path:
+    """The venv's python with bpy; made (under a lock, for parallel runs) when missing/broken."""
+    python = BPY_VENV / "bin" / "python"
+    if _bpy_works(python):
+        return python
+    key = hashlib.sha1(str(BPY_VENV).encode()).hexdigest()[:12]
+    lock_path = Path(tempfile.gettempdir()) / f"fmc-venv-bpy-{key}.lock"
+    with open(lock_path, "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not _bpy_works(python):
+            started = time.perf_counter()
+            shutil.rmtree(BPY_VENV, ignore_errors=True)
+            _run([_base_python(), "-m", "venv", str(BPY_VENV)], 600)
+            _run([str(python), "-m", "pip", "install", "--disable-pip-version-check",
+                  "--no-input", BPY_REQUIREMENT], INSTALL_TIMEOUT)
+            if not _bpy_works(python):
+                pytest.fail(f"{BPY_VENV} has no working {BPY_REQUIREMENT} after installing it")
+            sys.stderr.write(f"made {BPY_VENV} in {time.perf_counter() - started:.0f} s\n")
+    return python
+
+
+def blender_import(python: Path, script: str, *paths: Path) -> dict:
+    done = subprocess.run([str(python), str(SCRIPTS / script), *map(str, paths)],
+                          capture_output=True, text=True, timeout=RUN_TIMEOUT,
+                          stdin=subprocess.DEVNULL, cwd=paths[0].parent)
+    lines = [line for line in done.stdout.splitlines() if line.startswith("FMC-JSON ")]
+    if done.returncode or len(lines) != 1:
+        pytest.fail(f"Blender {script} failed ({done.returncode}):\n{done.stdout[-3000:]}\n"
+                    f"{done.stderr[-3000:]}")
+    return json.loads(lines[0][len("FMC-JSON "):])
+
+
+# ----------------------------------------------------------------------------------------------
+# The files Blender imports
+
+
+@pytest.fixture(scope="module")
+def outputs(tmp_path_factory) -> dict:
+    """ICT's 53 shapes cloned onto the MediaPipe face by the pipeline: a standalone USD (Y-up,
+    centimetres), a GLB, and a layer over a USD copy of the target."""
+    import yaml
+
+    from fmc_pipeline.config import load_config
+    from fmc_pipeline.pipeline import run
+
+    folder = tmp_path_factory.mktemp("blender")
+    target = read_face(SAMPLE / "mediapipe_face.obj")
+    landmarks = load_landmarks(SAMPLE / "mediapipe_face.landmarks.json").points
+    write_face(folder / "mediapipe_face.usda",
+               FaceAsset(target.mesh, metadata={"landmarks": landmarks}))
+    config = folder / "config.yaml"
+    config.write_text(yaml.safe_dump({
+        "version": 1,
+        "source": {"path": str(SAMPLE / "ict_face.glb"),
+                   "landmarks": str(SAMPLE / "ict_face.landmarks.json")},
+        "target": {"path": "mediapipe_face.usda",
+                   "landmarks": str(SAMPLE / "mediapipe_face.landmarks.json")},
+        "parts": [{"name": "eyes", "source": ["9409:12549"]}],
+        "outputs": [{"path": "out/face.usda"}, {"path": "out/face.glb"}],
+    }))
+    run(load_config(config))
+    standalone = read_face(folder / "out" / "face.usda")
+    # Layer mode straight through the writer, beside the target it sublayers.
+    layer = folder / "face.shapes.usdc"
+    write_face(layer, FaceAsset(standalone.mesh, standalone.blendshapes[:10],
+                                str(folder / "mediapipe_face.usda"), "usd",
+                                read_face(folder / "mediapipe_face.usda").document),
+               {"mode": "layer"})
+    return {"usd": folder / "out" / "face.usda", "glb": folder / "out" / "face.glb",
+            "layer": layer, "asset": standalone}
+
+
+def _one_mesh(report: dict, path: Path) -> dict:
+    entry = report[str(path)]
+    assert entry["result"] == ["FINISHED"], entry["result"]
+    meshes = [m for m in entry["meshes"] if m["shape_keys"]]
+    assert len(meshes) == 1, [m["name"] for m in entry["meshes"]]
+    return meshes[0]
+
+
+def _assert_usd_shape_keys(mesh: dict, asset: FaceAsset, names: list[str]) -> None:
+    assert mesh["vertices"] == asset.mesh.vertex_count
+    assert list(mesh["shape_keys"]) == names
+    # The basis is the neutral in USD's own (mesh-local) coordinates; the Z-up turn and the
+    # centimetre scale sit in the object's matrix.
+    np.testing.assert_allclose(mesh["basis"], asset.mesh.points, rtol=0, atol=1e-5)
+    world = np.array(mesh["matrix_world"])[:3, :3]
+    np.testing.assert_allclose(world, 0.01 * Y_UP_TO_Z_UP, rtol=0, atol=1e-7)
+    for shape in asset.blendshapes:
+        if shape.name not in names:
+            continue
+        local = np.array(mesh["shape_keys"][shape.name])
+        np.testing.assert_allclose(local, shape.deltas, rtol=0, atol=1e-5, err_msg=shape.name)
+        # After the axis change, in Blender's world: the same motion turned Z-up.
+        np.testing.assert_allclose(local @ world.T, 0.01 * shape.deltas @ Y_UP_TO_Z_UP.T,
+                                   rtol=0, atol=1e-7, err_msg=shape.name)
+
+
+def test_blender_imports_every_cloned_usd_shape_as_a_shape_key(bpy_python, outputs):
+    started = time.perf_counter()
+    report = blender_import(bpy_python, "import_usd.py", outputs["usd"], outputs["layer"])
+    elapsed = time.perf_counter() - started
+    asset = outputs["asset"]
+    names = [s.name for s in asset.blendshapes]
+    assert len(names) == 53
+    _assert_usd_shape_keys(_one_mesh(report, outputs["usd"]), asset, names)
+    # The layer: Blender composes the target file it sublayers with the layer's shapes.
+    _assert_usd_shape_keys(_one_mesh(report, outputs["layer"]), asset, names[:10])
+    assert elapsed < RUN_TIMEOUT
+
+
+def test_blender_imports_every_cloned_gltf_shape_as_a_shape_key(bpy_python, outputs):
+    report = blender_import(bpy_python, "import_gltf.py", outputs["glb"])
+    mesh = _one_mesh(report, outputs["glb"])
+    glb = read_face(outputs["glb"])
+    assert list(mesh["shape_keys"]) == [s.name for s in glb.blendshapes]
+    # Blender's glTF importer writes Y-up as Z-up into the coordinates: (x, y, z) -> (x, -z, y).
+    def to_blender(points):
+        return np.asarray(points) @ Y_UP_TO_Z_UP.T
+
+    basis = np.array(mesh["basis"])
+    expected_basis = to_blender(glb.mesh.points)
+    # It may split or reorder vertices: match each Blender vertex to a glTF one by position.
+    distance, match = cKDTree(expected_basis).query(basis)
+    assert distance.max() < 1e-5
+    assert set(match) == set(range(glb.mesh.vertex_count))
+    for shape in glb.blendshapes:
+        np.testing.assert_allclose(np.array(mesh["shape_keys"][shape.name]),
+                                   to_blender(shape.deltas)[match], rtol=0, atol=1e-5,
+                                   err_msg=shape.name)
+    # And the glTF run cloned what the USD run did.
+    usd = {s.name: s.deltas for s in outputs["asset"].blendshapes}
+    for shape in glb.blendshapes:
+        np.testing.assert_allclose(shape.deltas, usd[shape.name], rtol=0, atol=1e-5)
+
+
+def test_the_bpy_environment_is_kept_out_of_the_project(bpy_python):
+    assert bpy_python.is_relative_to(BPY_VENV)
+    ignored = subprocess.run(["git", "check-ignore", "-q", str(BPY_VENV / "x")], cwd=REPO)
+    assert ignored.returncode == 0, f"{BPY_VENV.name}/ must be in .gitignore"
