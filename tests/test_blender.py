@@ -27,8 +27,7 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from fmc_pipeline.io import read_face, write_face
-from fmc_pipeline.landmarks import load_landmarks
+from fmc_pipeline.io import read_face
 from fmc_pipeline.model import FaceAsset
 
 REPO = Path(__file__).resolve().parents[1]
@@ -112,38 +111,19 @@ def blender_import(python: Path, script: str, *paths: Path) -> dict:
 
 @pytest.fixture(scope="module")
 def outputs(tmp_path_factory) -> dict:
-    """ICT's 53 shapes cloned onto the MediaPipe face by the pipeline: a standalone USD (Y-up,
-    centimetres), a GLB, and a layer over a USD copy of the target."""
-    import yaml
-
+    """The shipped sample's outputs (configs/example.yaml, run in a copy of configs/): ICT's 53
+    shapes on the MediaPipe face as a standalone USD (Y-up, centimetres), a GLB, and a layer over
+    the USD copy of the target."""
     from fmc_pipeline.config import load_config
     from fmc_pipeline.pipeline import run
 
     folder = tmp_path_factory.mktemp("blender")
-    target = read_face(SAMPLE / "mediapipe_face.obj")
-    landmarks = load_landmarks(SAMPLE / "mediapipe_face.landmarks.json").points
-    write_face(folder / "mediapipe_face.usda",
-               FaceAsset(target.mesh, metadata={"landmarks": landmarks}))
-    config = folder / "config.yaml"
-    config.write_text(yaml.safe_dump({
-        "version": 1,
-        "source": {"path": str(SAMPLE / "ict_face.glb"),
-                   "landmarks": str(SAMPLE / "ict_face.landmarks.json")},
-        "target": {"path": "mediapipe_face.usda",
-                   "landmarks": str(SAMPLE / "mediapipe_face.landmarks.json")},
-        "parts": [{"name": "eyes", "source": ["9409:12549"]}],
-        "outputs": [{"path": "out/face.usda"}, {"path": "out/face.glb"}],
-    }))
-    run(load_config(config))
-    standalone = read_face(folder / "out" / "face.usda")
-    # Layer mode straight through the writer, beside the target it sublayers.
-    layer = folder / "face.shapes.usdc"
-    write_face(layer, FaceAsset(standalone.mesh, standalone.blendshapes[:10],
-                                str(folder / "mediapipe_face.usda"), "usd",
-                                read_face(folder / "mediapipe_face.usda").document),
-               {"mode": "layer"})
-    return {"usd": folder / "out" / "face.usda", "glb": folder / "out" / "face.glb",
-            "layer": layer, "asset": standalone}
+    shutil.copytree(REPO / "configs", folder / "configs")
+    run(load_config(folder / "configs" / "example.yaml"))
+    out = folder / "out"
+    return {"usd": out / "mediapipe_face.usda", "glb": out / "mediapipe_face.glb",
+            "layer": out / "mediapipe_face.shapes.usda",
+            "asset": read_face(out / "mediapipe_face.usda")}
 
 
 def _one_mesh(report: dict, path: Path) -> dict:
@@ -173,16 +153,13 @@ def _assert_usd_shape_keys(mesh: dict, asset: FaceAsset, names: list[str]) -> No
 
 
 def test_blender_imports_every_cloned_usd_shape_as_a_shape_key(bpy_python, outputs):
-    started = time.perf_counter()
     report = blender_import(bpy_python, "import_usd.py", outputs["usd"], outputs["layer"])
-    elapsed = time.perf_counter() - started
     asset = outputs["asset"]
     names = [s.name for s in asset.blendshapes]
     assert len(names) == 53
     _assert_usd_shape_keys(_one_mesh(report, outputs["usd"]), asset, names)
     # The layer: Blender composes the target file it sublayers with the layer's shapes.
-    _assert_usd_shape_keys(_one_mesh(report, outputs["layer"]), asset, names[:10])
-    assert elapsed < RUN_TIMEOUT
+    _assert_usd_shape_keys(_one_mesh(report, outputs["layer"]), asset, names)
 
 
 def test_blender_imports_every_cloned_gltf_shape_as_a_shape_key(bpy_python, outputs):

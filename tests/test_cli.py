@@ -51,7 +51,7 @@ def test_validate_the_shipped_example_prints_one_ok_line(capsys):
     out, err = capsys.readouterr()
     assert err == ""
     assert out.splitlines() == [(f"ok: {EXAMPLE}: source 12549 vertices, 53 shapes to clone; "
-                                 f"target 468 vertices; 1 output(s)")]
+                                 f"target 468 vertices; 3 output(s)")]
 
 
 def test_validate_writes_nothing(workspace, capsys):

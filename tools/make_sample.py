@@ -8,6 +8,8 @@ shapes are stored sparse (ICT's shapes carry numerical noise on most vertices). 
 repository root with ../shared/data beside it:
 
     python tools/make_sample.py [path/to/ict-facekit]
+
+It also writes configs/sample/mediapipe_face.usda, the target as an annotated USD asset.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from fmc_pipeline.io import ReadOptions, read_face, write_face
+from fmc_pipeline.landmarks import load_landmarks
 from fmc_pipeline.model import BlendShape, FaceAsset, Mesh
 
 GROUPS = ["M_Face", "M_ScleraLeft", "M_IrisLeft", "M_ScleraRight", "M_IrisRight"]
@@ -47,7 +50,19 @@ def main(argv: list[str]) -> int:
     write_face(out, sample, {"normal_deltas": False})
     sys.stdout.write(f"wrote {out}: {mesh.vertex_count} vertices, {len(asset.blendshapes)} shapes, "
                      f"{out.stat().st_size / 1e6:.1f} MB\n")
+    write_usd_target()
     return 0
+
+
+def write_usd_target() -> None:
+    """configs/sample/mediapipe_face.usda: the MediaPipe OBJ as a USD asset whose mesh carries
+    its feature points (fmc:landmarks:*), the way an annotated studio asset would."""
+    sample = ROOT / "configs" / "sample"
+    target = read_face(sample / "mediapipe_face.obj")
+    points = load_landmarks(sample / "mediapipe_face.landmarks.json").points
+    out = sample / "mediapipe_face.usda"
+    write_face(out, FaceAsset(target.mesh, metadata={"landmarks": points}))
+    sys.stdout.write(f"wrote {out}: {target.mesh.vertex_count} vertices, {len(points)} FDPs\n")
 
 
 if __name__ == "__main__":

@@ -174,7 +174,8 @@ def find_openings(graph: MeshGraph, landmarks: dict[str, int], warnings: list[st
         opening = find_opening(graph, name, landmarks)
         if not opening.slit:
             what = "lips" if name == "mouth" else f"{name.replace('_', ' ')} lids"
-            warnings.append(f"{label}: the {what} are connected in the mesh (no slit); "
-                            "the contour is a greedy edge walk through the feature points")
+            warnings.append(f"{label}: no mesh boundary runs through the feature points of the "
+                            f"{what} (closed in the mesh, or the points sit off the hole's "
+                            "edge); the contour is the paper's greedy edge walk")
         openings[name] = opening
     return openings

@@ -36,7 +36,7 @@ def test_closed_mouth_falls_back_to_greedy_walk_and_warns():
     graph = MeshGraph(mesh.points, mesh.triangles())
     warnings = []
     openings = find_openings(graph, landmarks, warnings, "target")
-    assert any("lips are connected" in w for w in warnings)
+    assert any("boundary runs through the feature points of the lips" in w for w in warnings)
     mouth = openings["mouth"]
     assert not mouth.slit
     assert mouth.upper[0] == mouth.lower[0] == landmarks["2.5"]

@@ -1,0 +1,322 @@
+"""The benchmark cases, each built reproducibly from the shipped sample (configs/sample/).
+
+A case is a source face with shapes, a target face, and the target's *reference* shapes (the right
+answer), so that any cloning method can be scored with :func:`fmc_pipeline.evaluate.evaluate`.
+
+=================  =========================================================================
+self_ict           the ICT face (9,409 skin + 3,140 eyeball vertices, 53 shapes) onto itself
+self_mediapipe     the MediaPipe face (468) with the shapes the sample clones onto it, onto itself
+remesh_50          ICT onto its own surface remeshed to ~50 % of the skin vertices
+remesh_200         ICT onto its own surface remeshed to ~200 % of the skin vertices
+warp               ICT onto a known smooth non-rigid warp of itself (same mesh)
+paper_size         ICT remeshed to ~1,500 skin vertices (source) onto ICT remeshed to ~1,100
+                   and warped (target): meshes the size of the paper's Table 1 (367-2,197)
+=================  =========================================================================
+
+Reference shapes:
+* self-clones: the source shapes themselves;
+* remeshed targets: every target vertex lies on the source surface (benchmarks/remesh.py), at a
+  known triangle and barycentric coordinates; its reference delta is the source deltas
+  interpolated there;
+* warp W: reference = W(neutral + delta) - W(neutral), on the remeshed points for paper_size.
+
+Landmarks of a remeshed face: for each source FDP, the new vertex nearest to it *along the source
+surface* (Dijkstra on the source mesh from the FDP's vertex, plus the straight step from the
+nearest corner of the new vertex's host triangle). Plain Euclidean nearest would hand the
+lower-lip FDP 2.3 an upper-lip vertex where the lips touch (they are 0.8 mm apart on ICT).
+Two FDPs never share a vertex: the one nearer to its best vertex keeps it and the other takes its
+next nearest. Eyeball FDPs (3.5, 3.6) keep their vertex: the eyeballs are copied unchanged.
+
+Metrics are taken on the target's skin: rigid parts (the eyeballs) are left out of the scores,
+because ICT's 53 shapes never move them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+from scipy.sparse.csgraph import dijkstra
+
+from fmc_pipeline.cloning.clone import Face, PartPair, clone
+from fmc_pipeline.cloning.contours import MeshGraph
+from fmc_pipeline.io import read_face
+from fmc_pipeline.landmarks import fitting_fdps, load_landmarks
+
+from .remesh import Remeshed, remesh
+
+ROOT = Path(__file__).resolve().parents[1]
+SAMPLE = ROOT / "configs" / "sample"
+SKIN = 9409  # ICT sample: skin 0..9408, eyeballs 9409..12548 (tools/make_sample.py)
+EYE_SPLIT = 1570  # vertices per eyeball
+
+
+@dataclass
+class Case:
+    """One benchmark case. shapes: source deltas; reference: target deltas (the right answer)."""
+
+    name: str
+    description: str
+    source: Face
+    target: Face
+    shapes: list[tuple[str, np.ndarray]]
+    reference: dict[str, np.ndarray]
+    fit_fdps: tuple[str, ...]
+    parts: list[PartPair] = field(default_factory=list)
+
+    @property
+    def skin(self) -> np.ndarray:
+        """(M,) bool: the target vertices that are scored (not in a rigid part)."""
+        mask = np.ones(len(self.target.points), dtype=bool)
+        for indices in self.target.parts.values():
+            mask[indices] = False
+        return mask
+
+    def sizes(self) -> dict:
+        return {"source_vertices": len(self.source.points),
+                "target_vertices": len(self.target.points),
+                "target_skin_vertices": int(self.skin.sum()), "shapes": len(self.shapes)}
+
+
+def smooth_warp(points: np.ndarray) -> np.ndarray:
+    """A known non-rigid, smooth map of the ICT face (cm): a different face of the same mesh.
+    (The same map as tests/cloning/test_clone.py.)"""
+    x, y, z = points.T
+    return np.stack([1.1 * x + 0.3 * np.sin(y / 6), 0.95 * y + 0.4 * np.sin(x / 5) + 0.02 * z,
+                     1.05 * z + 0.5 * np.cos(x / 7) * np.sin(y / 9)], axis=1)
+
+
+@dataclass(frozen=True)
+class Ict:
+    points: np.ndarray
+    triangles: np.ndarray
+    landmarks: dict[str, int]
+    fdps: tuple[str, ...]
+    shapes: tuple[tuple[str, np.ndarray], ...]
+
+    @property
+    def skin_triangles(self) -> np.ndarray:
+        return self.triangles[(self.triangles < SKIN).all(axis=1)]
+
+    @property
+    def eye_triangles(self) -> np.ndarray:
+        return self.triangles[(self.triangles >= SKIN).all(axis=1)]
+
+
+@lru_cache(maxsize=1)
+def ict() -> Ict:
+    asset = read_face(SAMPLE / "ict_face.glb")
+    landmarks = load_landmarks(SAMPLE / "ict_face.landmarks.json")
+    shapes = tuple((s.name, np.asarray(s.deltas)) for s in asset.blendshapes)
+    return Ict(np.asarray(asset.mesh.points), asset.mesh.triangles(), dict(landmarks.points),
+               fitting_fdps(landmarks), shapes)
+
+
+def eye_parts(offset: int) -> dict[str, np.ndarray]:
+    eyes = np.arange(offset, offset + 2 * EYE_SPLIT)
+    return {"eye_a": eyes[:EYE_SPLIT], "eye_b": eyes[EYE_SPLIT:]}
+
+
+def ict_face(points: np.ndarray | None = None, label: str = "ict") -> Face:
+    data = ict()
+    return Face(data.points if points is None else points, data.triangles, data.landmarks,
+                eye_parts(SKIN), label)
+
+
+def surface_landmarks(remeshed: Remeshed, source_points: np.ndarray,
+                      source_triangles: np.ndarray, landmarks: dict[str, int],
+                      on_surface: int) -> dict[str, int]:
+    """FDP -> new vertex nearest along the source surface (module docstring). FDPs whose vertex
+    is not below ``on_surface`` (the eyeballs) are left out."""
+    picked = {f: v for f, v in landmarks.items() if v < on_surface}
+    starts = np.array(list(picked.values()))
+    graph = MeshGraph(source_points[:on_surface], source_triangles)
+    distance = dijkstra(graph.weighted, indices=starts)  # (F, N)
+    corners = source_triangles[remeshed.host]  # (K, 3)
+    step = np.linalg.norm(remeshed.points[:, None, :] - source_points[corners], axis=2)  # (K, 3)
+    along = np.stack([(distance[row][corners] + step).min(axis=1) for row in range(len(starts))])
+    # Each FDP its own vertex: the FDP closest to its best vertex chooses first; one whose best
+    # vertex is taken gets its nearest free one.
+    out: dict[str, int] = {}
+    taken: set[int] = set()
+    for row in np.argsort(along.min(axis=1), kind="stable"):
+        for vertex in np.argsort(along[row], kind="stable"):
+            if int(vertex) not in taken:
+                out[list(picked)[row]] = int(vertex)
+                taken.add(int(vertex))
+                break
+    return {f: out[f] for f in picked}
+
+
+@dataclass(frozen=True)
+class RemeshedIct:
+    """The ICT skin remeshed (with its sampled shapes and landmarks)."""
+
+    remeshed: Remeshed
+    landmarks: dict[str, int]
+    shapes: tuple[tuple[str, np.ndarray], ...]
+
+
+def complete(new: Remeshed) -> RemeshedIct:
+    """Landmarks and sampled shapes of a remeshed ICT skin."""
+    data = ict()
+    skin_triangles = data.skin_triangles
+    landmarks = surface_landmarks(new, data.points, skin_triangles, data.landmarks, SKIN)
+    shapes = tuple((name, new.sample(skin_triangles, deltas[:SKIN]))
+                   for name, deltas in data.shapes)
+    return RemeshedIct(new, landmarks, shapes)
+
+
+@lru_cache(maxsize=None)
+def remeshed_ict(vertex_count: int, seed: int) -> RemeshedIct:
+    data = ict()
+    return complete(remesh(data.points[:SKIN], data.skin_triangles, vertex_count, seed=seed))
+
+
+TEST_MESH = Path(__file__).resolve().parent / "data" / "ict_skin_2000.npz"
+"""A stored ~2,000-vertex remesh of the ICT skin, for tests/test_evaluate.py: the tests then need
+neither fast-simplification nor its exact version. Rewrite: python -m benchmarks.cases"""
+
+
+def stored_remesh(path: Path = TEST_MESH) -> RemeshedIct:
+    with np.load(path) as stored:
+        return complete(Remeshed(stored["points"], stored["triangles"], stored["host"],
+                                 stored["barycentric"]))
+
+
+def write_test_mesh(path: Path = TEST_MESH, vertex_count: int = 2000, seed: int = 5) -> Path:
+    data = ict()
+    new = remesh(data.points[:SKIN], data.skin_triangles, vertex_count, seed=seed)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(path, points=new.points, triangles=new.triangles.astype(np.int32),
+                        host=new.host.astype(np.int32), barycentric=new.barycentric)
+    return path
+
+
+def _with_eyes(remeshed: RemeshedIct) -> tuple[np.ndarray, np.ndarray, dict[str, int]]:
+    """Remeshed skin followed by ICT's own eyeballs (vertex indices shifted)."""
+    data = ict()
+    offset = len(remeshed.remeshed.points) - SKIN
+    points = np.vstack([remeshed.remeshed.points, data.points[SKIN:]])
+    triangles = np.vstack([remeshed.remeshed.triangles, data.eye_triangles + offset])
+    landmarks = dict(remeshed.landmarks)
+    landmarks.update({f: v + offset for f, v in data.landmarks.items() if v >= SKIN})
+    return points, triangles, landmarks
+
+
+def _pick(shapes, names):
+    if names is None:
+        return list(shapes)
+    return [(n, d) for n, d in shapes if n in names]
+
+
+def case_self_ict(names=None) -> Case:
+    data = ict()
+    shapes = _pick(data.shapes, names)
+    return Case("self_ict", "ICT face (12,549 vertices) onto itself", ict_face(label="source"),
+                ict_face(label="target"), shapes, dict(shapes), data.fdps,
+                [PartPair("eye_a"), PartPair("eye_b")])
+
+
+@lru_cache(maxsize=1)
+def mediapipe_with_shapes() -> tuple[Face, tuple[tuple[str, np.ndarray], ...]]:
+    """The MediaPipe face with the shapes the shipped sample (configs/example.yaml) gives it."""
+    data = ict()
+    asset = read_face(SAMPLE / "mediapipe_face.obj")
+    landmarks = dict(load_landmarks(SAMPLE / "mediapipe_face.landmarks.json").points)
+    face = Face(np.asarray(asset.mesh.points), asset.mesh.triangles(), landmarks,
+                label="mediapipe")
+    source = Face(data.points, data.triangles, data.landmarks,
+                  {"eyes": np.arange(SKIN, len(data.points))}, "ict")
+    cloned = clone(source, face, list(data.shapes), data.fdps).deltas
+    return face, tuple(cloned.items())
+
+
+def case_self_mediapipe(names=None) -> Case:
+    face, shapes = mediapipe_with_shapes()
+    shapes = _pick(shapes, names)
+    return Case("self_mediapipe", "MediaPipe face (468) with its sample shapes onto itself", face,
+                face, shapes, dict(shapes), ict().fdps)
+
+
+def case_remesh(vertex_count: int, name: str, seed: int, names=None) -> Case:
+    data = ict()
+    remeshed = remeshed_ict(vertex_count, seed)
+    points, triangles, landmarks = _with_eyes(remeshed)
+    offset = len(remeshed.remeshed.points)
+    target = Face(points, triangles, landmarks, eye_parts(offset), "remeshed")
+    shapes = _pick(data.shapes, names)
+    eyes = len(data.points) - SKIN
+    reference = {n: np.vstack([d, np.zeros((eyes, 3))]) for n, d in remeshed.shapes
+                 if n in dict(shapes)}
+    share = round(100 * offset / SKIN)
+    return Case(name, f"ICT onto its surface remeshed to {offset:,} skin vertices ({share} %) "
+                f"+ eyeballs", ict_face(label="source"), target, shapes, reference, data.fdps,
+                [PartPair("eye_a"), PartPair("eye_b")])
+
+
+def case_warp(names=None) -> Case:
+    data = ict()
+    target = ict_face(smooth_warp(data.points), "warped")
+    shapes = _pick(data.shapes, names)
+    reference = {n: smooth_warp(data.points + d) - target.points for n, d in shapes}
+    return Case("warp", "ICT onto a smooth non-rigid warp of itself (12,549 vertices)",
+                ict_face(label="source"), target, shapes, reference, data.fdps,
+                [PartPair("eye_a"), PartPair("eye_b")])
+
+
+def case_paper_size(names=None, source_count: int = 1500, target_count: int = 1100) -> Case:
+    data = ict()
+    small = remeshed_ict(source_count, 11)
+    other = remeshed_ict(target_count, 12)
+    source = Face(small.remeshed.points, small.remeshed.triangles, small.landmarks,
+                  label="ict_small")
+    warped = smooth_warp(other.remeshed.points)
+    target = Face(warped, other.remeshed.triangles, other.landmarks, label="ict_small_warped")
+    shapes = _pick(small.shapes, names)
+    reference = {n: smooth_warp(other.remeshed.points + d) - warped for n, d in other.shapes
+                 if n in dict(shapes)}
+    return Case("paper_size", f"ICT remeshed to {len(small.remeshed.points):,} vertices onto ICT "
+                f"remeshed to {len(other.remeshed.points):,} and warped (paper's Table 1 size)",
+                source, target, shapes, reference, data.fdps)
+
+
+def case_small_warp(small: RemeshedIct, names=None) -> Case:
+    """Cross-shape at small size: a remeshed ICT skin (with its sampled shapes) onto the smooth
+    warp of itself (same mesh, so the landmarks are exact)."""
+    source = Face(small.remeshed.points, small.remeshed.triangles, small.landmarks, label="small")
+    warped = smooth_warp(small.remeshed.points)
+    target = Face(warped, small.remeshed.triangles, small.landmarks, label="small_warped")
+    shapes = _pick(small.shapes, names)
+    reference = {n: smooth_warp(small.remeshed.points + d) - warped for n, d in shapes}
+    return Case("small_warp", f"{len(warped):,}-vertex ICT remesh onto its smooth warp", source,
+                target, shapes, reference, ict().fdps)
+
+
+def case_small_remesh(small: RemeshedIct, names=None) -> Case:
+    """Cross-topology at small size: the full ICT face onto a remesh of its skin (no eyeballs)."""
+    data = ict()
+    target = Face(small.remeshed.points, small.remeshed.triangles, small.landmarks,
+                  label="small")
+    shapes = _pick(data.shapes, names)
+    reference = {n: d for n, d in small.shapes if n in dict(shapes)}
+    source = Face(data.points, data.triangles, data.landmarks,
+                  {"eyes": np.arange(SKIN, len(data.points))}, "ict")
+    return Case("small_remesh", f"ICT onto a {len(small.remeshed.points):,}-vertex remesh of its "
+                "skin", source, target, shapes, reference, data.fdps)
+
+
+CASES = {
+    "self_ict": case_self_ict,
+    "self_mediapipe": case_self_mediapipe,
+    "remesh_50": lambda names=None: case_remesh(SKIN // 2, "remesh_50", 1, names),
+    "remesh_200": lambda names=None: case_remesh(2 * SKIN, "remesh_200", 2, names),
+    "warp": case_warp,
+    "paper_size": case_paper_size,
+}
+
+
+if __name__ == "__main__":
+    print(write_test_mesh())

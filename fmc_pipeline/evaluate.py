@@ -1,0 +1,387 @@
+"""Accuracy of a clone against reference shapes: the paper's eq. 11, the motion error, the worst
+vertex, each per shape, overall and per face region (lips, eyelids). Pure numpy.
+
+Everything is measured on the *target*: ``neutral`` (M, 3) are its rest points, and for every shape
+name the reference and the cloned deltas are (M, 3) offsets from it (positions v = neutral + d).
+Vector lengths |.| are Euclidean per vertex (the paper's eq. 11 writes |.| without saying; the
+Euclidean norm does not depend on how the axes are turned).
+
+* **eq. 11** (the paper's error): ``100 * sum_i |v_ref_i - v_i| / sum_i |v_ref_i|``. It divides
+  by the summed vertex *positions*, so it depends on where the origin is and hides wrong motion
+  (``../shared/FINDINGS.md``, pitfall 1); it is reported because the paper reports it.
+* **motion error**: ``100 * sum_i |d_ref_i - d_i| / sum_i |d_ref_i|`` over the vertices that move
+  in the reference, |d_ref_i| > ``moving_threshold`` x the target's bounding-box diagonal (default
+  1e-4, about 4 um on a 38 cm head box). 0 is exact, 100 is as wrong as not moving at all, and
+  50 is, for example, every vertex moving half as far as it should. Vertices that should not move
+  but do are not counted here: the worst vertex error catches them.
+* **max error**: the largest |v_ref_i - v_i| as % of the bounding-box diagonal of the evaluated
+  target vertices, and which vertex it is.
+
+Regions (:func:`face_regions`) follow the MPEG-4 face frame the cloning core uses: the face looks
+along +Z, +Y is up. A region is a polygon in the xy plane through feature points, grown by a
+margin, and cut in depth so that nothing far behind the polygon's points (the back of a head,
+teeth, a mouth socket) counts:
+
+* ``lips``: the outer lip contour, FDPs 8.1-8.10 (those present; 8.1-8.4 required), ordered by
+  angle around their centroid; margin 0.15 x mouth width |8.3 - 8.4|; vertices no deeper than
+  0.5 x mouth width behind the rearmost of those points.
+* ``eyelid_left`` / ``eyelid_right``: the eye's contour FDPs 3.1 3.3 3.7 3.9 3.11 3.13 (left) and
+  3.2 3.4 3.8 3.10 3.12 3.14 (right), pupils excluded, those present (the corners and the upper
+  and lower middle points required); margin 0.25 x eye width (corner to corner), depth 0.5 x eye
+  width. The margin reaches the lid crease and the top of the cheek, where blinks and squints move.
+
+A region is only formed when its required points are in ``landmarks``; a region is intersected with
+``vertices`` (the evaluated set). Shapes are matched by name; names found on one side only are
+listed under ``missing`` and not scored.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from .errors import AssetError
+
+FORMAT_VERSION = 1
+MOVING_THRESHOLD = 1e-4
+"""What moves: |d_ref| above this fraction of the target's bounding-box diagonal."""
+
+LIP_FDPS = ("8.1", "8.2", "8.3", "8.4", "8.5", "8.6", "8.7", "8.8", "8.9", "8.10")
+EYELID_FDPS = {
+    "eyelid_left": ("3.1", "3.3", "3.7", "3.9", "3.11", "3.13"),
+    "eyelid_right": ("3.2", "3.4", "3.8", "3.10", "3.12", "3.14"),
+}
+_REQUIRED = {
+    "lips": ("8.1", "8.2", "8.3", "8.4"),
+    "eyelid_left": ("3.1", "3.3", "3.7", "3.11"),
+    "eyelid_right": ("3.2", "3.4", "3.8", "3.12"),
+}
+_CORNERS = {"lips": ("8.3", "8.4"), "eyelid_left": ("3.7", "3.11"),
+            "eyelid_right": ("3.8", "3.12")}
+_MARGIN = {"lips": 0.15, "eyelid_left": 0.25, "eyelid_right": 0.25}
+_DEPTH = 0.5
+
+
+# --- regions --------------------------------------------------------------------------------
+
+def _inside_polygon(xy: np.ndarray, polygon: np.ndarray) -> np.ndarray:
+    """(N,) bool: even-odd rule for points xy (N, 2) against a closed polygon (K, 2)."""
+    inside = np.zeros(len(xy), dtype=bool)
+    x, y = xy[:, 0], xy[:, 1]
+    for (x0, y0), (x1, y1) in zip(polygon, np.roll(polygon, -1, axis=0)):
+        crosses = (y0 > y) != (y1 > y)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            at = x0 + (y - y0) * (x1 - x0) / (y1 - y0)
+        inside ^= crosses & (x < at)
+    return inside
+
+
+def _distance_to_polygon(xy: np.ndarray, polygon: np.ndarray) -> np.ndarray:
+    """(N,) distance from each point to the polygon's edges."""
+    best = np.full(len(xy), np.inf)
+    for a, b in zip(polygon, np.roll(polygon, -1, axis=0)):
+        edge = b - a
+        length2 = float(edge @ edge)
+        t = np.zeros(len(xy)) if length2 == 0 else np.clip((xy - a) @ edge / length2, 0.0, 1.0)
+        best = np.minimum(best, np.linalg.norm(xy - (a + t[:, None] * edge), axis=1))
+    return best
+
+
+def polygon_region(points: np.ndarray, corners: np.ndarray, margin: float,
+                   depth: float) -> np.ndarray:
+    """(N,) bool: points inside the xy polygon through ``corners`` (K, 3) (ordered by angle around
+    their centroid), or within ``margin`` of it, and at most ``depth`` behind (-Z) its rearmost
+    corner."""
+    centre = corners[:, :2].mean(axis=0)
+    order = np.argsort(np.arctan2(corners[:, 1] - centre[1], corners[:, 0] - centre[0]))
+    polygon = corners[order, :2]
+    xy = points[:, :2]
+    near = _inside_polygon(xy, polygon) | (_distance_to_polygon(xy, polygon) <= margin)
+    return near & (points[:, 2] >= corners[:, 2].min() - depth)
+
+
+def face_regions(points: np.ndarray, landmarks: Mapping[str, int]) -> dict[str, np.ndarray]:
+    """Region name -> (N,) bool mask of ``points`` (the target's neutral), for every region whose
+    required feature points are in ``landmarks`` (FDP -> vertex index). Rules: module docstring."""
+    points = np.asarray(points, dtype=np.float64)
+    groups = {"lips": LIP_FDPS, **EYELID_FDPS}
+    regions = {}
+    for name, fdps in groups.items():
+        if not all(f in landmarks for f in _REQUIRED[name]):
+            continue
+        corners = points[[landmarks[f] for f in fdps if f in landmarks]]
+        a, b = (points[landmarks[f]] for f in _CORNERS[name])
+        width = float(np.linalg.norm(a - b))
+        regions[name] = polygon_region(points, corners, _MARGIN[name] * width, _DEPTH * width)
+    return regions
+
+
+# --- metrics --------------------------------------------------------------------------------
+
+def _sums(neutral: np.ndarray, reference: np.ndarray, cloned: np.ndarray,
+          threshold: float) -> dict:
+    """Raw sums on one vertex subset, so that shapes and regions can be pooled exactly."""
+    error = np.linalg.norm(reference - cloned, axis=1)
+    motion = np.linalg.norm(reference, axis=1)
+    moving = motion > threshold
+    return {
+        "error": float(error.sum()),
+        "position": float(np.linalg.norm(neutral + reference, axis=1).sum()),
+        "moving_error": float(error[moving].sum()),
+        "moving_motion": float(motion[moving].sum()),
+        "moving": int(moving.sum()),
+        "max": float(error.max()) if len(error) else 0.0,
+        "argmax": int(np.argmax(error)) if len(error) else -1,
+    }
+
+
+def _ratio(numerator: float, denominator: float) -> float | None:
+    return None if denominator <= 0 else 100.0 * numerator / denominator
+
+
+def _metrics(sums: dict, diagonal: float, indices: np.ndarray) -> dict:
+    return {
+        "eq11": _ratio(sums["error"], sums["position"]),
+        "motion": _ratio(sums["moving_error"], sums["moving_motion"]) if sums["moving"] else None,
+        "max_error": _ratio(sums["max"], diagonal),
+        "worst_vertex": int(indices[sums["argmax"]]) if sums["argmax"] >= 0 else None,
+        "moving_vertices": sums["moving"],
+    }
+
+
+def _pool(parts: Sequence[tuple[dict, np.ndarray]]) -> tuple[dict, np.ndarray]:
+    """Sum the raw sums of several shapes; the worst vertex is the worst over all of them."""
+    total = {k: 0.0 for k in ("error", "position", "moving_error", "moving_motion")}
+    total["moving"] = 0
+    best, where = -1.0, None
+    for sums, indices in parts:
+        for k in total:
+            total[k] += sums[k]
+        if sums["argmax"] >= 0 and sums["max"] > best:
+            best, where = sums["max"], int(indices[sums["argmax"]])
+    total["max"] = max(best, 0.0)
+    total["argmax"] = 0 if where is not None else -1
+    return total, np.array([where if where is not None else -1])
+
+
+def _check(name: str, array, count: int, side: str) -> np.ndarray:
+    array = np.asarray(array, dtype=np.float64)
+    if array.shape != (count, 3):
+        raise AssetError(f"{side} deltas of '{name}' must be ({count}, 3), got {array.shape}",
+                         field=f"{side}.{name}")
+    if not np.isfinite(array).all():
+        raise AssetError(f"{side} deltas of '{name}' are not all finite", field=f"{side}.{name}")
+    return array
+
+
+def evaluate(neutral: np.ndarray, reference: Mapping[str, np.ndarray],
+             cloned: Mapping[str, np.ndarray], landmarks: Mapping[str, int] | None = None, *,
+             vertices: np.ndarray | None = None, moving_threshold: float = MOVING_THRESHOLD,
+             regions: Mapping[str, np.ndarray] | None = None) -> dict:
+    """Score cloned shapes against reference shapes on the same target.
+
+    neutral : (M, 3) target rest points. reference, cloned : shape name -> (M, 3) deltas.
+    landmarks : FDP -> vertex index of the target, for the lip and eyelid regions (optional).
+    vertices : (M,) bool mask or index array of the vertices to score (default all); e.g. the
+        skin, leaving out rigid parts such as eyeballs.
+    moving_threshold : what moves, as a fraction of the bounding-box diagonal of the scored
+        vertices.
+    regions : name -> (M,) bool mask, instead of (or when there are no) landmarks.
+
+    Returns a JSON-able dict: ``shapes`` (per name: eq11, motion, max_error in %, worst_vertex,
+    moving_vertices, and ``regions`` with the same per region), ``overall`` (the same, pooled over
+    shapes: the sums of all shapes divided, the max over all, moving_vertices counted once per
+    shape; plus mean/median/worst motion over shapes), ``regions`` (vertex counts), ``missing``
+    and the thresholds used. A percentage with nothing to divide by (no moving vertex) is None.
+    """
+    neutral = np.asarray(neutral, dtype=np.float64)
+    if neutral.ndim != 2 or neutral.shape[1] != 3:
+        raise AssetError(f"neutral must be (M, 3), got {neutral.shape}", field="neutral")
+    count = len(neutral)
+    if vertices is None:
+        indices = np.arange(count)
+    else:
+        vertices = np.asarray(vertices)
+        indices = np.flatnonzero(vertices) if vertices.dtype == bool else np.unique(vertices)
+    if len(indices) == 0:
+        raise AssetError("no vertex to evaluate", field="vertices")
+    diagonal = float(np.linalg.norm(np.ptp(neutral[indices], axis=0)))
+    threshold = moving_threshold * diagonal
+
+    if regions is None:
+        regions = face_regions(neutral, landmarks) if landmarks else {}
+    evaluated = np.zeros(count, dtype=bool)
+    evaluated[indices] = True
+    region_indices = {name: np.flatnonzero(np.asarray(mask, dtype=bool) & evaluated)
+                      for name, mask in regions.items()}
+    region_indices = {name: idx for name, idx in region_indices.items() if len(idx)}
+
+    names = [n for n in reference if n in cloned]
+    shapes: dict[str, dict] = {}
+    pooled: dict[str, list] = {"all": [], **{r: [] for r in region_indices}}
+    for name in names:
+        ref = _check(name, reference[name], count, "reference")
+        out = _check(name, cloned[name], count, "cloned")
+        sums = _sums(neutral[indices], ref[indices], out[indices], threshold)
+        pooled["all"].append((sums, indices))
+        entry = _metrics(sums, diagonal, indices)
+        entry["regions"] = {}
+        for region, idx in region_indices.items():
+            region_sums = _sums(neutral[idx], ref[idx], out[idx], threshold)
+            pooled[region].append((region_sums, idx))
+            entry["regions"][region] = _metrics(region_sums, diagonal, idx)
+        shapes[name] = entry
+
+    def overall(parts):
+        if not parts:
+            return {"eq11": None, "motion": None, "max_error": None, "worst_vertex": None,
+                    "moving_vertices": 0}
+        total, where = _pool(parts)
+        return _metrics(total, diagonal, where)
+
+    summary = overall(pooled["all"])
+    motions = {n: s["motion"] for n, s in shapes.items() if s["motion"] is not None}
+    summary.update({
+        "mean_motion": float(np.mean(list(motions.values()))) if motions else None,
+        "median_motion": float(np.median(list(motions.values()))) if motions else None,
+        "worst_motion_shape": max(motions, key=motions.get) if motions else None,
+        "worst_max_error_shape": (max(shapes, key=lambda n: shapes[n]["max_error"] or 0.0)
+                                  if shapes else None),
+        "regions": {r: overall(pooled[r]) for r in region_indices},
+    })
+    return {
+        "version": FORMAT_VERSION,
+        "vertices": count,
+        "evaluated_vertices": int(len(indices)),
+        "bbox_diagonal": diagonal,
+        "moving_threshold": {"relative": moving_threshold, "absolute": threshold},
+        "regions": {r: int(len(idx)) for r, idx in region_indices.items()},
+        "shapes_scored": len(names),
+        "missing": {"in_cloned": [n for n in reference if n not in cloned],
+                    "in_reference": [n for n in cloned if n not in reference]},
+        "shapes": shapes,
+        "overall": summary,
+    }
+
+
+def vertex_errors(reference: Mapping[str, np.ndarray], cloned: Mapping[str, np.ndarray],
+                  reduce: str = "max") -> np.ndarray:
+    """(M,) per-vertex error |d_ref - d| over the shapes both sides have: the max (default) or
+    the mean over shapes. Same units as the deltas."""
+    names = [n for n in reference if n in cloned]
+    if not names:
+        raise AssetError("no shape name is on both sides", field="shapes")
+    stack = np.stack([np.linalg.norm(np.asarray(reference[n], dtype=np.float64)
+                                     - np.asarray(cloned[n], dtype=np.float64), axis=1)
+                      for n in names])
+    if reduce == "max":
+        return stack.max(axis=0)
+    if reduce == "mean":
+        return stack.mean(axis=0)
+    raise AssetError(f"reduce must be 'max' or 'mean', got {reduce!r}", field="reduce")
+
+
+# --- presentation ---------------------------------------------------------------------------
+
+def _pct(value: float | None, digits: int = 2) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "-"
+    if value != 0 and abs(value) < 10 ** -digits:
+        return f"{value:.1e}"
+    return f"{value:.{digits}f}"
+
+
+def format_rows(headers: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    """A plain-text table with right-aligned columns (the first column left-aligned)."""
+    widths = [max(len(str(h)), *(len(str(r[k])) for r in rows)) if rows else len(str(h))
+              for k, h in enumerate(headers)]
+
+    def line(cells):
+        return "  ".join(str(c).ljust(w) if k == 0 else str(c).rjust(w)
+                         for k, (c, w) in enumerate(zip(cells, widths)))
+
+    return "\n".join([line(headers), line(["-" * w for w in widths]), *(line(r) for r in rows)])
+
+
+def format_table(result: dict, max_shapes: int | None = None, sort: str = "motion") -> str:
+    """Human-readable table of an :func:`evaluate` result: one row per shape (worst first by
+    ``sort``: "motion", "max_error", "eq11" or "name"; at most ``max_shapes``), then the overall
+    row. Columns in %: eq. 11, motion error, max error (of the bbox diagonal), and the motion
+    error per region."""
+    regions = list(result["regions"])
+    headers = ["shape", "eq11 %", "motion %", "max %", *(f"{r} motion %" for r in regions)]
+    shapes = result["shapes"]
+    if sort == "name":
+        names = sorted(shapes)
+    else:
+        names = sorted(shapes, key=lambda n: -(shapes[n][sort] if shapes[n][sort] is not None
+                                               else -1.0))
+    shown = names if max_shapes is None else names[:max_shapes]
+
+    def row(name, m):
+        return [name, _pct(m["eq11"], 4), _pct(m["motion"]), _pct(m["max_error"]),
+                *(_pct(m["regions"][r]["motion"]) if r in m["regions"] else "-" for r in regions)]
+
+    rows = [row(n, shapes[n]) for n in shown]
+    if len(shown) < len(names):
+        rows.append([f"... {len(names) - len(shown)} more", *[""] * (len(headers) - 1)])
+    rows.append(row("overall (pooled)", result["overall"]))
+    text = format_rows(headers, rows)
+    notes = []
+    missing = result["missing"]
+    if missing["in_cloned"]:
+        notes.append("not cloned: " + ", ".join(missing["in_cloned"]))
+    if missing["in_reference"]:
+        notes.append("no reference: " + ", ".join(missing["in_reference"]))
+    counts = ", ".join(f"{r} {n}" for r, n in result["regions"].items())
+    notes.append(f"{result['evaluated_vertices']} of {result['vertices']} vertices scored"
+                 + (f" (regions: {counts})" if counts else "")
+                 + f"; moving: |d_ref| > {result['moving_threshold']['absolute']:.3g}")
+    return text + "\n" + "\n".join(notes)
+
+
+def plot_vertex_errors(points: np.ndarray, triangles: np.ndarray, errors: np.ndarray,
+                       path: str | Path, *, scale: float | None = None,
+                       title: str = "per-vertex error") -> Path:
+    """Write a PNG of ``errors`` (M,) on the mesh, seen from the front (+Z) and the side (+X),
+    with a colour bar in % of ``scale`` (default: the bounding-box diagonal of ``points``).
+
+    Needs matplotlib (``pip install matplotlib``: not a dependency of the package)."""
+    try:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+        from matplotlib.collections import PolyCollection
+    except ImportError:  # pragma: no cover - depends on the environment
+        raise AssetError("plotting needs matplotlib", hint="pip install matplotlib") from None
+    points = np.asarray(points, dtype=np.float64)
+    triangles = np.asarray(triangles, dtype=np.int64)
+    scale = float(np.linalg.norm(np.ptp(points, axis=0))) if scale is None else scale
+    values = 100.0 * np.asarray(errors, dtype=np.float64) / scale
+    per_triangle = values[triangles].mean(axis=1)
+    top = float(np.percentile(values, 99.5)) or 1.0
+    figure, axes = plt.subplots(1, 2, figsize=(10, 6), gridspec_kw={"width_ratios": [1, 0.8]})
+    views = [((0, 1), 2, "front"), ((2, 1), 0, "side (+X)")]
+    collection = None
+    for axis, (plane, depth_axis, label) in zip(axes, views):
+        corners = points[triangles][:, :, list(plane)]
+        order = np.argsort(points[triangles][:, :, depth_axis].mean(axis=1))  # painter's order
+        collection = PolyCollection(corners[order], array=per_triangle[order], cmap="inferno",
+                                    edgecolors="face", linewidths=0.15)
+        collection.set_clim(0.0, top)
+        axis.add_collection(collection)
+        axis.autoscale()
+        axis.set_aspect("equal")
+        axis.set_title(label)
+        axis.axis("off")
+    figure.colorbar(collection, ax=axes, label="error, % of the bounding-box diagonal "
+                    f"(clipped at {top:.2g})", shrink=0.8)
+    figure.suptitle(title)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
+    return path
