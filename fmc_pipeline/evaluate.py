@@ -349,14 +349,15 @@ def plot_vertex_errors(points: np.ndarray, triangles: np.ndarray, errors: np.nda
     """Write a PNG of ``errors`` (M,) on the mesh, seen from the front (+Z) and the side (+X),
     with a colour bar in % of ``scale`` (default: the bounding-box diagonal of ``points``).
 
-    Needs matplotlib (``pip install matplotlib``: not a dependency of the package)."""
+    Needs matplotlib (``pip install 'fmc-pipeline[preview]'``: not a dependency of the package)."""
     try:
         import matplotlib
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
         from matplotlib.collections import PolyCollection
     except ImportError:  # pragma: no cover - depends on the environment
-        raise AssetError("plotting needs matplotlib", hint="pip install matplotlib") from None
+        raise AssetError("plotting needs matplotlib",
+                         hint="pip install 'fmc-pipeline[preview]'") from None
     points = np.asarray(points, dtype=np.float64)
     triangles = np.asarray(triangles, dtype=np.int64)
     scale = float(np.linalg.norm(np.ptp(points, axis=0))) if scale is None else scale

@@ -172,7 +172,6 @@ def test_format_table_lists_worst_first():
 
 
 def test_plot_writes_a_png(tmp_path):
-    pytest.importorskip("matplotlib")  # optional extra, not a package dependency
     from fmc_pipeline.evaluate import plot_vertex_errors
 
     points = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]])

@@ -26,6 +26,12 @@ Writing
     next to a ``.gltf``. External images are embedded in that buffer so the output is
     self-contained.
 
+    Writer option ``pieces`` (new documents only): ``[(name, vertex indices), ...]`` partitioning
+    the face into one mesh and node each (an eye that must turn by its node, say); the first
+    piece holds every morph target, the others only when some shape moves them.
+    :func:`build_gltf` assembles the document in memory (a :class:`GltfBuild`) for callers that
+    add to it before saving, such as ``io/gltf_animation.py``.
+
 Left out: reading EXT_meshopt_compression / KHR_draco_mesh_compression data (decompress first),
 EXT_mesh_gpu_instancing instances, primitive modes other than TRIANGLES.
 """
@@ -764,6 +770,37 @@ class _Stage:
                              type="VEC3", sparse=sparse, **extra)
 
 
+@dataclass(eq=False)
+class GltfBuild:
+    """A document being written: everything :func:`write_gltf` puts in the file, in memory.
+
+    gltf : the document (a deep copy when it was rewritten from the face's own file).
+    node_vertices : node index -> the face's vertex indices that node draws, in the order of
+        its primitives' POSITION (only nodes that draw the face).
+    morph_nodes : the nodes whose mesh holds the face's morph targets, one per blendshape in
+        ``FaceAsset.blendshapes`` order (what a ``weights`` animation channel targets).
+    """
+
+    gltf: GLTF2
+    stage: _Stage
+    sources: tuple[bytes, ...]
+    patches: dict[tuple, Any]
+    node_vertices: dict[int, np.ndarray]
+    morph_nodes: tuple[int, ...]
+
+    def data(self, values: np.ndarray, kind: str, *, bounds: bool = False) -> int:
+        """A new float32 accessor of ``values`` (rows of width 1/3/4 for SCALAR/VEC3/VEC4)
+        on a bufferView with no target, as animation samplers need; returns its index."""
+        values = np.asarray(values, dtype=np.float32).reshape(len(values), _WIDTHS[kind])
+        return self.stage.dense(values, kind, target=None, bounds=bounds)
+
+    def save(self, path: Path) -> list[Path]:
+        """Pack every buffer view into one buffer and write the file(s) atomically."""
+        self.gltf.asset.generator = f"fmc-pipeline {__version__}"
+        blob = _pack(self.gltf, self.sources, self.stage)
+        return _save(self.gltf, blob, self.patches, Path(path))
+
+
 def _bounds(values: np.ndarray) -> dict[str, list[float]]:
     """min/max exactly as the validator recomputes them from the float32 data."""
     return {"min": [float(v) for v in values.min(axis=0)],
@@ -840,29 +877,82 @@ def _default_weights(asset: FaceAsset) -> list[float]:
     return [float(known.get(s.name, 0.0)) for s in asset.blendshapes]
 
 
-def _fresh(asset: FaceAsset, metadata, path: Path,
-           options: dict[str, Any]) -> tuple[GLTF2, bytes, dict[tuple, Any]]:
-    """A new one-node, one-mesh, one-primitive document for a face that did not come from glTF."""
+def _pieces(asset: FaceAsset, options: dict[str, Any], path: Path) -> list[tuple[str, np.ndarray]]:
+    """Writer option ``pieces``: [(mesh name, vertex indices), ...] splitting the face into one
+    mesh (and node) per piece, e.g. so that an eye can turn by its node's transform; the first
+    piece is the main mesh. Default: one piece, the whole face."""
+    n = asset.mesh.vertex_count
+    given = options.get("pieces")
+    if not given:
+        return [(asset.mesh.name, np.arange(n))]
+    pieces = [(str(name), np.asarray(indices, dtype=np.int64).reshape(-1))
+              for name, indices in given]
+    owner = np.full(n, -1)
+    for k, (name, indices) in enumerate(pieces):
+        if indices.size == 0 or indices.min() < 0 or indices.max() >= n:
+            raise OutputError(f"piece '{name}' must list vertex indices in 0..{n - 1}",
+                              file=str(path), field="options.pieces")
+        if (owner[indices] != -1).any() or np.unique(indices).size != indices.size:
+            raise OutputError(f"piece '{name}' shares vertices with another piece",
+                              file=str(path), field="options.pieces")
+        owner[indices] = k
+    if (owner == -1).any():
+        raise OutputError(f"{int((owner == -1).sum())} vertices are in no piece",
+                          file=str(path), field="options.pieces")
+    return pieces
+
+
+def _fresh(asset: FaceAsset, metadata, path: Path, options: dict[str, Any]) -> GltfBuild:
+    """A new document for a face that did not come from glTF: one node and one mesh of one
+    primitive per piece (:func:`_pieces`; by default a single one). The main piece holds every
+    morph target; another piece holds them only if some shape moves one of its vertices."""
     gltf = GLTF2()
     stage = _Stage(gltf)
     points, triangles = asset.mesh.points, asset.mesh.triangles()
     if not len(triangles):
         raise OutputError("the mesh has no faces to write", file=str(path), field="mesh")
-    # Option normal_deltas=False leaves NORMAL out of the targets (a source-only asset needs none).
-    base = vertex_normals(points, triangles) if options.get("normal_deltas", True) else None
-    attributes = Attributes(POSITION=stage.dense(points, "VEC3", bounds=True),
-                            NORMAL=stage.dense(_unit_normals(points, triangles), "VEC3"))
-    indices = stage.indices(triangles, len(points))
-    targets = [_target(stage, s.deltas, points, triangles, base) for s in asset.blendshapes]
-    mesh = pygltflib.Mesh(name=asset.mesh.name, weights=_default_weights(asset),
-                          primitives=[Primitive(attributes=attributes, indices=indices,
-                                                mode=_TRIANGLES, targets=targets)])
-    _set_targets_extras(mesh, [s.name for s in asset.blendshapes], metadata)
-    gltf.meshes = [mesh]
-    gltf.nodes = [Node(mesh=0, name=asset.mesh.name)]
-    gltf.scenes = [Scene(nodes=[0])]
+    pieces = _pieces(asset, options, path)
+    owner = np.zeros(len(points), dtype=np.int64)
+    for k, (_, indices) in enumerate(pieces):
+        owner[indices] = k
+    tri_owner = owner[triangles]
+    straddling = (tri_owner != tri_owner[:, :1]).any(axis=1)
+    if straddling.any():
+        raise OutputError(f"{int(straddling.sum())} triangles join vertices of different "
+                          "pieces", file=str(path), field="options.pieces")
+    names = [s.name for s in asset.blendshapes]
+    node_vertices, morph_nodes = {}, []
+    gltf.nodes, gltf.meshes = [], []
+    for k, (name, indices) in enumerate(pieces):
+        local = np.full(len(points), -1, dtype=np.int64)
+        local[indices] = np.arange(indices.size)
+        tris = local[triangles[tri_owner[:, 0] == k]]
+        if not len(tris):
+            raise OutputError(f"piece '{name}' has no triangles", file=str(path),
+                              field="options.pieces")
+        pts = points[indices]
+        deltas = [s.deltas[indices] for s in asset.blendshapes]
+        shaped = k == 0 or any(d.any() for d in deltas)
+        # Option normal_deltas=False leaves NORMAL out of the targets (a source-only asset
+        # needs none).
+        base = vertex_normals(pts, tris) if options.get("normal_deltas", True) else None
+        attributes = Attributes(POSITION=stage.dense(pts, "VEC3", bounds=True),
+                                NORMAL=stage.dense(_unit_normals(pts, tris), "VEC3"))
+        targets = [_target(stage, d, pts, tris, base) for d in deltas] if shaped else []
+        mesh = pygltflib.Mesh(name=name, primitives=[Primitive(
+            attributes=attributes, indices=stage.indices(tris, len(pts)), mode=_TRIANGLES,
+            targets=targets)])
+        if shaped:
+            mesh.weights = _default_weights(asset)
+            _set_targets_extras(mesh, names, metadata)
+            if names:
+                morph_nodes.append(len(gltf.nodes))
+        node_vertices[len(gltf.nodes)] = indices
+        gltf.meshes.append(mesh)
+        gltf.nodes.append(Node(mesh=k, name=name))
+    gltf.scenes = [Scene(nodes=list(range(len(pieces))))]
     gltf.scene = 0
-    return gltf, _pack(gltf, (), stage), {}
+    return GltfBuild(gltf, stage, (), {}, node_vertices, tuple(morph_nodes))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -995,8 +1085,7 @@ def _embed_images(gltf: GLTF2, stage: _Stage, source: Path, path: Path) -> None:
         image.uri, image.mimeType, image.bufferView = None, mime, stage.view(data)
 
 
-def _rewrite(doc: GltfDocument, asset: FaceAsset, metadata,
-             path: Path) -> tuple[GLTF2, bytes, dict[tuple, Any]]:
+def _rewrite(doc: GltfDocument, asset: FaceAsset, metadata, path: Path) -> GltfBuild:
     """The source document with the covered meshes' morph targets replaced (module doc)."""
     if doc.vertex_count != asset.mesh.vertex_count:
         raise OutputError(f"the face has {asset.mesh.vertex_count} vertices but its glTF "
@@ -1015,7 +1104,13 @@ def _rewrite(doc: GltfDocument, asset: FaceAsset, metadata,
     for accessor in gltf.accessors:  # pygltflib fills in byteOffset 0, invalid without a view
         if accessor.bufferView is None:
             accessor.byteOffset = None
-    return gltf, _pack(gltf, doc.buffers, stage), _unmodelled(doc, relaid)
+    node_vertices: dict[int, list[np.ndarray]] = {}
+    for span in doc.spans:
+        if span.node is not None:
+            node_vertices.setdefault(span.node, []).append(np.arange(span.start, span.stop))
+    morph_nodes = tuple(node_vertices) if names else ()
+    return GltfBuild(gltf, stage, doc.buffers, _unmodelled(doc, relaid),
+                     {n: np.concatenate(v) for n, v in node_vertices.items()}, morph_nodes)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -1084,27 +1179,30 @@ def _renumber(gltf: GLTF2, kind: str, keep: list[int], slots) -> None:
 # Entry point and serialisation
 
 
-def write_gltf(path: Path, asset: FaceAsset, options: dict[str, Any]) -> list[Path]:
-    """Write ``asset`` as .gltf (+ <stem>.bin) or .glb; every file is replaced atomically.
-
-    A face read from glTF goes back into its document; a mesh instanced by several nodes takes
-    its deltas from the first instance only (the others would be the same shape transformed).
-    """
+def build_gltf(path: Path, asset: FaceAsset, options: dict[str, Any]) -> GltfBuild:
+    """The document :func:`write_gltf` would write for ``asset``, assembled in memory (nothing is
+    written), for callers that add to it (animations) before :meth:`GltfBuild.save`."""
     path = Path(path)
     if path.suffix.lower() not in (".gltf", ".glb"):
         raise OutputError("glTF output must end in .gltf or .glb", file=str(path))
     metadata = _check_writable(asset, path)
     if isinstance(asset.document, GltfDocument):
         try:
-            gltf, blob, patches = _rewrite(asset.document, asset, metadata, path)
+            return _rewrite(asset.document, asset, metadata, path)
         except (IndexError, KeyError, TypeError, AttributeError) as exc:
             # The reader checked what it read; parts it never touched may still be broken.
             raise OutputError(f"the source glTF {asset.document.source} is malformed outside "
                               f"its meshes ({type(exc).__name__}: {exc})", file=str(path)) from exc
-    else:
-        gltf, blob, patches = _fresh(asset, metadata, path, options)
-    gltf.asset.generator = f"fmc-pipeline {__version__}"
-    return _save(gltf, blob, patches, path)
+    return _fresh(asset, metadata, path, options)
+
+
+def write_gltf(path: Path, asset: FaceAsset, options: dict[str, Any]) -> list[Path]:
+    """Write ``asset`` as .gltf (+ <stem>.bin) or .glb; every file is replaced atomically.
+
+    A face read from glTF goes back into its document; a mesh instanced by several nodes takes
+    its deltas from the first instance only (the others would be the same shape transformed).
+    """
+    return build_gltf(path, asset, options).save(path)
 
 
 def _json_text(gltf: GLTF2, patches: dict[tuple, Any]) -> str:
