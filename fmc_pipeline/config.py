@@ -82,6 +82,15 @@ class RefineOptions:
 
 
 @dataclass(frozen=True)
+class ContourOptions:
+    """Eye and lip contours. ``spacing`` is a multiple of ENS0."""
+
+    walk: str = "geodesic"  # or "greedy", the paper's walk
+    pairs: bool = False  # the paper's contour fit stage; measured harmful: docs/decisions/002
+    spacing: float = 0.0
+
+
+@dataclass(frozen=True)
 class CloningOptions:
     """Algorithm settings; lengths are multiples of ENS0 (eye-nose separation of the source).
 
@@ -97,6 +106,7 @@ class CloningOptions:
     refine: RefineOptions = field(default_factory=RefineOptions)
     projection_ray_length: float | None = None
     normal_offsets: bool = False
+    contours: ContourOptions = field(default_factory=ContourOptions)
 
     def __post_init__(self):
         if self.projection_ray_length is None:
@@ -532,6 +542,7 @@ class _Builder:
         self._check_finite(data, ("cloning",))
         refine = data.get("refine", {})
         projection = data.get("projection", {})
+        contours = data.get("contours", {})
         # Only keys present are passed, so the dataclass defaults stay the one source of truth.
         return CloningOptions(
             **{k: float(data[k]) for k in ("moving_threshold", "ray_length") if k in data},
@@ -539,6 +550,7 @@ class _Builder:
             projection_ray_length=float(projection["ray_length"])
             if "ray_length" in projection else None,
             **{k: bool(data[k]) for k in ("normal_offsets",) if k in data},
+            contours=ContourOptions(**{k: _CONTOUR_TYPES[k](v) for k, v in contours.items()}),
         )
 
     def _check_finite(self, value: Any, key: _KeyPath) -> None:
@@ -672,6 +684,7 @@ def _as_list(value: str | list[str] | tuple[str, ...]) -> list[str]:
 
 # The schema's "integer" also admits 125.0 and its "number" admits 1; the dataclasses hold
 # exactly the annotated types.
+_CONTOUR_TYPES = {"walk": str, "pairs": bool, "spacing": float}
 _REFINE_TYPES = {"enabled": bool, "pairs_per_round": int, "max_rounds": int, "min_spacing": float}
 
 

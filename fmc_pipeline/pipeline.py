@@ -201,7 +201,8 @@ def settings_from(config: Config) -> CloneSettings:
         refine=options.refine.enabled, pairs_per_round=options.refine.pairs_per_round,
         max_rounds=options.refine.max_rounds, min_spacing=options.refine.min_spacing,
         projection_ray_length=options.projection_ray_length,
-        normal_offsets=options.normal_offsets)
+        normal_offsets=options.normal_offsets, contour_pairs=options.contours.pairs,
+        contour_walk=options.contours.walk, contour_spacing=options.contours.spacing)
 
 
 def run(config: Config, progress: Progress | None = None) -> dict:

@@ -18,6 +18,7 @@ from hypothesis import strategies as st
 
 from fmc_pipeline.config import (
     CloningOptions,
+    ContourOptions,
     Config,
     FaceSpec,
     OutputSpec,
@@ -795,10 +796,13 @@ def test_schema_defaults_equal_the_dataclass_defaults():
 def test_every_cloning_option_is_in_the_schema_and_back():
     props = _schema_at("cloning")["properties"]
     assert set(props) == {"moving_threshold", "ray_length", "refine", "projection",
-                          "normal_offsets"}
+                          "normal_offsets", "contours"}
+    assert set(props["contours"]["properties"]) == {f.name for f in
+                                                    dataclasses.fields(ContourOptions)}
     assert set(props["refine"]["properties"]) == {f.name for f in dataclasses.fields(RefineOptions)}
     assert {f.name for f in dataclasses.fields(CloningOptions)} == \
-        {"moving_threshold", "ray_length", "refine", "projection_ray_length", "normal_offsets"}
+        {"moving_threshold", "ray_length", "refine", "projection_ray_length", "normal_offsets",
+         "contours"}
 
 
 def test_config_fields():

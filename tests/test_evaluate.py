@@ -194,8 +194,8 @@ def _motion(case, deltas):
 # Measured when pinned (53 shapes; python -m benchmarks for the full-size cases):
 #   small_warp:   this project 2.23 %, nearest vertex 20.0 %, Pandzic 21.2 %
 #   small_remesh: this project 20.6 %, nearest vertex 4.6 %, Pandzic 2.0 %
-SMALL_WARP_BOUND = 2.9  # % motion error, 2.23 + 30 %
-SMALL_REMESH_BOUND = 26.8  # % motion error, 20.6 + 30 %
+SMALL_WARP_BOUND = 3.1  # % motion error, 2.40 + 30 %
+SMALL_REMESH_BOUND = 21.2  # % motion error, 16.3 + 30 %
 
 
 def test_stored_remesh_lies_on_the_ict_surface():

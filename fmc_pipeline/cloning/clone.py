@@ -51,6 +51,9 @@ class CloneSettings:
     min_spacing: float = 0.05
     projection_ray_length: float | None = None
     normal_offsets: bool = False
+    contour_pairs: bool = False
+    contour_walk: str = "geodesic"
+    contour_spacing: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -140,12 +143,22 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
     quantum = 1e-9 * float(np.ptp(source.points, axis=0).max())
     source_graph = MeshGraph(_snap(source.points, quantum), source_triangles)
     target_graph = MeshGraph(_snap(target_in_source_frame, quantum), target_triangles)
-    source_openings = find_openings(source_graph, source.landmarks, warnings, source.label)
-    target_openings = find_openings(target_graph, target.landmarks, warnings, target.label)
-    pairs.fixed.update({v: p for v, p in fitting.contour_pairs(
-        rbf, source.points, source_openings, target.points, target_openings,
-        skip=set(pairs.fixed)).items()})
-    rbf = fitting.solve(source.points, pairs)
+    source_openings = find_openings(source_graph, source.landmarks, warnings, source.label,
+                                    settings.contour_walk)
+    target_openings = find_openings(target_graph, target.landmarks, warnings, target.label,
+                                    settings.contour_walk)
+    # The paper pairs every source contour vertex with the nearest point of the target's
+    # contour. Measured, that costs motion accuracy on every benchmark case (docs/decisions/002):
+    # the two contours are walks on different meshes and zig-zag differently, and close pairs
+    # bend G's derivative where the lips move. Off by default; the contours still tell the sides.
+    contour = {}
+    if settings.contour_pairs:
+        contour = fitting.contour_pairs(rbf, source.points, source_openings, target.points,
+                                        target_openings, skip=set(pairs.fixed),
+                                        spacing=settings.contour_spacing * source_fapu.ens0)
+    if contour:
+        pairs.fixed.update(contour)
+        rbf = fitting.solve(source.points, pairs)
     stages["contours"] = len(pairs)
 
     # Stage 3: refinement along the normals of the vertices that move.

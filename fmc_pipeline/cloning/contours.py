@@ -5,8 +5,11 @@ upper lip from lower lip (and upper lid from lower lid) so that the projection n
 two sides of an opening together (FINDINGS.md, pitfall 4).
 
 Where an opening is a hole in the mesh, its boundary loop *is* the contour, and we follow it
-exactly. Where the mesh is closed across it (lips or lids connected, as on the MediaPipe face),
-we fall back to the paper's greedy walk on the mesh graph, and say so in a warning.
+exactly. Otherwise (lips or lids connected, as on the MediaPipe face, or feature points that sit
+off the hole's edge, as on ICT) the contour is a walk on the mesh graph through the feature
+points, with a warning: by default the shortest edge path (geodesic), which comes out alike on
+two meshes of the same surface; or the paper's greedy walk, whose step-by-step choices differ
+from mesh to mesh (measured: docs/decisions/002-contours.md).
 """
 
 from __future__ import annotations
@@ -149,7 +152,8 @@ def _split_loop(loop: np.ndarray, a: int, b: int, through: int) -> tuple[np.ndar
     return (first, second) if through in first else (second, first)
 
 
-def find_opening(graph: MeshGraph, name: str, landmarks: dict[str, int]) -> Opening:
+def find_opening(graph: MeshGraph, name: str, landmarks: dict[str, int],
+                 method: str = "geodesic") -> Opening:
     """Upper and lower contour of one opening (mouth, eye_left, eye_right)."""
     spec = OPENINGS[name]
     a, b = (landmarks[c] for c in spec["corners"])
@@ -159,23 +163,24 @@ def find_opening(graph: MeshGraph, name: str, landmarks: dict[str, int]) -> Open
         upper, lower = _split_loop(loop, a, b, upper_mid)
         if lower_mid in lower:
             return Opening(name, upper, lower, slit=True)
-    upper = np.concatenate([graph.greedy_walk(a, upper_mid), graph.greedy_walk(upper_mid, b)[1:]])
+    walk = graph.greedy_walk if method == "greedy" else graph.shortest_path
+    upper = np.concatenate([walk(a, upper_mid), walk(upper_mid, b)[1:]])
     inner = set(upper[1:-1].tolist())
-    lower = np.concatenate([graph.greedy_walk(a, lower_mid, inner),
-                            graph.greedy_walk(lower_mid, b, inner)[1:]])
+    lower = np.concatenate([walk(a, lower_mid, inner), walk(lower_mid, b, inner)[1:]])
     return Opening(name, upper, lower, slit=False)
 
 
 def find_openings(graph: MeshGraph, landmarks: dict[str, int], warnings: list[str],
-                  label: str) -> dict[str, Opening]:
+                  label: str, method: str = "geodesic") -> dict[str, Opening]:
     """All three openings of a face; warns for each one the mesh keeps closed."""
     openings = {}
     for name in OPENINGS:
-        opening = find_opening(graph, name, landmarks)
+        opening = find_opening(graph, name, landmarks, method)
         if not opening.slit:
             what = "lips" if name == "mouth" else f"{name.replace('_', ' ')} lids"
+            walk = "the paper's greedy walk" if method == "greedy" else "the shortest edge path"
             warnings.append(f"{label}: no mesh boundary runs through the feature points of the "
                             f"{what} (closed in the mesh, or the points sit off the hole's "
-                            "edge); the contour is the paper's greedy edge walk")
+                            f"edge); the contour is {walk} through them")
         openings[name] = opening
     return openings

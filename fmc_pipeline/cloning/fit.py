@@ -72,9 +72,21 @@ def closest_on_polyline(queries: np.ndarray, polyline: np.ndarray) -> np.ndarray
     return candidates[np.arange(len(queries)), distance.argmin(axis=1)]
 
 
+def thinned(points: np.ndarray, path: np.ndarray, spacing: float) -> np.ndarray:
+    """The interior vertices of ``path`` at least ``spacing`` apart along it (the first kept)."""
+    along = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points[path], axis=0),
+                                                            axis=1))])
+    kept, last = [], -np.inf
+    for vertex, s in zip(path[1:-1], along[1:-1]):
+        if s - last >= spacing:
+            kept.append(vertex)
+            last = s
+    return np.array(kept, dtype=np.int64)
+
+
 def contour_pairs(rbf: HardyRBF, source_points: np.ndarray, source_openings: dict[str, Opening],
                   target_points: np.ndarray, target_openings: dict[str, Opening],
-                  skip: set[int]) -> dict[int, np.ndarray]:
+                  skip: set[int], spacing: float = 0.0) -> dict[int, np.ndarray]:
     """Source contour vertex -> nearest point on the target's matching contour (section 5.2).
 
     The nearest point is sought from G(source vertex), the first fit's guess of where the vertex
@@ -83,8 +95,8 @@ def contour_pairs(rbf: HardyRBF, source_points: np.ndarray, source_openings: dic
     pairs: dict[int, np.ndarray] = {}
     for name, opening in source_openings.items():
         for side in ("upper", "lower"):
-            path = getattr(opening, side)
-            path = np.array([v for v in path if v not in skip])
+            path = thinned(source_points, getattr(opening, side), spacing)
+            path = np.array([v for v in path if v not in skip], dtype=np.int64)
             if len(path) == 0:
                 continue
             target_path = target_points[getattr(target_openings[name], side)]
