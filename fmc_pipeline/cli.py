@@ -1,4 +1,4 @@
-"""``fmc-pipeline``: validate a config, or run it.
+"""``fmc-pipeline``: validate a config, run it, score it, and play FAP streams on faces.
 
 Exit codes: 0 done, 2 bad config or input, 1 a run that failed, 130 interrupted; after an error
 nothing is written. Errors are one line on stderr (``error: file: field: message``), never a
@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 from . import __version__
 from .errors import FmcError
@@ -75,6 +76,61 @@ def _run(args) -> int:
     return 0
 
 
+def _command(name: str):
+    """A handler that runs commands.<name> and prints what it returns (lines, and warnings)."""
+    def handler(args) -> int:
+        from . import commands
+
+        done = getattr(commands, name)(args)
+        lines, warnings = done if isinstance(done, tuple) else (done, [])
+        for warning in warnings:
+            _say(args.quiet, f"warning: {warning}")
+        for line in lines:
+            _say(args.quiet, line)
+        return 0
+    return handler
+
+
+def _add_more_commands(commands) -> None:
+    path = Path
+    evaluate = commands.add_parser(
+        "evaluate", help="clone as a config says and score it against reference shapes",
+        description="Clone as CONFIG says (nothing is written but the score files) and compare "
+                    "the cloned shapes, by name, with the target's reference shapes: the paper's "
+                    "eq. 11, the motion error, the largest vertex error, per region.")
+    evaluate.add_argument("config", type=path)
+    evaluate.add_argument("--reference", type=path, required=True,
+                          help="the target with reference blendshapes (any supported format)")
+    evaluate.add_argument("--json", type=path, help="write the scores as JSON here")
+    evaluate.add_argument("--plot", type=path, help="write a PNG of the per-vertex error here")
+    evaluate.add_argument("--max-shapes", type=int, default=None, help="rows in the table")
+    evaluate.set_defaults(handler=_command("evaluate"))
+
+    animate = commands.add_parser(
+        "animate", help="bake a FAP stream onto a face with MPEG-4 blendshapes",
+        description="Bake an MPEG-4 FAP stream (.fap) onto a face whose blendshapes carry FAP "
+                    "metadata: a glTF weights animation (plus head/eye rotations), or USD "
+                    "blendShapeWeights time samples.")
+    animate.add_argument("asset", type=path)
+    animate.add_argument("stream", type=path)
+    animate.add_argument("-o", "--output", type=path, required=True, help=".glb .gltf .usd(a/c)")
+    animate.add_argument("--landmarks", type=path, help="feature points of the asset (for 7.1)")
+    animate.set_defaults(handler=_command("animate"))
+
+    preview = commands.add_parser(
+        "preview", help="render faces and their shapes to a PNG",
+        description="A grid of faces (columns) by shapes (rows), like the paper's Figs. 6-9; "
+                    "with --stream, a strip of frames of the FAP stream on the first face.")
+    preview.add_argument("assets", type=path, nargs="+")
+    preview.add_argument("-o", "--output", type=path, required=True)
+    preview.add_argument("--shapes", help="comma-separated shape names (default: all)")
+    preview.add_argument("--stream", type=path, help="a .fap stream to show as a strip")
+    preview.add_argument("--frames", type=int, default=8, help="frames in the strip")
+    preview.set_defaults(handler=_command("preview"))
+    for command in (evaluate, animate, preview):
+        command.add_argument("-q", "--quiet", action="store_true", help="print errors only")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="fmc-pipeline", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"fmc-pipeline {__version__}")
@@ -86,6 +142,7 @@ def build_parser() -> argparse.ArgumentParser:
         command.add_argument("config", help="YAML config (schemas/config.v1.schema.json)")
         command.add_argument("-q", "--quiet", action="store_true", help="print errors only")
         command.set_defaults(handler=handler)
+    _add_more_commands(commands)
     return parser
 
 

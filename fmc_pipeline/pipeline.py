@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
-from .cloning.clone import CloneSettings, Face, PartPair, clone
+from .cloning.clone import CloneResult, CloneSettings, Face, PartPair, clone
 from .config import Config, FaceSpec, selected_shape_names
 from .errors import AssetError, ConfigError, FmcError
 from .geometry import face_normals
@@ -205,6 +205,19 @@ def settings_from(config: Config) -> CloneSettings:
         contour_walk=options.contours.walk, contour_spacing=options.contours.spacing)
 
 
+def clone_job(config: Config, job: Job, progress: Progress | None = None) -> CloneResult:
+    """The core on a prepared job (nothing is written)."""
+    shapes = {s.name: s for s in job.source.asset.blendshapes}
+    # The core's errors know no file: they are about the pair of faces this config names.
+    with _blame(config.path, None):
+        return clone(
+            _core_face(job.source, job.source_parts, "source"),
+            _core_face(job.target, job.target_parts, "target"),
+            [(n, shapes[n].deltas) for n in job.names],
+            fitting_fdps(job.source.landmarks), settings_from(config),
+            [PartPair(p.name, p.motion) for p in config.parts if p.target], progress)
+
+
 def run(config: Config, progress: Progress | None = None) -> dict:
     """Run the whole job; returns the report (also written to config.report)."""
     started = time.perf_counter()
@@ -212,14 +225,7 @@ def run(config: Config, progress: Progress | None = None) -> dict:
     source, target, names = job.source, job.target, job.names
     read_at = time.perf_counter()
     shapes = {s.name: s for s in source.asset.blendshapes}
-    # The core's errors know no file: they are about the pair of faces this config names.
-    with _blame(config.path, None):
-        result = clone(
-            _core_face(source, job.source_parts, "source"),
-            _core_face(target, job.target_parts, "target"),
-            [(n, shapes[n].deltas) for n in names],
-            fitting_fdps(source.landmarks), settings_from(config),
-            [PartPair(p.name, p.motion) for p in config.parts if p.target], progress)
+    result = clone_job(config, job, progress)
     cloned_at = time.perf_counter()
 
     cloned = [BlendShape(n, result.deltas[n], {**_carried(shapes[n].metadata),

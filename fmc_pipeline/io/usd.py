@@ -1355,3 +1355,47 @@ def write_usd(path: Path, asset: FaceAsset, options: dict[str, Any]) -> list[Pat
 
 
 register(Adapter("usd", SUFFIXES, read=read_usd, write=write_usd))
+
+
+def write_animated_usd(path: Path, asset: FaceAsset, animation) -> tuple[list[Path], list[str]]:
+    """A standalone stage (as :func:`write_usd`) whose SkelAnimation carries the weights of every
+    frame as ``blendShapeWeights`` time samples: frame k at time code k, ``timeCodesPerSecond``
+    = the stream's fps. Head and eye rotations are not baked into USD yet (they need joints on
+    the skeleton); a warning says so when the stream has them.
+
+    animation : :class:`fmc_pipeline.animate.Animation` built for ``asset``.
+    """
+    path = Path(path)
+    if path.suffix.lower() not in (".usd", ".usda", ".usdc"):
+        raise OutputError("animated USD output must end in .usd, .usda or .usdc", file=str(path))
+    warnings = []
+    turning = [part for part, matrices in animation.rotations.items()
+               if not np.allclose(matrices, np.eye(3), atol=1e-12)]
+    if turning:
+        warnings.append(f"{', '.join(turning)} rotation(s) dropped: USD output bakes blendshape "
+                        "weights only (write .glb for rotations)")
+    try:
+        stage, paths = build_standalone(asset, {}, path)
+        anims = [UsdSkel.Animation(p) for p in stage.Traverse() if p.IsA(UsdSkel.Animation)]
+        if len(anims) != 1:
+            raise OutputError(f"expected one SkelAnimation, found {len(anims)}", file=str(path))
+        anim = anims[0]
+        order = list(anim.GetBlendShapesAttr().Get())
+        column = {name: k for k, name in enumerate(animation.shape_names)}
+        attr = anim.GetBlendShapeWeightsAttr()
+        weights = np.zeros((animation.n_frames, len(order)), dtype=np.float32)
+        for k, name in enumerate(order):
+            if name in column:
+                weights[:, k] = animation.weights[:, column[name]]
+        for frame in range(animation.n_frames):
+            attr.Set(Vt.FloatArray.FromNumpy(weights[frame]), Usd.TimeCode(float(frame)))
+        stage.SetTimeCodesPerSecond(float(animation.fps))
+        stage.SetFramesPerSecond(float(animation.fps))
+        stage.SetStartTimeCode(0.0)
+        stage.SetEndTimeCode(float(max(0, animation.n_frames - 1)))
+        _check_stage(stage, paths, asset.mesh.vertex_count, path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        _export(stage.GetRootLayer(), path)
+    except Tf.ErrorException as exc:
+        raise OutputError(f"USD refused the data: {_usd_message(exc)}", file=str(path)) from None
+    return [path], warnings

@@ -1,0 +1,128 @@
+"""The CLI's commands beyond validate/run: evaluate, animate, preview (and synthesize).
+
+Each takes the parsed arguments, does its work through the library, and returns the lines to
+print; the CLI (cli.py) owns parsing, printing and exit codes.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .errors import ConfigError, FmcError, OutputError
+from .io import ReadOptions, read_face
+from .io.atomic import atomic_write_text
+from .landmarks import load_landmarks
+from .model import FaceAsset
+from .outputs import clean
+
+
+def _refuse_inputs(output: Path, inputs: list[Path], flag: str) -> None:
+    for item in inputs:
+        if clean(output) == clean(item):
+            raise OutputError(f"would overwrite the input {item}", file=str(output), field=flag)
+
+
+def evaluate(args) -> list[str]:
+    """Clone as the config says (in memory), then score the clone against reference shapes."""
+    from . import evaluate as metrics
+    from .config import load_config
+    from .pipeline import clone_job, prepare
+
+    config = load_config(args.config)
+    reference = read_face(args.reference)
+    if not reference.blendshapes:
+        raise ConfigError("has no blendshapes to compare with", file=str(args.reference),
+                          field="--reference")
+    for output in (args.json, args.plot):
+        if output is not None:
+            _refuse_inputs(output, [config.path, args.reference], "output")
+    job = prepare(config)
+    target = job.target.asset
+    if reference.mesh.vertex_count != target.mesh.vertex_count:
+        raise ConfigError(f"has {reference.mesh.vertex_count} vertices, the target "
+                          f"{target.mesh.vertex_count}", file=str(args.reference),
+                          field="--reference")
+    result = clone_job(config, job)
+    skin = np.ones(target.mesh.vertex_count, dtype=bool)
+    for indices in job.target_parts.values():
+        skin[indices] = False
+    scores = metrics.evaluate(target.mesh.points, {s.name: s.deltas for s in reference.blendshapes},
+                              result.deltas, dict(job.target.landmarks.points), vertices=skin)
+    lines = metrics.format_table(scores, max_shapes=args.max_shapes).splitlines()
+    if args.json is not None:
+        atomic_write_text(args.json, json.dumps(scores, indent=2) + "\n")
+        lines.append(f"wrote {clean(args.json)}")
+    if args.plot is not None:
+        errors = metrics.vertex_errors({s.name: s.deltas for s in reference.blendshapes},
+                                       result.deltas)
+        metrics.plot_vertex_errors(target.mesh.points, target.mesh.triangles(), errors, args.plot,
+                                   title=f"max error per vertex over {len(result.deltas)} shapes")
+        lines.append(f"wrote {clean(args.plot)}")
+    return lines
+
+
+def _asset_with_landmarks(path: Path, landmarks: Path | None) -> FaceAsset:
+    asset = read_face(path, ReadOptions())
+    if landmarks is not None:
+        points = dict(load_landmarks(landmarks).points)
+        asset = FaceAsset(asset.mesh, asset.blendshapes, asset.path, asset.format,
+                          asset.document, {**asset.metadata, "landmarks": points})
+    return asset
+
+
+def animate(args) -> tuple[list[str], list[str]]:
+    """Bake a FAP stream onto a face with MPEG-4 blendshapes; returns (lines, warnings)."""
+    from .animate import build_animation
+    from .mpeg4.fapstream import read_fap
+
+    _refuse_inputs(args.output, [args.asset, args.stream], "--output")
+    asset = _asset_with_landmarks(args.asset, args.landmarks)
+    stream = read_fap(args.stream)
+    animation, warnings = build_animation(asset, stream)
+    suffix = args.output.suffix.lower()
+    if suffix in (".glb", ".gltf"):
+        from .io.gltf_animation import write_animated_gltf
+
+        paths, more = write_animated_gltf(args.output, asset, animation)
+    elif suffix in (".usd", ".usda", ".usdc"):
+        from .io.usd import write_animated_usd
+
+        paths, more = write_animated_usd(args.output, asset, animation)
+    else:
+        raise ConfigError("animations are written as .glb, .gltf, .usd, .usda or .usdc",
+                          file=str(args.output), field="--output")
+    lines = [f"baked {animation.n_frames} frames at {animation.fps:g} fps onto "
+             f"{len(animation.shape_names)} shapes"] + [f"wrote {clean(p)}" for p in paths]
+    return lines, warnings + more
+
+
+def preview(args) -> list[str]:
+    """A grid of faces (columns) by shapes (rows), or a strip of animation frames."""
+    from . import preview as render
+
+    _refuse_inputs(args.output, list(args.assets), "--output")
+    assets = [read_face(path) for path in args.assets]
+    if args.stream is not None:
+        from .animate import build_animation, frame_deltas
+        from .mpeg4.fapstream import read_fap
+
+        asset = assets[0]
+        animation, _ = build_animation(asset, read_fap(args.stream))
+        step = max(1, animation.n_frames // max(1, args.frames))
+        rows = list(range(0, animation.n_frames, step))[:args.frames]
+        frames = frame_deltas(animation, asset, rows)
+        path = render.render_strip(Path(args.assets[0]).stem, asset.mesh.points,
+                                   asset.mesh.triangles(), frames, args.output)
+        return [f"wrote {clean(path)}"]
+    names = args.shapes.split(",") if args.shapes else [s.name for s in assets[0].blendshapes]
+    missing = [(a.path, n) for a in assets for n in names if n not in
+               {s.name for s in a.blendshapes}]
+    if missing:
+        file, name = missing[0]
+        raise FmcError(f"has no shape {name!r}", file=file, field="--shapes")
+    columns = [render.face_column(Path(path).stem, asset)
+               for path, asset in zip(args.assets, assets)]
+    return [f"wrote {clean(render.render_grid(columns, names, args.output, neutral=True))}"]

@@ -1,0 +1,74 @@
+"""evaluate and preview through the real CLI, on the shipped sample."""
+
+import json
+
+import numpy as np
+
+from fmc_pipeline.cli import main
+from fmc_pipeline.io import read_face, write_face
+from fmc_pipeline.model import BlendShape, FaceAsset
+
+
+def test_evaluate_against_the_runs_own_output_scores_zero(sample_run, capsys, tmp_path):
+    config = str(sample_run.workspace.root / "config.yaml")
+    scores = tmp_path / "scores.json"
+    assert main(["evaluate", config, "--reference", str(sample_run.glb),
+                 "--json", str(scores), "--max-shapes", "3"]) == 0
+    out = capsys.readouterr().out
+    assert "overall (pooled)" in out and "lips motion %" in out
+    result = json.loads(scores.read_text())
+    assert result["shapes_scored"] == 53
+    assert result["overall"]["motion"] < 1e-3  # float32 storage only
+    assert result["overall"]["eq11"] < 1e-4
+
+
+def test_evaluate_sees_a_wrong_shape(sample_run, capsys, tmp_path):
+    """Halve one reference shape: its motion error must come out near 50 % of the reference
+    magnitude (|d - d/2| / |d/2| = 100 %), the others stay near zero."""
+    reference = read_face(sample_run.glb)
+    shapes = [BlendShape(s.name, s.deltas / 2 if s.name == "jawOpen" else s.deltas)
+              for s in reference.blendshapes]
+    halved = tmp_path / "halved.glb"
+    write_face(halved, FaceAsset(reference.mesh, tuple(shapes)))
+    scores = tmp_path / "scores.json"
+    config = str(sample_run.workspace.root / "config.yaml")
+    assert main(["evaluate", config, "--reference", str(halved), "--json", str(scores)]) == 0
+    shapes = json.loads(scores.read_text())["shapes"]
+    assert abs(shapes["jawOpen"]["motion"] - 100.0) < 0.1
+    assert shapes["mouthSmile_L"]["motion"] < 1e-3
+
+
+def test_evaluate_refuses_a_reference_of_another_mesh(sample_run, capsys, tmp_path):
+    config = str(sample_run.workspace.root / "config.yaml")
+    other = sample_run.workspace.path("in/ict_face.glb")
+    assert main(["evaluate", config, "--reference", str(other)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "ict_face.glb: --reference: has 12549 vertices" in err
+
+
+def test_evaluate_never_writes_over_an_input(sample_run, capsys):
+    config = sample_run.workspace.root / "config.yaml"
+    before = config.read_bytes()
+    assert main(["evaluate", str(config), "--reference", str(sample_run.glb),
+                 "--json", str(config)]) == 1
+    assert "would overwrite the input" in capsys.readouterr().err
+    assert config.read_bytes() == before
+
+
+def test_preview_renders_source_and_clone_side_by_side(sample_run, capsys, tmp_path):
+    from matplotlib.image import imread
+
+    grid = tmp_path / "grid.png"
+    source = sample_run.workspace.path("in/ict_face.glb")
+    assert main(["preview", str(source), str(sample_run.glb), "--shapes",
+                 "jawOpen,eyeBlink_L", "-o", str(grid)]) == 0
+    image = imread(grid)
+    assert image.shape[0] > image.shape[1] > 100  # 3 rows (neutral + 2 shapes) x 2 faces
+    assert np.ptp(image[..., :3]) > 0.5
+
+
+def test_preview_names_a_missing_shape(sample_run, capsys, tmp_path):
+    assert main(["preview", str(sample_run.glb), "--shapes", "nope", "-o",
+                 str(tmp_path / "g.png")]) == 2
+    assert "--shapes: has no shape 'nope'" in capsys.readouterr().err
+    assert not (tmp_path / "g.png").exists()
