@@ -94,8 +94,9 @@ def animate(args) -> tuple[list[str], list[str]]:
     else:
         raise ConfigError("animations are written as .glb, .gltf, .usd, .usda or .usdc",
                           file=str(args.output), field="--output")
-    lines = [f"baked {animation.n_frames} frames at {animation.fps:g} fps onto "
-             f"{len(animation.shape_names)} shapes"] + [f"wrote {clean(p)}" for p in paths]
+    baked = (f"baked {animation.n_frames} frames at {animation.fps:g} fps onto "
+             f"{len(animation.shape_names)} shapes")
+    lines = [baked] + [f"wrote {clean(p)}" for p in paths]
     return lines, warnings + more
 
 

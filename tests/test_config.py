@@ -18,8 +18,8 @@ from hypothesis import strategies as st
 
 from fmc_pipeline.config import (
     CloningOptions,
-    ContourOptions,
     Config,
+    ContourOptions,
     FaceSpec,
     OutputSpec,
     PartSpec,
