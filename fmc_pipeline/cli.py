@@ -127,7 +127,17 @@ def _add_more_commands(commands) -> None:
     preview.add_argument("--stream", type=path, help="a .fap stream to show as a strip")
     preview.add_argument("--frames", type=int, default=8, help="frames in the strip")
     preview.set_defaults(handler=_command("preview"))
-    for command in (evaluate, animate, preview):
+    synthesize = commands.add_parser(
+        "synthesize", help="make the MPEG-4 morph targets on an annotated neutral face",
+        description="Make every low-level FAP that deforms the face, the 14 visemes and the 6 "
+                    "expressions as blendshapes with FAP metadata (docs/mpeg4-shapes.md).")
+    synthesize.add_argument("asset", type=path)
+    synthesize.add_argument("-o", "--output", type=path, required=True)
+    synthesize.add_argument("--landmarks", type=path, help="feature points (else on the asset)")
+    synthesize.add_argument("--rigid", action="append", metavar="GROUP|START:STOP",
+                            help="vertices that are not skin (eyeballs, teeth); repeatable")
+    synthesize.set_defaults(handler=_command("synthesize"))
+    for command in (evaluate, animate, preview, synthesize):
         command.add_argument("-q", "--quiet", action="store_true", help="print errors only")
 
 

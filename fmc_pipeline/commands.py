@@ -127,3 +127,35 @@ def preview(args) -> list[str]:
     columns = [render.face_column(Path(path).stem, asset)
                for path, asset in zip(args.assets, assets)]
     return [f"wrote {clean(render.render_grid(columns, names, args.output, neutral=True))}"]
+
+
+def synthesize(args) -> tuple[list[str], list[str]]:
+    """Make the MPEG-4 morph targets on a neutral face and write it with them."""
+    from .io import write_face
+    from .mpeg4.synthesize import synthesize as make_shapes
+    from .pipeline import _RANGE
+
+    inputs = [args.asset] + ([args.landmarks] if args.landmarks else [])
+    _refuse_inputs(args.output, inputs, "--output")
+    asset = _asset_with_landmarks(args.asset, args.landmarks)
+    landmarks = asset.metadata.get("landmarks")
+    if not landmarks:
+        raise ConfigError("stores no feature points; give --landmarks", file=str(args.asset),
+                          field="--landmarks")
+    skin = np.ones(asset.mesh.vertex_count, dtype=bool)
+    for selector in args.rigid or []:
+        if selector in asset.mesh.groups:
+            skin[asset.mesh.groups[selector]] = False
+            continue
+        match = _RANGE.match(selector)
+        if not match or not int(match[1]) < int(match[2]) <= asset.mesh.vertex_count:
+            raise ConfigError(f"{selector!r} is neither a group of the mesh nor a vertex range "
+                              f"START:STOP within 0:{asset.mesh.vertex_count}",
+                              file=str(args.asset), field="--rigid")
+        skin[int(match[1]):int(match[2])] = False
+    shapes, warnings = make_shapes(asset.mesh.points, asset.mesh.triangles(), dict(landmarks),
+                                   skin_mask=skin)
+    out = FaceAsset(asset.mesh, tuple(shapes), asset.path, asset.format, asset.document,
+                    asset.metadata)
+    paths = write_face(args.output, out)
+    return [f"made {len(shapes)} MPEG-4 shapes"] + [f"wrote {clean(p)}" for p in paths], warnings

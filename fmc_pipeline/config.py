@@ -59,6 +59,7 @@ class FaceSpec:
     blendshapes: dict[str, Path] | None = None
     include: tuple[str, ...] = ()
     exclude: tuple[str, ...] = ()
+    synthesize: bool = False  # source only: make the MPEG-4 shapes instead of reading shapes
 
 
 @dataclass(frozen=True)
@@ -478,7 +479,16 @@ class _Builder:
             if "blendshapes" in data else None,
             include=tuple(_as_list(data.get("include", FaceSpec.include))),
             exclude=tuple(_as_list(data.get("exclude", FaceSpec.exclude))),
+            synthesize=self.synthesize(data, key),
         )
+
+    def synthesize(self, data: dict, key: str) -> bool:
+        if not data.get("synthesize", False):
+            return False
+        if "blendshapes" in data:
+            self.doc.error("synthesize makes the shapes: leave out blendshapes",
+                           (key, "synthesize"))
+        return True
 
     def blendshapes(self, value: dict | list | str, key: _KeyPath) -> dict[str, Path]:
         if isinstance(value, dict):

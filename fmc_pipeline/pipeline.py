@@ -46,6 +46,7 @@ class Job:
     names: list[str]
     source_parts: dict[str, np.ndarray]
     target_parts: dict[str, np.ndarray]
+    warnings: tuple[str, ...] = ()
 
 
 # --------------------------------------------------------------------------------- reading
@@ -168,14 +169,36 @@ def prepare(config: Config) -> Job:
     """Every check that needs no fitting: outputs first, then both faces and the parts."""
     check_outputs(config)
     source = load_face(config.source, "source")
+    source_parts = _part_vertices(config, source, "source")
+    warnings: list[str] = []
+    if config.source.synthesize:
+        source = _synthesized(source, source_parts, warnings)
     target = load_face(config.target, "target")
     names = selected_shape_names([s.name for s in source.asset.blendshapes], config.source,
                                  file=config.path)
     if not names:
         raise ConfigError(f"{config.source.path.name} has no blendshapes to clone",
                           file=str(config.path), field="source")
-    return Job(source, target, names, _part_vertices(config, source, "source"),
-               _part_vertices(config, target, "target"))
+    return Job(source, target, names, source_parts, _part_vertices(config, target, "target"),
+               tuple(warnings))
+
+
+def _synthesized(face: LoadedFace, parts: dict[str, np.ndarray],
+                 warnings: list[str]) -> LoadedFace:
+    """The source with the MPEG-4 morph targets made on its skin (source.synthesize)."""
+    from .mpeg4.synthesize import synthesize
+
+    mesh = face.asset.mesh
+    skin = np.ones(mesh.vertex_count, dtype=bool)
+    for indices in parts.values():
+        skin[indices] = False
+    with _blame(clean(face.spec.path), "source.synthesize"):
+        shapes, notes = synthesize(mesh.points, mesh.triangles(), dict(face.landmarks.points),
+                                   skin_mask=skin)
+    warnings.extend(f"source: synthesize: {note}" for note in notes)
+    asset = face.asset
+    return LoadedFace(FaceAsset(mesh, tuple(shapes), asset.path, asset.format, asset.document,
+                                asset.metadata), face.landmarks, face.spec)
 
 
 # ------------------------------------------------------------------------------- cloning
@@ -251,7 +274,7 @@ def run(config: Config, progress: Progress | None = None) -> dict:
         "blendshapes": names,
         "kept_target_blendshapes": [s.name for s in kept],
         "outputs": [],
-        "warnings": result.warnings,
+        "warnings": [*job.warnings, *result.warnings],
     }
 
     def render(outputs: list[Path]) -> str:

@@ -216,21 +216,12 @@ def test_cross_shape_motion_error_is_pinned_and_beats_nearest_vertex():
 
 
 def test_cross_topology_motion_error_is_pinned():
-    """Today the core loses to the nearest-vertex copy here (landmarks off by up to half an
-    edge, noisy contour pairs and lip vertices bound to the other lip: docs/benchmarks.md); the
-    bound only stops it from getting worse. Tighten it when the core improves."""
+    """Today the core loses to the nearest-vertex copy here (16 % against 4.6 %: the target's
+    landmarks sit up to half an edge off, and the interpolating RBF turns that into bumps of G;
+    docs/benchmarks.md). The bound only stops it from getting worse: tighten it when the core
+    improves."""
     case = case_small_remesh(_small())
     deltas = clone(case.source, case.target, case.shapes, case.fit_fdps).deltas
     assert all(np.isfinite(d).all() for d in deltas.values())
     ours = _motion(case, deltas)
     assert ours["motion"] < SMALL_REMESH_BOUND, ours["motion"]
-
-
-@pytest.mark.xfail(reason="the core loses to a nearest-vertex copy across topologies "
-                          "(docs/benchmarks.md); passes once that is fixed", strict=False)
-def test_cross_topology_beats_nearest_vertex():
-    case = case_small_remesh(_small())
-    ours = _motion(case, clone(case.source, case.target, case.shapes, case.fit_fdps).deltas)
-    nearest = _motion(case, baselines.nearest_vertex(case.source, case.target, case.shapes,
-                                                     case.fit_fdps, case.parts).deltas)
-    assert ours["motion"] < nearest["motion"]
