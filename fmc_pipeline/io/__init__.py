@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+import importlib
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -40,6 +41,10 @@ class Adapter:
 
 _REGISTRY: dict[str, Adapter] = {}
 _LOADED = False
+# Built-in adapters by suffix, imported when a file of theirs is met: importing usd-core alone
+# costs ~0.3 s, which a glTF/OBJ job need not pay. Each module registers itself on import.
+_BUILTINS = {".obj": "obj", ".gltf": "gltf", ".glb": "gltf", ".usd": "usd", ".usda": "usd",
+             ".usdc": "usd", ".usdz": "usd"}
 
 
 def register(adapter: Adapter) -> None:
@@ -48,12 +53,11 @@ def register(adapter: Adapter) -> None:
 
 
 def _load() -> None:
+    """Third-party adapters (entry points), once; they may override a built-in suffix."""
     global _LOADED
     if _LOADED:
         return
     _LOADED = True
-    from . import gltf, obj, usd  # noqa: F401  (built-ins register themselves on import)
-
     for entry in metadata.entry_points(group="fmc_pipeline.adapters"):
         register(entry.load()())
 
@@ -61,10 +65,12 @@ def _load() -> None:
 def adapter_for(path: str | Path) -> Adapter:
     _load()
     suffix = Path(path).suffix.lower()
+    if suffix not in _REGISTRY and suffix in _BUILTINS:
+        importlib.import_module(f"{__name__}.{_BUILTINS[suffix]}")
     try:
         return _REGISTRY[suffix]
     except KeyError:
-        known = ", ".join(sorted(_REGISTRY))
+        known = ", ".join(known_suffixes())
         raise AssetError(f"no reader/writer for '{suffix or '(no suffix)'}' files (known: {known})",
                          file=str(path)) from None
 
@@ -91,4 +97,4 @@ def write_face(path: str | Path, asset: FaceAsset,
 
 def known_suffixes() -> list[str]:
     _load()
-    return sorted(_REGISTRY)
+    return sorted(set(_REGISTRY) | set(_BUILTINS))
