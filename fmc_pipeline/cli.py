@@ -167,6 +167,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         hint = f" (hint: {error.hint})" if error.hint else ""
         sys.stderr.write(f"error: {error}{hint}\n")
         return error.exit_code
+    except OSError as error:  # a writer the staging did not wrap: still one line, exit 1
+        where = f"{error.filename}: " if error.filename else ""
+        sys.stderr.write(f"error: {where}cannot write: {error.strerror or error}\n")
+        return 1
     except KeyboardInterrupt as interrupt:
         # The pipeline renames staged files into place last; it lists any it already replaced.
         written = getattr(interrupt, "written", [])

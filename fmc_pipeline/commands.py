@@ -7,22 +7,28 @@ print; the CLI (cli.py) owns parsing, printing and exit codes.
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
-from .errors import ConfigError, FmcError, OutputError
+from .errors import ConfigError, FmcError, blame
 from .io import ReadOptions, read_face
-from .io.atomic import atomic_write_text
-from .landmarks import load_landmarks
+from .io.atomic import atomic_write_text, same_file
+from .landmarks import load_landmarks, validate_landmarks
 from .model import FaceAsset
-from .outputs import clean
+from .outputs import clean, config_inputs
 
 
 def _refuse_inputs(output: Path, inputs: list[Path], flag: str) -> None:
     for item in inputs:
-        if clean(output) == clean(item):
-            raise OutputError(f"would overwrite the input {item}", file=str(output), field=flag)
+        if item is not None and same_file(output, item):
+            raise ConfigError(f"would overwrite the input {item}", file=str(output), field=flag)
+
+
+def _png(path: Path, flag: str) -> None:
+    if path.suffix.lower() != ".png":
+        raise ConfigError("pictures are written as .png", file=str(path), field=flag)
 
 
 def evaluate(args) -> list[str]:
@@ -36,9 +42,11 @@ def evaluate(args) -> list[str]:
     if not reference.blendshapes:
         raise ConfigError("has no blendshapes to compare with", file=str(args.reference),
                           field="--reference")
-    for output in (args.json, args.plot):
+    if args.plot is not None:
+        _png(args.plot, "--plot")
+    for output, flag in ((args.json, "--json"), (args.plot, "--plot")):
         if output is not None:
-            _refuse_inputs(output, [config.path, args.reference], "output")
+            _refuse_inputs(output, [*config_inputs(config), args.reference], flag)
     job = prepare(config)
     target = job.target.asset
     if reference.mesh.vertex_count != target.mesh.vertex_count:
@@ -65,11 +73,13 @@ def evaluate(args) -> list[str]:
 
 
 def _asset_with_landmarks(path: Path, landmarks: Path | None) -> FaceAsset:
+    """The asset, with the landmarks file's points when one is given (checked against it)."""
     asset = read_face(path, ReadOptions())
     if landmarks is not None:
-        points = dict(load_landmarks(landmarks).points)
-        asset = FaceAsset(asset.mesh, asset.blendshapes, asset.path, asset.format,
-                          asset.document, {**asset.metadata, "landmarks": points})
+        with blame(clean(landmarks), "--landmarks"):
+            loaded = load_landmarks(landmarks)
+            validate_landmarks(loaded, asset.mesh.vertex_count, mesh_label=path.name)
+        asset = replace(asset, metadata={**asset.metadata, "landmarks": dict(loaded.points)})
     return asset
 
 
@@ -78,7 +88,7 @@ def animate(args) -> tuple[list[str], list[str]]:
     from .animate import build_animation
     from .mpeg4.fapstream import read_fap
 
-    _refuse_inputs(args.output, [args.asset, args.stream], "--output")
+    _refuse_inputs(args.output, [args.asset, args.stream, args.landmarks], "--output")
     asset = _asset_with_landmarks(args.asset, args.landmarks)
     stream = read_fap(args.stream)
     animation, warnings = build_animation(asset, stream)
@@ -104,7 +114,8 @@ def preview(args) -> list[str]:
     """A grid of faces (columns) by shapes (rows), or a strip of animation frames."""
     from . import preview as render
 
-    _refuse_inputs(args.output, list(args.assets), "--output")
+    _png(args.output, "--output")
+    _refuse_inputs(args.output, [*args.assets, args.stream], "--output")
     assets = [read_face(path) for path in args.assets]
     if args.stream is not None:
         from .animate import build_animation, frame_deltas
@@ -155,7 +166,5 @@ def synthesize(args) -> tuple[list[str], list[str]]:
         skin[int(match[1]):int(match[2])] = False
     shapes, warnings = make_shapes(asset.mesh.points, asset.mesh.triangles(), dict(landmarks),
                                    skin_mask=skin)
-    out = FaceAsset(asset.mesh, tuple(shapes), asset.path, asset.format, asset.document,
-                    asset.metadata)
-    paths = write_face(args.output, out)
+    paths = write_face(args.output, replace(asset, blendshapes=tuple(shapes)))
     return [f"made {len(shapes)} MPEG-4 shapes"] + [f"wrote {clean(p)}" for p in paths], warnings

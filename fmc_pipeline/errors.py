@@ -6,6 +6,9 @@ The CLI turns any FmcError into a one-line ``error: ...`` with exit code 2 (bad 
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
+
 
 class FmcError(Exception):
     """Base of all errors the tool reports to the user. ``exit_code`` is what the CLI returns."""
@@ -53,3 +56,20 @@ class OutputError(FmcError):
     """An output cannot be written (would overwrite an input, unwritable folder, writer failure)."""
 
     exit_code = 1
+
+
+def located(error: FmcError, file: str | None, field: str | None) -> FmcError:
+    """``error``, or a copy that names ``file`` and ``field`` where it named none."""
+    if (error.file or not file) and (error.field or not field):
+        return error
+    return type(error)(error.bare_message, file=error.file or str(file),
+                       field=error.field or field, hint=error.hint)
+
+
+@contextlib.contextmanager
+def blame(file, field: str | None) -> Iterator[None]:
+    """Errors raised inside name ``file`` and ``field`` unless they already name their own."""
+    try:
+        yield
+    except FmcError as error:
+        raise located(error, None if file is None else str(file), field) from None

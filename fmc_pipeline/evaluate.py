@@ -37,6 +37,7 @@ listed under ``missing`` and not scored.
 
 from __future__ import annotations
 
+import io
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -44,6 +45,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import AssetError
+from .io.atomic import atomic_write_bytes
 
 FORMAT_VERSION = 1
 MOVING_THRESHOLD = 1e-4
@@ -350,11 +352,10 @@ def plot_vertex_errors(points: np.ndarray, triangles: np.ndarray, errors: np.nda
     with a colour bar in % of ``scale`` (default: the bounding-box diagonal of ``points``).
 
     Needs matplotlib (``pip install 'fmc-pipeline[preview]'``: not a dependency of the package)."""
-    try:
-        import matplotlib
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
+    try:  # a Figure with its own Agg canvas: no pyplot, no global backend switch
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
         from matplotlib.collections import PolyCollection
+        from matplotlib.figure import Figure
     except ImportError:  # pragma: no cover - depends on the environment
         raise AssetError("plotting needs matplotlib",
                          hint="pip install 'fmc-pipeline[preview]'") from None
@@ -364,7 +365,9 @@ def plot_vertex_errors(points: np.ndarray, triangles: np.ndarray, errors: np.nda
     values = 100.0 * np.asarray(errors, dtype=np.float64) / scale
     per_triangle = values[triangles].mean(axis=1)
     top = float(np.percentile(values, 99.5)) or 1.0
-    figure, axes = plt.subplots(1, 2, figsize=(10, 6), gridspec_kw={"width_ratios": [1, 0.8]})
+    figure = Figure(figsize=(10, 6))
+    FigureCanvasAgg(figure)
+    axes = figure.subplots(1, 2, gridspec_kw={"width_ratios": [1, 0.8]})
     views = [((0, 1), 2, "front"), ((2, 1), 0, "side (+X)")]
     collection = None
     for axis, (plane, depth_axis, label) in zip(axes, views):
@@ -382,7 +385,7 @@ def plot_vertex_errors(points: np.ndarray, triangles: np.ndarray, errors: np.nda
                     f"(clipped at {top:.2g})", shrink=0.8)
     figure.suptitle(title)
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    figure.savefig(path, dpi=110)
-    plt.close(figure)
+    png = io.BytesIO()
+    figure.savefig(png, format="png", dpi=110)
+    atomic_write_bytes(path, png.getvalue())
     return path

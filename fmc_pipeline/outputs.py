@@ -19,8 +19,8 @@ from pathlib import Path
 
 from .config import Config
 from .errors import ConfigError, FmcError, OutputError
-from .io import write_face
-from .io.atomic import atomic_write_text
+from .io import side_files, write_face
+from .io.atomic import atomic_write_text, same_file
 from .model import FaceAsset
 
 
@@ -31,36 +31,34 @@ def clean(path: str | os.PathLike[str]) -> Path:
     return path.parent.resolve() / path.name
 
 
-def _inputs(config: Config) -> list[Path]:
+def config_inputs(config: Config) -> list[Path]:
+    """Every file a config reads: the config, meshes, landmarks, shape files, and what the mesh
+    files themselves point to (a .gltf's buffers and images, an OBJ's material libraries)."""
     files = [config.path]
     for face in (config.source, config.target):
         files += [face.path, *([face.landmarks] if face.landmarks else []),
-                  *(face.blendshapes or {}).values()]
+                  *(face.blendshapes or {}).values(), *side_files(face.path)]
     return [clean(p) for p in files]
-
-
-def _same_file(a: Path, b: Path) -> bool:
-    try:
-        return a.resolve() == b.resolve() or (a.exists() and b.exists() and os.path.samefile(a, b))
-    except OSError:
-        return False
 
 
 def _check_destinations(config: Config, destinations: list[tuple[Path, str]]) -> None:
     """After staging, before any rename: no two files, and no input, in one place; no folder in
     the way (writers add files beside an output, e.g. ``face.bin`` or ``face_jawOpen.obj``)."""
-    inputs = _inputs(config)
+    inputs = config_inputs(config)
     for k, (path, field) in enumerate(destinations):
         for other, other_field in destinations[:k]:
-            if _same_file(path, other):
+            if same_file(path, other):
                 raise ConfigError(f"{path} would be written twice (also by {other_field})",
                                   file=str(config.path), field=field)
         for item in inputs:
-            if _same_file(path, item):
+            if same_file(path, item):
                 raise ConfigError(f"writing {path.name} would overwrite the input {item}",
                                   file=str(config.path), field=field)
         if path.is_dir():
             raise OutputError(f"a folder is in the way of {path}", file=str(config.path),
+                              field=field)
+        if path.exists() and not path.stat().st_mode & 0o222:
+            raise OutputError(f"{path} exists and is read-only", file=str(config.path),
                               field=field)
 
 

@@ -6,11 +6,10 @@ all or nothing (:mod:`fmc_pipeline.outputs`).
 
 from __future__ import annotations
 
-import contextlib
 import json
 import re
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -19,7 +18,7 @@ import numpy as np
 from . import __version__
 from .cloning.clone import CloneResult, CloneSettings, Face, PartPair, clone
 from .config import Config, FaceSpec, selected_shape_names
-from .errors import AssetError, ConfigError, FmcError
+from .errors import AssetError, ConfigError, FmcError, blame, located
 from .geometry import face_normals
 from .io import ReadOptions, adapter_for, read_face
 from .landmarks import REQUIRED_FDPS, fitting_fdps, load_landmarks, validate_landmarks
@@ -51,22 +50,6 @@ class Job:
 
 # --------------------------------------------------------------------------------- reading
 
-def _located(error: FmcError, file: Path | None, field: str | None) -> FmcError:
-    """``error``, or a copy that names ``file`` and ``field`` where it named none."""
-    if (error.file or not file) and (error.field or not field):
-        return error
-    return type(error)(error.bare_message, file=error.file or str(file),
-                       field=error.field or field, hint=error.hint)
-
-
-@contextlib.contextmanager
-def _blame(file: Path | None, field: str | None) -> Iterator[None]:
-    try:
-        yield
-    except FmcError as error:
-        raise _located(error, file, field) from None
-
-
 def load_face(spec: FaceSpec, label: str) -> LoadedFace:
     """Read a face and its feature points, and check they belong together.
 
@@ -80,9 +63,9 @@ def load_face(spec: FaceSpec, label: str) -> LoadedFace:
     except FmcError as error:
         shape_files = [str(p) for p in (shapes or {}).values()]
         key = f"{label}.blendshapes" if error.file in shape_files else f"{label}.path"
-        raise _located(error, path, key) from None
+        raise located(error, path, key) from None
     landmarks, where = _landmarks(spec, asset, path, label)
-    with _blame(*where):
+    with blame(*where):
         validate_landmarks(landmarks, asset.mesh.vertex_count, required=REQUIRED_FDPS,
                            mesh_label=label)
         # measured again by the core; here an error can still name the file
@@ -97,7 +80,7 @@ def _landmarks(spec: FaceSpec, asset: FaceAsset, path: Path,
     returns them with the (file, field) to blame for what is wrong with them."""
     if spec.landmarks is not None:
         landmarks_path = clean(spec.landmarks)
-        with _blame(landmarks_path, f"{label}.landmarks"):
+        with blame(landmarks_path, f"{label}.landmarks"):
             return load_landmarks(landmarks_path), (landmarks_path, f"{label}.landmarks")
     stored = asset.metadata.get("landmarks")
     if not stored:
@@ -192,7 +175,7 @@ def _synthesized(face: LoadedFace, parts: dict[str, np.ndarray],
     skin = np.ones(mesh.vertex_count, dtype=bool)
     for indices in parts.values():
         skin[indices] = False
-    with _blame(clean(face.spec.path), "source.synthesize"):
+    with blame(clean(face.spec.path), "source.synthesize"):
         shapes, notes = synthesize(mesh.points, mesh.triangles(), dict(face.landmarks.points),
                                    skin_mask=skin)
     warnings.extend(f"source: synthesize: {note}" for note in notes)
@@ -232,7 +215,7 @@ def clone_job(config: Config, job: Job, progress: Progress | None = None) -> Clo
     """The core on a prepared job (nothing is written)."""
     shapes = {s.name: s for s in job.source.asset.blendshapes}
     # The core's errors know no file: they are about the pair of faces this config names.
-    with _blame(config.path, None):
+    with blame(config.path, None):
         return clone(
             _core_face(job.source, job.source_parts, "source"),
             _core_face(job.target, job.target_parts, "target"),

@@ -3,6 +3,7 @@
 import json
 
 import numpy as np
+import pytest
 
 from fmc_pipeline.cli import main
 from fmc_pipeline.io import read_face, write_face
@@ -46,13 +47,54 @@ def test_evaluate_refuses_a_reference_of_another_mesh(sample_run, capsys, tmp_pa
     assert err.count("\n") == 1 and "ict_face.glb: --reference: has 12549 vertices" in err
 
 
-def test_evaluate_never_writes_over_an_input(sample_run, capsys):
+@pytest.mark.parametrize("victim", ["config.yaml", "in/mediapipe_face.obj",
+                                    "in/mediapipe_face.landmarks.json", "in/ict_face.glb",
+                                    "out/face.glb"])
+def test_evaluate_never_writes_over_an_input(sample_run, capsys, victim):
+    """Every file the config reads, and the reference, is refused as --json (exit 2)."""
     config = sample_run.workspace.root / "config.yaml"
-    before = config.read_bytes()
+    target = sample_run.workspace.root / victim
+    before = target.read_bytes()
     assert main(["evaluate", str(config), "--reference", str(sample_run.glb),
-                 "--json", str(config)]) == 1
+                 "--json", str(target)]) == 2
     assert "would overwrite the input" in capsys.readouterr().err
-    assert config.read_bytes() == before
+    assert target.read_bytes() == before
+
+
+def test_commands_refuse_their_own_inputs_as_outputs(sample_run, capsys, tmp_path):
+    stream = tmp_path / "s.fap"
+    stream.write_text("2.1 s 25 1\n" + " ".join(["0"] * 68) + "\n0\n")
+    before = stream.read_bytes()
+    assert main(["preview", str(sample_run.glb), "--stream", str(stream), "-o", str(stream)]) == 2
+    assert "pictures are written as .png" in capsys.readouterr().err
+    png = tmp_path / "s.png"
+    png.write_bytes(b"not mine")
+    assert main(["preview", str(sample_run.glb), str(png), "-o", str(png)]) == 2
+    assert "would overwrite the input" in capsys.readouterr().err
+    assert stream.read_bytes() == before and png.read_bytes() == b"not mine"
+
+
+def test_a_read_only_output_is_refused_not_replaced(sample_run, capsys, tmp_path):
+    locked = tmp_path / "locked.json"
+    locked.write_text("{}")
+    locked.chmod(0o444)
+    config = str(sample_run.workspace.root / "config.yaml")
+    assert main(["evaluate", config, "--reference", str(sample_run.glb),
+                 "--json", str(locked)]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "read-only" in err
+    assert locked.read_text() == "{}"
+
+
+def test_landmarks_of_another_mesh_name_the_file(tmp_path, capsys):
+    from pathlib import Path
+
+    sample = Path(__file__).resolve().parents[1] / "configs" / "sample"
+    assert main(["synthesize", str(sample / "mediapipe_face.obj"), "--landmarks",
+                 str(sample / "ict_face.landmarks.json"), "-o", str(tmp_path / "x.glb")]) == 2
+    err = capsys.readouterr().err
+    assert "ict_face.landmarks.json" in err and err.count("\n") == 1
+    assert not (tmp_path / "x.glb").exists()
 
 
 def test_preview_renders_source_and_clone_side_by_side(sample_run, capsys, tmp_path):

@@ -7,9 +7,11 @@ adapters). Built-ins are registered first; third-party adapters join through the
 
 from __future__ import annotations
 
+import importlib
+import json
+import urllib.parse
 from collections.abc import Callable
 from dataclasses import dataclass
-import importlib
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -47,9 +49,12 @@ _BUILTINS = {".obj": "obj", ".gltf": "gltf", ".glb": "gltf", ".usd": "usd", ".us
              ".usdc": "usd", ".usdz": "usd"}
 
 
-def register(adapter: Adapter) -> None:
+def register(adapter: Adapter, *, replace: bool = False) -> None:
+    """Own ``adapter``'s suffixes; a suffix that already has an adapter keeps it unless
+    ``replace`` (third-party entry points replace built-ins, never the reverse)."""
     for suffix in adapter.suffixes:
-        _REGISTRY[suffix.lower()] = adapter
+        if replace or suffix.lower() not in _REGISTRY:
+            _REGISTRY[suffix.lower()] = adapter
 
 
 def _load() -> None:
@@ -59,7 +64,7 @@ def _load() -> None:
         return
     _LOADED = True
     for entry in metadata.entry_points(group="fmc_pipeline.adapters"):
-        register(entry.load()())
+        register(entry.load()(), replace=True)
 
 
 def adapter_for(path: str | Path) -> Adapter:
@@ -93,6 +98,28 @@ def write_face(path: str | Path, asset: FaceAsset,
     if adapter.write is None:
         raise OutputError(f"the {adapter.name} adapter cannot write", file=str(path))
     return adapter.write(path, asset, dict(options or {}))
+
+
+def side_files(path: str | Path) -> list[Path]:
+    """Files a mesh file reads besides itself, so that no output replaces them: a .gltf's
+    external buffers and images, an OBJ's material libraries. Best effort: a file that cannot be
+    parsed here names none (its reader reports what is wrong with it)."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    found: list[str] = []
+    try:
+        if suffix == ".gltf":
+            document = json.loads(path.read_text(encoding="utf-8"))
+            found = [item.get("uri", "") for key in ("buffers", "images")
+                     for item in document.get(key, []) if isinstance(item, dict)]
+            found = [urllib.parse.unquote(u) for u in found if u and not u.startswith("data:")]
+        elif suffix == ".obj":
+            with path.open(encoding="utf-8", errors="replace") as lines:
+                found = [name for line in lines if line.startswith("mtllib")
+                         for name in line.split()[1:]]
+    except (OSError, ValueError, AttributeError):
+        return []
+    return [path.parent / name for name in found]
 
 
 def known_suffixes() -> list[str]:
