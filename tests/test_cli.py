@@ -309,8 +309,11 @@ def test_quiet_prints_nothing_even_on_a_terminal(workspace, capsys, monkeypatch)
     assert workspace.path("out/face.glb").is_file()
 
 
-def test_progress_is_off_when_stderr_is_not_a_terminal():
-    assert not cli._Progress(True).enabled  # pytest's captured stderr is no terminal
+def test_progress_is_off_when_stderr_is_not_a_terminal(monkeypatch):
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: False)
+    assert not cli._Progress(True).enabled
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True)
+    assert cli._Progress(True).enabled and not cli._Progress(False).enabled
 
 
 def test_printed_paths_are_normalised(workspace, capsys):

@@ -18,7 +18,7 @@ import os
 import re
 import secrets
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -445,7 +445,9 @@ def write_obj(path: Path, asset: FaceAsset, options: dict[str, Any]) -> list[Pat
     changed (except if a final rename fails, which the pre-checks make very unlikely).
     """
     path = Path(path)
-    render = _renderer(asset)
+    # The folder the files end up in (the pipeline writes into a staging folder beside it).
+    final = Path(options.get("final_path", path)).parent
+    render = _renderer(asset, final)
     mesh = asset.mesh
     targets = [(path, mesh.points)]
     targets += [(shape_file_path(path, s.name), mesh.points + s.deltas) for s in asset.blendshapes]
@@ -466,11 +468,25 @@ def _format_vertices(points: np.ndarray, tails: dict[int, str] | None = None,
     return lines
 
 
-def _renderer(asset: FaceAsset) -> Callable[[np.ndarray], str]:
-    """points -> file text, sharing everything but the ``v`` lines between neutral and shapes."""
+def _relocated(line: str, doc: ObjDocument, folder: Path) -> str:
+    """An ``mtllib`` statement pointing from ``folder`` at the libraries the source used."""
+    if not line.lstrip().startswith("mtllib"):
+        return line
+    source = Path(doc.path).parent
+    names = [Path(os.path.relpath(source / name, folder)).as_posix()
+             for name in line.split()[1:]]
+    return " ".join(["mtllib", *names]) + ("\r" if line.endswith("\r") else "")
+
+
+def _renderer(asset: FaceAsset, folder: Path) -> Callable[[np.ndarray], str]:
+    """points -> file text, sharing everything but the ``v`` lines between neutral and shapes;
+    material libraries stay reachable from ``folder``, where the files will be."""
     doc = _usable_document(asset)
     if doc is not None and doc.source_face_indices is None:
+        doc = replace(doc, lines=[_relocated(line, doc, folder) for line in doc.lines])
         return lambda points: _render_template(doc, points)
+    if doc is not None:
+        doc = replace(doc, mtllibs=[_relocated(line, doc, folder) for line in doc.mtllibs])
     head, body = _structured_parts(asset.mesh, doc)
     tails = doc.vertex_tails if doc is not None else None
     source = doc.source_vertex_indices if doc is not None else None

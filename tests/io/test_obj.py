@@ -19,8 +19,8 @@ ICT_MATERIALS = {"M_Face", "M_BackHead", "M_GumsTongue", "M_Teeth", "M_ScleraLef
                  "M_EyeOcclusion", "M_EyeLashes"}
 FACE_VERTICES = 9409  # ICT README: face region = vertices [0:9408], polygons [0:9229]
 
-needs_ict = pytest.mark.skipif(not ICT_NEUTRAL.is_file(), reason="ICT-FaceKit data not present")
-needs_mediapipe = pytest.mark.skipif(not MEDIAPIPE.is_file(), reason="MediaPipe data not present")
+# ../shared/data is part of the test set-up: the shared_data fixture fails (never skips) without it
+needs_ict = needs_mediapipe = pytest.mark.usefixtures("shared_data")
 
 
 def ict_shapes() -> dict[str, Path]:
@@ -313,11 +313,16 @@ def test_ict_round_trip_reproduces_the_source_files(ict, tmp_path):
 
 
 def _assert_same_but_v_numbers(source: Path, written: Path):
+    """Line for line the same, but the v numbers' formatting and the mtllib path, which must
+    still reach the source's material library from where the file was written."""
     a, b = source.read_text().split("\n"), written.read_text().split("\n")
     assert len(a) == len(b)
     for x, y in zip(a, b):
         if x.startswith("v "):
             assert [float(t) for t in x.split()[1:]] == [float(t) for t in y.split()[1:]]
+        elif x.startswith("mtllib"):
+            assert ((written.parent / y.split()[1]).resolve()
+                    == (source.parent / x.split()[1]).resolve())
         else:
             assert x == y
 
@@ -337,7 +342,9 @@ def test_ict_face_selection_writes_its_own_vt_and_material(ict_face, tmp_path):
     out = tmp_path / "face.obj"
     write_face(out, ict_face)
     text = out.read_text()
-    assert "mtllib ICTFaceModelMaterial.mtl\n" in text and "usemtl M_Face\n" in text
+    library = next(x for x in text.splitlines() if x.startswith("mtllib")).split()[1]
+    assert (out.parent / library).resolve() == (ICT / "ICTFaceModelMaterial.mtl").resolve()
+    assert "usemtl M_Face\n" in text
     assert "M_BackHead" not in text
     back = read_obj(out, ReadOptions(blendshapes={"jawOpen": shape_file_path(out, "jawOpen")}))
     assert list(back.mesh.groups) == ["M_Face"]
@@ -438,3 +445,20 @@ def test_clashing_shape_names_and_overwriting_inputs_are_refused(tmp_path):
     with pytest.raises(OutputError, match="would overwrite an input"):
         write_obj(source, read(source), {})
     assert not list(tmp_path.glob("out*"))
+
+
+def test_written_obj_still_finds_its_material_library(tmp_path):
+    """mtllib is rewritten relative to where the output lands, so materials stay linked."""
+    source = tmp_path / "in" / "face.obj"
+    source.parent.mkdir()
+    (source.parent / "mat.mtl").write_text("newmtl skin\n")
+    source.write_text("mtllib mat.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nusemtl skin\nf 1 2 3\n")
+    asset = read_obj(source, ReadOptions())
+    out = tmp_path / "deep" / "out" / "face.obj"
+    write_obj(out, asset, {})
+    line = next(x for x in out.read_text().splitlines() if x.startswith("mtllib"))
+    assert (out.parent / line.split()[1]).resolve() == (source.parent / "mat.mtl").resolve()
+    selected = read_obj(source, ReadOptions(mesh="skin"))
+    write_obj(out, selected, {})
+    line = next(x for x in out.read_text().splitlines() if x.startswith("mtllib"))
+    assert (out.parent / line.split()[1]).resolve() == (source.parent / "mat.mtl").resolve()

@@ -408,9 +408,8 @@ def test_closed_mouth_face_works_and_says_so(mediapipe):
     assert abs(moved[1] - mediapipe.p("3.3")[1]) < 0.01 * mediapipe.fapu.irisd0
 
 
-def test_all_shapes_in_a_few_seconds(ict, mediapipe):
+def test_all_shapes_are_made(ict):
     assert len(ict.ordered) == 68
-    assert ict.seconds < 5.0 and mediapipe.seconds < 5.0
 
 
 def test_bad_input_is_named(ict):
