@@ -143,6 +143,11 @@ def check_outputs(config: Config) -> None:
         if adapter.write is None:
             raise ConfigError(f"the {adapter.name} adapter cannot write {output.path.suffix} "
                               f"files", file=str(config.path), field=field)
+        for name, value in output.options.items():
+            problem = adapter.option_problem(name, value)
+            if problem:
+                raise ConfigError(f"{problem}, got {value!r}", file=str(config.path),
+                                  field=f"outputs[{k}].options.{name}")
     if config.report.is_dir():
         raise ConfigError(f"is a folder: {clean(config.report)}", file=str(config.path),
                           field="report")
@@ -157,6 +162,11 @@ def prepare(config: Config) -> Job:
     if config.source.synthesize:
         source = _synthesized(source, source_parts, warnings)
     target = load_face(config.target, "target")
+    for k, output in enumerate(config.outputs):
+        if output.options.get("mode") == "layer" and target.asset.format != "usd":
+            raise ConfigError("a layer goes over a USD target; this target is "
+                              f"{config.target.path.name}", file=str(config.path),
+                              field=f"outputs[{k}].options.mode")
     names = selected_shape_names([s.name for s in source.asset.blendshapes], config.source,
                                  file=config.path)
     if not names:

@@ -386,3 +386,25 @@ def test_the_installed_console_script(workspace):
     assert done.stderr == (f"error: {workspace.path(TARGET_LANDMARKS)}: points: the target "
                            f"landmarks lack 1 required FDP(s): 2.1\n")
     assert workspace.files() == {"config.yaml"}
+
+
+@pytest.mark.parametrize("options, field, message", [
+    ({"mode": "bogus"}, "mode", "must be one of standalone, layer"),
+    ({"up_axis": "Q"}, "up_axis", "must be one of Y, Z"),
+    ({"meters_per_unit": -1}, "meters_per_unit", "must be a positive number"),
+    ({"typo": 1}, "typo", "unknown option for usd output"),
+    ({"mode": "layer"}, "mode", "a layer goes over a USD target"),
+])
+def test_writer_options_are_checked_before_any_work(workspace, capsys, options, field, message):
+    config = workspace.config(outputs=[{"path": "out/face.usda", "options": options}])
+    assert main(["validate", config]) == 2
+    err = one_error_line(capsys)
+    assert f"outputs[0].options.{field}: {message}" in err
+    assert not workspace.path("out").exists()
+
+
+def test_gltf_option_types_are_checked(workspace, capsys):
+    config = workspace.config(outputs=[{"path": "out/face.glb",
+                                        "options": {"normal_deltas": "no"}}])
+    assert main(["validate", config]) == 2
+    assert "outputs[0].options.normal_deltas: must be a bool, got 'no'" in one_error_line(capsys)

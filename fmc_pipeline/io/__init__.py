@@ -11,7 +11,7 @@ import importlib
 import json
 import urllib.parse
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -35,10 +35,30 @@ class ReadOptions:
 
 @dataclass(frozen=True)
 class Adapter:
+    """A format: its suffixes, reader, writer, and the writer options it takes.
+
+    options : option name -> a tuple of the allowed values, or the type a value must have; the
+        pipeline checks a config's output options against it before any work.
+    """
+
     name: str
     suffixes: tuple[str, ...]
     read: Callable[[Path, ReadOptions], FaceAsset] | None = None
     write: Callable[[Path, FaceAsset, dict[str, Any]], list[Path]] | None = None
+    options: dict[str, tuple | type] = field(default_factory=dict)
+
+    def option_problem(self, name: str, value: Any) -> str | None:
+        """Why ``value`` is no good for option ``name``, or None."""
+        if name not in self.options:
+            known = ", ".join(sorted(self.options)) or "none"
+            return f"unknown option for {self.name} output (options: {known})"
+        allowed = self.options[name]
+        if isinstance(allowed, tuple):
+            return None if value in allowed else f"must be one of {', '.join(map(str, allowed))}"
+        if allowed is float:
+            ok = isinstance(value, int | float) and not isinstance(value, bool) and value > 0
+            return None if ok else "must be a positive number"
+        return None if isinstance(value, allowed) else f"must be a {allowed.__name__}"
 
 
 _REGISTRY: dict[str, Adapter] = {}

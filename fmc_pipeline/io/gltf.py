@@ -1240,4 +1240,5 @@ def _save(gltf: GLTF2, blob: bytes, patches: dict[tuple, Any], path: Path) -> li
     return [path, bin_path]
 
 
-register(Adapter("gltf", (".gltf", ".glb"), read=read_gltf, write=write_gltf))
+register(Adapter("gltf", (".gltf", ".glb"), read=read_gltf, write=write_gltf,
+                 options={"normal_deltas": bool}))

@@ -1354,7 +1354,8 @@ def write_usd(path: Path, asset: FaceAsset, options: dict[str, Any]) -> list[Pat
     return [path]
 
 
-register(Adapter("usd", SUFFIXES, read=read_usd, write=write_usd))
+register(Adapter("usd", SUFFIXES, read=read_usd, write=write_usd,
+                 options={"mode": _MODES, "up_axis": ("Y", "Z"), "meters_per_unit": float}))
 
 
 def write_animated_usd(path: Path, asset: FaceAsset, animation) -> tuple[list[Path], list[str]]:
