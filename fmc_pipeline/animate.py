@@ -57,6 +57,7 @@ from typing import Any
 
 import numpy as np
 
+from . import model
 from .errors import AssetError, LandmarkError
 from .model import FaceAsset, Landmarks
 from .mpeg4.faps import FAPS
@@ -387,27 +388,11 @@ def find_eyes(groups: Mapping[str, np.ndarray]) -> dict[str, list[str]]:
     return found
 
 
-_RANGE = re.compile(r"^(\d+):(\d+)$")
 
 
 def select_vertices(asset: FaceAsset, selectors: str | Sequence[str], where: str) -> np.ndarray:
-    """Vertex indices of group names and ``START:STOP`` ranges (STOP excluded), united."""
-    selectors = [selectors] if isinstance(selectors, str) else list(selectors)
-    groups, n = asset.mesh.groups, asset.mesh.vertex_count
-    chosen = []
-    for selector in selectors:
-        match = _RANGE.match(selector) if isinstance(selector, str) else None
-        if isinstance(selector, str) and selector in groups:
-            chosen.append(np.asarray(groups[selector], dtype=np.int64))
-        elif match and int(match[1]) < int(match[2]) <= n:
-            chosen.append(np.arange(int(match[1]), int(match[2])))
-        else:
-            raise AssetError(f"{selector!r} is neither a group of the mesh ("
-                             f"{', '.join(sorted(groups)) or 'it has none'}) nor a vertex range "
-                             f"START:STOP within 0:{n}", file=asset.path, field=where)
-    if not chosen:
-        raise AssetError("selects no vertices", file=asset.path, field=where)
-    return np.unique(np.concatenate(chosen))
+    """Vertex indices of group names and ``START:STOP`` ranges (model.select_vertices)."""
+    return model.select_vertices(asset.mesh, selectors, file=asset.path, field=where)
 
 
 def _eye_parts(asset: FaceAsset, eyes, warnings: list[str]) -> dict[str, np.ndarray]:

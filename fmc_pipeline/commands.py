@@ -16,7 +16,7 @@ from .errors import ConfigError, FmcError, blame
 from .io import ReadOptions, read_face
 from .io.atomic import atomic_write_text, same_file
 from .landmarks import load_landmarks, validate_landmarks
-from .model import FaceAsset
+from .model import FaceAsset, select_vertices
 from .outputs import clean, config_inputs
 
 
@@ -144,7 +144,6 @@ def synthesize(args) -> tuple[list[str], list[str]]:
     """Make the MPEG-4 morph targets on a neutral face and write it with them."""
     from .io import write_face
     from .mpeg4.synthesize import synthesize as make_shapes
-    from .pipeline import _RANGE
 
     inputs = [args.asset] + ([args.landmarks] if args.landmarks else [])
     _refuse_inputs(args.output, inputs, "--output")
@@ -154,16 +153,8 @@ def synthesize(args) -> tuple[list[str], list[str]]:
         raise ConfigError("stores no feature points; give --landmarks", file=str(args.asset),
                           field="--landmarks")
     skin = np.ones(asset.mesh.vertex_count, dtype=bool)
-    for selector in args.rigid or []:
-        if selector in asset.mesh.groups:
-            skin[asset.mesh.groups[selector]] = False
-            continue
-        match = _RANGE.match(selector)
-        if not match or not int(match[1]) < int(match[2]) <= asset.mesh.vertex_count:
-            raise ConfigError(f"{selector!r} is neither a group of the mesh nor a vertex range "
-                              f"START:STOP within 0:{asset.mesh.vertex_count}",
-                              file=str(args.asset), field="--rigid")
-        skin[int(match[1]):int(match[2])] = False
+    if args.rigid:
+        skin[select_vertices(asset.mesh, args.rigid, file=str(args.asset), field="--rigid")] = False
     shapes, warnings = make_shapes(asset.mesh.points, asset.mesh.triangles(), dict(landmarks),
                                    skin_mask=skin)
     paths = write_face(args.output, replace(asset, blendshapes=tuple(shapes)))

@@ -6,6 +6,8 @@ numerical core can trust shapes, dtypes and finiteness without re-checking.
 
 from __future__ import annotations
 
+import re
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -153,3 +155,28 @@ class FaceAsset:
                                  field="blendshapes")
             names.add(shape.name)
         object.__setattr__(self, "blendshapes", tuple(self.blendshapes))
+
+
+_RANGE = re.compile(r"^(\d+):(\d+)$")
+
+
+def select_vertices(mesh: Mesh, selectors: str | Sequence[str], *, file: str | None = None,
+                    field: str | None = None) -> np.ndarray:
+    """(K,) sorted vertex indices of group names and ``START:STOP`` ranges (STOP excluded),
+    united: how configs and commands name parts of a mesh (eyes, teeth) in any format."""
+    selectors = [selectors] if isinstance(selectors, str) else list(selectors)
+    groups, n = mesh.groups, mesh.vertex_count
+    chosen = []
+    for selector in selectors:
+        match = _RANGE.match(selector) if isinstance(selector, str) else None
+        if isinstance(selector, str) and selector in groups:
+            chosen.append(np.asarray(groups[selector], dtype=np.int64))
+        elif match and int(match[1]) < int(match[2]) <= n:
+            chosen.append(np.arange(int(match[1]), int(match[2])))
+        else:
+            raise AssetError(f"{selector!r} is neither a group of the mesh ("
+                             f"{', '.join(sorted(groups)) or 'it has none'}) nor a vertex range "
+                             f"START:STOP within 0:{n}", file=file, field=field)
+    if not chosen:
+        raise AssetError("selects no vertices", file=file, field=field)
+    return np.unique(np.concatenate(chosen))

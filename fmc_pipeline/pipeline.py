@@ -7,7 +7,6 @@ all or nothing (:mod:`fmc_pipeline.outputs`).
 from __future__ import annotations
 
 import json
-import re
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -22,7 +21,7 @@ from .errors import AssetError, ConfigError, FmcError, blame, located
 from .geometry import face_normals
 from .io import ReadOptions, adapter_for, read_face
 from .landmarks import REQUIRED_FDPS, fitting_fdps, load_landmarks, validate_landmarks
-from .model import BlendShape, FaceAsset, Landmarks
+from .model import BlendShape, FaceAsset, Landmarks, select_vertices
 from .mpeg4.fapu import compute_fapu
 from .outputs import clean, write_all
 
@@ -100,24 +99,14 @@ def _check_surface(asset: FaceAsset, path: Path) -> None:
                          file=str(path), field="faces")
 
 
-_RANGE = re.compile(r"^(\d+):(\d+)$")
-
-
-def _selector_vertices(selector: str, face: LoadedFace, config: Config, field: str) -> np.ndarray:
-    """A part selector: a group name of the mesh, or a vertex range START:STOP (STOP excluded)."""
-    groups, n = face.asset.mesh.groups, face.asset.mesh.vertex_count
-    if selector in groups:
-        return groups[selector]
-    match = _RANGE.match(selector)
-    if match:
-        start, stop = int(match[1]), int(match[2])
-        if not start < stop <= n:
-            raise ConfigError(f"vertex range {selector} is outside 0:{n} of "
-                              f"{face.spec.path.name}", file=str(config.path), field=field)
-        return np.arange(start, stop)
-    raise ConfigError(f"no group {selector!r} in {face.spec.path.name} (groups: "
-                      f"{', '.join(sorted(groups)) or 'none'}; or give a vertex range START:STOP)",
-                      file=str(config.path), field=field)
+def _selector_vertices(selectors: list[str], face: LoadedFace, config: Config,
+                      field: str) -> np.ndarray:
+    """A part's vertices (model.select_vertices), as a config error naming the part's key."""
+    try:
+        return select_vertices(face.asset.mesh, selectors)
+    except AssetError as error:
+        raise ConfigError(f"{error.bare_message} in {face.spec.path.name}",
+                          file=str(config.path), field=field) from None
 
 
 def _part_vertices(config: Config, face: LoadedFace, side: str) -> dict[str, np.ndarray]:
@@ -126,8 +115,7 @@ def _part_vertices(config: Config, face: LoadedFace, side: str) -> dict[str, np.
     for k, part in enumerate(config.parts):
         selectors = getattr(part, side)
         if selectors:
-            parts[part.name] = np.unique(np.concatenate(
-                [_selector_vertices(s, face, config, f"parts[{k}].{side}") for s in selectors]))
+            parts[part.name] = _selector_vertices(selectors, face, config, f"parts[{k}].{side}")
     return parts
 
 

@@ -148,10 +148,13 @@ BAD_INPUTS = {
         "outputs[0].path", r"would overwrite an input \(target\.path: .*mediapipe_face\.obj\)"),
     "part naming an unknown group": (
         lambda ws: ws.config(parts=[{"name": "eyes", "source": ["eyeballs"]}]), CONFIG,
-        "parts[0].source", r"no group 'eyeballs' in ict_face\.glb \(groups: ict_face"),
+        "parts[0].source", (r"'eyeballs' is neither a group of the mesh \(ict_face, "
+                            r"ict_face/0\) nor a vertex range START:STOP within 0:12549 in "
+                            r"ict_face\.glb")),
     "part with an out-of-range vertex range": (
         lambda ws: ws.config(parts=[{"name": "eyes", "source": ["9409:20000"]}]), CONFIG,
-        "parts[0].source", r"vertex range 9409:20000 is outside 0:12549 of ict_face\.glb"),
+        "parts[0].source", (r"'9409:20000' is neither a group .* nor a vertex range "
+                            r"START:STOP within 0:12549 in ict_face\.glb")),
     "output suffix without a writer": (
         lambda ws: ws.config(outputs=[{"path": "out/face.glb"}, {"path": "out/face.fbx"}]),
         CONFIG, "outputs[1].path", r"no reader/writer for '\.fbx' files \(known: .*\.glb"),
