@@ -53,7 +53,6 @@ import math
 import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 
@@ -574,15 +573,3 @@ def build_animation(asset: FaceAsset, stream: FapStream, *, landmarks=None,
         rotations=rotations, pivots=part_pivots, parts=parts,
         n_vertices=asset.mesh.vertex_count, name=name or _clip_name(stream))
     return animation, warnings
-
-
-def summary(animation: Animation) -> dict[str, Any]:
-    """A JSON-able digest for reports: frames, duration, which parts turn, weight range."""
-    w = animation.weights
-    return {"name": animation.name, "fps": animation.fps, "frames": animation.n_frames,
-            "duration_s": animation.duration, "shapes": len(animation.shape_names),
-            "weight_min": float(w.min()) if w.size else None,
-            "weight_max": float(w.max()) if w.size else None,
-            "rotations": {part: {"pivot": animation.pivots[part].tolist(),
-                                 "vertices": int(animation.parts[part].size)}
-                          for part in animation.rotations}}

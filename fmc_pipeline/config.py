@@ -119,7 +119,6 @@ class OutputSpec:
     """One file to write; the format follows the suffix of ``path``."""
 
     path: Path
-    names: str = "source"
     options: dict[str, Any] = field(default_factory=dict)
 
 
@@ -152,11 +151,6 @@ def load_config(path: str | os.PathLike[str]) -> Config:
     _check_version(doc)
     _check_schema(doc)
     return _build(doc, config_path)
-
-
-def validate_config_file(path: str | os.PathLike[str]) -> Config:
-    """Everything :func:`load_config` checks; writes nothing."""
-    return load_config(path)
 
 
 def selected_shape_names(names: list[str], spec: FaceSpec, *,
@@ -584,8 +578,7 @@ class _Builder:
             for other_index, other in enumerate(outputs):
                 if _same_file(path, other.path):
                     self.doc.error(f"same file as outputs[{other_index}].path ({path})", key)
-            outputs.append(OutputSpec(path=path, names=item.get("names", OutputSpec.names),
-                                      options=dict(item.get("options", {}))))
+            outputs.append(OutputSpec(path=path, options=dict(item.get("options", {}))))
         return tuple(outputs)
 
     def report(self, value: str | None, outputs: tuple[OutputSpec, ...]) -> Path:

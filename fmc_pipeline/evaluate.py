@@ -45,6 +45,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import AssetError
+from .geometry import bounding_box_diagonal
 from .io.atomic import atomic_write_bytes
 
 FORMAT_VERSION = 1
@@ -210,7 +211,7 @@ def evaluate(neutral: np.ndarray, reference: Mapping[str, np.ndarray],
         indices = np.flatnonzero(vertices) if vertices.dtype == bool else np.unique(vertices)
     if len(indices) == 0:
         raise AssetError("no vertex to evaluate", field="vertices")
-    diagonal = float(np.linalg.norm(np.ptp(neutral[indices], axis=0)))
+    diagonal = bounding_box_diagonal(neutral[indices])
     threshold = moving_threshold * diagonal
 
     if regions is None:
@@ -361,7 +362,7 @@ def plot_vertex_errors(points: np.ndarray, triangles: np.ndarray, errors: np.nda
                          hint="pip install 'fmc-pipeline[preview]'") from None
     points = np.asarray(points, dtype=np.float64)
     triangles = np.asarray(triangles, dtype=np.int64)
-    scale = float(np.linalg.norm(np.ptp(points, axis=0))) if scale is None else scale
+    scale = bounding_box_diagonal(points) if scale is None else scale
     values = 100.0 * np.asarray(errors, dtype=np.float64) / scale
     per_triangle = values[triangles].mean(axis=1)
     top = float(np.percentile(values, 99.5)) or 1.0

@@ -27,7 +27,6 @@ from fmc_pipeline.config import (
     config_schema,
     load_config,
     selected_shape_names,
-    validate_config_file,
 )
 from fmc_pipeline.errors import ConfigError
 
@@ -82,8 +81,7 @@ cloning:
   projection: {ray_length: 0.5}
 outputs:
   - path: out/target.glb
-    names: source
-    options: {embed_images: true, extras: [1, 2]}
+    options: {normal_deltas: false}
   - path: out/obj/target.obj
 report: out/run.json
 """
@@ -163,9 +161,9 @@ def test_full_config_resolves_every_path_and_value(folder):
         refine=RefineOptions(enabled=False, pairs_per_round=100, max_rounds=7, min_spacing=0.1),
         projection_ray_length=0.5)
     assert config.outputs == (
-        OutputSpec(path=folder / "out/target.glb", names="source",
-                   options={"embed_images": True, "extras": [1, 2]}),
-        OutputSpec(path=folder / "out/obj/target.obj", names="source", options={}),
+        OutputSpec(path=folder / "out/target.glb",
+                   options={"normal_deltas": False}),
+        OutputSpec(path=folder / "out/obj/target.obj", options={}),
     )
     assert config.report == folder / "out/run.json"
     assert all(p.is_absolute() for p in (config.source.path, config.target.landmarks,
@@ -181,7 +179,7 @@ def test_minimal_config_takes_every_default(folder):
     assert config.cloning == CloningOptions()
     assert config.cloning.projection_ray_length == config.cloning.ray_length == 0.3125
     assert config.cloning.refine == RefineOptions(False, 125, 20, 0.05)
-    assert config.outputs == (OutputSpec(folder / "out/target.glb", "source", {}),)
+    assert config.outputs == (OutputSpec(folder / "out/target.glb", {}),)
     # default report: next to the first output, <stem>.report.json
     assert config.report == folder / "out/target.report.json"
 
@@ -226,12 +224,6 @@ def test_home_is_expanded(folder, monkeypatch):
     config = load_config(write(folder, text))
     assert config.target.path == folder / "target.obj"
     assert config.outputs[0].path == folder / "out/t.glb"
-
-
-def test_validate_config_file_equals_load_config(folder):
-    path = write(folder, FULL)
-    assert validate_config_file(path) == load_config(path)
-    assert not (folder / "out").exists()  # writes nothing
 
 
 def test_yaml_12_scalars(folder):
@@ -433,8 +425,8 @@ def test_unknown_nested_key_says_which_and_the_allowed_ones(folder):
 def test_unknown_key_in_a_list_item(folder):
     text = MINIMAL.replace("  - path: out/target.glb", "  - path: out/target.glb\n    fromat: glb")
     path = write(folder, text)
-    with config_error(path, "outputs[0].fromat", "unknown key 'fromat'.*allowed: path, names, "
-                      "options", line_of(text, "fromat")):
+    with config_error(path, "outputs[0].fromat", "unknown key 'fromat'.*allowed: path, options",
+                      line_of(text, "fromat")):
         load_config(path)
 
 
@@ -783,7 +775,6 @@ def test_schema_defaults_equal_the_dataclass_defaults():
     assert "default" not in _schema_at("cloning", "projection", "ray_length")  # = ray_length
     assert cloning.projection_ray_length == cloning.ray_length
     assert default("parts", "motion") == PartSpec("n", [], []).motion
-    assert default("outputs", "names") == OutputSpec(Path("x")).names
     assert default("outputs", "options") == OutputSpec(Path("x")).options
     spec = FaceSpec(Path("f"), None, Path("l"))
     assert default("source", "include") == list(spec.include)
