@@ -3,8 +3,9 @@
 :func:`build_animation` turns a :class:`~fmc_pipeline.mpeg4.fapstream.FapStream` and a
 :class:`~fmc_pipeline.model.FaceAsset` into an :class:`Animation`: plain arrays, no file format,
 which a writer bakes (glTF: ``io/gltf_animation.py``, a ``weights`` channel plus node rotations;
-USD: a SkelAnimation with ``blendShapeWeights`` time samples at ``timeCodesPerSecond = fps``, and
-the rotations as joints with rigid skinning, :func:`joint_bake`).
+USD: ``io/usd.py`` ``write_animated_usd``, a SkelAnimation with ``blendShapeWeights`` time
+samples at ``timeCodesPerSecond = fps``; the rotations are not baked into USD yet: they would be
+joints with rigid skinning, which :func:`joint_bake` prepares and a test checks).
 
 What is played
     Weights: :func:`~fmc_pipeline.mpeg4.playback.stream_weights` from each blendshape's metadata
