@@ -108,6 +108,7 @@ class CloningOptions:
     projection_ray_length: float | None = None
     normal_offsets: bool = False
     contours: ContourOptions = field(default_factory=ContourOptions)
+    smoothing: float = 1.0  # x ENS0; 0 = the paper's interpolation (docs/decisions/003)
 
     def __post_init__(self):
         if self.projection_ray_length is None:
@@ -549,7 +550,8 @@ class _Builder:
         contours = data.get("contours", {})
         # Only keys present are passed, so the dataclass defaults stay the one source of truth.
         return CloningOptions(
-            **{k: float(data[k]) for k in ("moving_threshold", "ray_length") if k in data},
+            **{k: float(data[k]) for k in ("moving_threshold", "ray_length", "smoothing")
+               if k in data},
             refine=RefineOptions(**{k: _REFINE_TYPES[k](v) for k, v in refine.items()}),
             projection_ray_length=float(projection["ray_length"])
             if "ray_length" in projection else None,

@@ -206,7 +206,8 @@ def settings_from(config: Config) -> CloneSettings:
         max_rounds=options.refine.max_rounds, min_spacing=options.refine.min_spacing,
         projection_ray_length=options.projection_ray_length,
         normal_offsets=options.normal_offsets, contour_pairs=options.contours.pairs,
-        contour_walk=options.contours.walk, contour_spacing=options.contours.spacing)
+        contour_walk=options.contours.walk, contour_spacing=options.contours.spacing,
+        smoothing=options.smoothing)
 
 
 def clone_job(config: Config, job: Job, progress: Progress | None = None) -> CloneResult:

@@ -787,13 +787,13 @@ def test_schema_defaults_equal_the_dataclass_defaults():
 def test_every_cloning_option_is_in_the_schema_and_back():
     props = _schema_at("cloning")["properties"]
     assert set(props) == {"moving_threshold", "ray_length", "refine", "projection",
-                          "normal_offsets", "contours"}
+                          "normal_offsets", "contours", "smoothing"}
     assert set(props["contours"]["properties"]) == {f.name for f in
                                                     dataclasses.fields(ContourOptions)}
     assert set(props["refine"]["properties"]) == {f.name for f in dataclasses.fields(RefineOptions)}
     assert {f.name for f in dataclasses.fields(CloningOptions)} == \
         {"moving_threshold", "ray_length", "refine", "projection_ray_length", "normal_offsets",
-         "contours"}
+         "contours", "smoothing"}
 
 
 def test_config_fields():

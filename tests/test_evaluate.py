@@ -192,10 +192,10 @@ def _motion(case, deltas):
 
 
 # Measured when pinned (53 shapes; python -m benchmarks for the full-size cases):
-#   small_warp:   this project 2.23 %, nearest vertex 20.0 %, Pandzic 21.2 %
-#   small_remesh: this project 20.6 %, nearest vertex 4.6 %, Pandzic 2.0 %
-SMALL_WARP_BOUND = 3.1  # % motion error, 2.40 + 30 %
-SMALL_REMESH_BOUND = 21.2  # % motion error, 16.3 + 30 %
+#   small_warp:   this project 2.73 %, nearest vertex 20.0 %, Pandzic 21.2 %
+#   small_remesh: this project 4.86 %, nearest vertex 4.6 %, Pandzic 2.0 %
+SMALL_WARP_BOUND = 3.5  # % motion error, 2.73 + 30 % (smoothing 1.0, decision 003)
+SMALL_REMESH_BOUND = 6.3  # % motion error, 4.86 + 30 % (nearest-vertex copy: 4.60)
 
 
 def test_stored_remesh_lies_on_the_ict_surface():
@@ -216,10 +216,9 @@ def test_cross_shape_motion_error_is_pinned_and_beats_nearest_vertex():
 
 
 def test_cross_topology_motion_error_is_pinned():
-    """Today the core loses to the nearest-vertex copy here (16 % against 4.6 %: the target's
-    landmarks sit up to half an edge off, and the interpolating RBF turns that into bumps of G;
-    docs/benchmarks.md). The bound only stops it from getting worse: tighten it when the core
-    improves."""
+    """On a 2k remesh of its own surface the core is level with a nearest-vertex copy (4.9 %
+    against 4.6 %; the target's landmarks sit up to half an edge off: docs/decisions/003). The
+    bound stops it from getting worse: tighten it when the core improves."""
     case = case_small_remesh(_small())
     deltas = clone(case.source, case.target, case.shapes, case.fit_fdps).deltas
     assert all(np.isfinite(d).all() for d in deltas.values())

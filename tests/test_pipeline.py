@@ -89,12 +89,13 @@ def test_every_cloning_option_reaches_the_core(workspace):
                "projection": {"ray_length": 0.5},
                "refine": {"enabled": True, "pairs_per_round": 7, "max_rounds": 3,
                           "min_spacing": 0.01},
-               "contours": {"walk": "greedy", "pairs": True, "spacing": 0.1}}
+               "contours": {"walk": "greedy", "pairs": True, "spacing": 0.1},
+               "smoothing": 0.5}
     settings = settings_from(load_config(workspace.config(cloning=cloning)))
     assert settings == CloneSettings(
         moving_threshold=0.002, ray_length=0.25, refine=True, pairs_per_round=7, max_rounds=3,
         min_spacing=0.01, projection_ray_length=0.5, normal_offsets=True, contour_pairs=True,
-        contour_walk="greedy", contour_spacing=0.1)
+        contour_walk="greedy", contour_spacing=0.1, smoothing=0.5)
     defaults = CloneSettings()
     unchanged = [name for name in CloneSettings.__dataclass_fields__
                  if getattr(settings, name) == getattr(defaults, name)]

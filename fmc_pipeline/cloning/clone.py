@@ -52,6 +52,7 @@ class CloneSettings:
     projection_ray_length: float | None = None
     normal_offsets: bool = False
     contour_pairs: bool = False
+    smoothing: float = 1.0
     contour_walk: str = "geodesic"
     contour_spacing: float = 0.0
 
@@ -127,7 +128,7 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
                             "the fit needs at least 4")
     pairs = fitting.Correspondences(fixed={source.landmarks[f]: target.points[target.landmarks[f]]
                                            for f in fdps})
-    rbf = fitting.solve(source.points, pairs)
+    rbf = fitting.solve(source.points, pairs, settings.smoothing * source_fapu.ens0)
     stages = {"feature_points": len(pairs)}
 
     # Stage 2: eye and lip contours.
@@ -158,7 +159,7 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
                                         spacing=settings.contour_spacing * source_fapu.ens0)
     if contour:
         pairs.fixed.update(contour)
-        rbf = fitting.solve(source.points, pairs)
+        rbf = fitting.solve(source.points, pairs, settings.smoothing * source_fapu.ens0)
     stages["contours"] = len(pairs)
 
     # Stage 3: refinement along the normals of the vertices that move.
@@ -174,7 +175,7 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
         enabled=settings.refine, pairs_per_round=settings.pairs_per_round,
         max_rounds=settings.max_rounds, ray_length=settings.ray_length * target_fapu.ens0,
         min_spacing=settings.min_spacing * source_fapu.ens0,
-        tolerance=1e-6 * target_fapu.ens0)
+        tolerance=1e-6 * target_fapu.ens0, smoothing=settings.smoothing * source_fapu.ens0)
     rbf, rounds = fitting.refine(
         rbf, pairs, source.points, source_triangles, movable, target_surface, refine_settings,
         source_labels, target_labels,

@@ -36,6 +36,7 @@ class RefineSettings:
     ray_length: float = 1.0
     min_spacing: float = 0.0
     tolerance: float = 0.0
+    smoothing: float = 0.0
 
 
 @dataclass
@@ -55,9 +56,10 @@ class Correspondences:
         return len({**self.refined, **self.fixed})
 
 
-def solve(source_points: np.ndarray, pairs: Correspondences) -> HardyRBF:
+def solve(source_points: np.ndarray, pairs: Correspondences,
+          smoothing: float = 0.0) -> HardyRBF:
     _, centres, targets = pairs.arrays(source_points)
-    return fit_hardy_rbf(centres, targets)
+    return fit_hardy_rbf(centres, targets, smoothing=smoothing)
 
 
 def closest_on_polyline(queries: np.ndarray, polyline: np.ndarray) -> np.ndarray:
@@ -137,7 +139,7 @@ def refine(rbf: HardyRBF, pairs: Correspondences, source_points: np.ndarray,
         if added == 0:
             break
         rounds += 1
-        rbf = solve(source_points, pairs)
+        rbf = solve(source_points, pairs, settings.smoothing)
         if progress is not None:
             progress(rounds, len(pairs))
     return rbf, rounds

@@ -67,10 +67,17 @@ class HardyRBF:
 
 
 def fit_hardy_rbf(centres: np.ndarray, targets: np.ndarray,
-                  radii: np.ndarray | None = None) -> HardyRBF:
+                  radii: np.ndarray | None = None, smoothing: float = 0.0) -> HardyRBF:
     """Solve for G with G(centres[i]) = targets[i] (eqs. 7-10).
 
     centres, targets : (n, 3) float64; radii : (n,) or None for the paper's nearest-centre rule.
+    smoothing : >= 0, scene units. 0 interpolates (the paper). Otherwise G passes near, not
+        through, each target (ridge regression, beyond the paper): hand-placed feature points sit
+        up to half an edge off, and an interpolating G turns that into bumps whose slope carries
+        into every shape's motion. The multiquadric kernel is conditionally *negative* definite
+        (Micchelli), so the ridge term is subtracted from its diagonal; adding it would push the
+        system towards singular. Targets an affine map explains are still met exactly (their
+        kernel weights are zero either way), so self- and affine clones stay exact.
     Raises CloningError for coincident centres or a system that is singular (e.g. all centres on
     one plane, where the affine term is not determined).
     """
@@ -92,6 +99,7 @@ def fit_hardy_rbf(centres: np.ndarray, targets: np.ndarray,
     homogeneous = np.hstack([centres, np.ones((n, 1))])
     system = np.zeros((n + 4, n + 4))
     system[:n, :n] = _kernel(centres, centres, radii)
+    system[np.arange(n), np.arange(n)] -= smoothing
     system[:n, n:] = homogeneous
     system[n:, :n] = homogeneous.T
     rhs = np.zeros((n + 4, 3))

@@ -72,3 +72,33 @@ def test_too_few_and_mismatched_inputs():
         fit_hardy_rbf(np.eye(3), np.eye(3))
     with pytest.raises(CloningError, match=r"must both be \(n, 3\)"):
         fit_hardy_rbf(np.zeros((5, 3)), np.zeros((4, 3)))
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), smoothing=st.floats(0.01, 10.0))
+def test_smoothing_keeps_affine_maps_exact(seed, smoothing):
+    rng = np.random.default_rng(seed)
+    centres = rng.normal(size=(30, 3)) * 5
+    matrix = rng.normal(size=(3, 3)) + 3 * np.eye(3)
+    rbf = fit_hardy_rbf(centres, centres @ matrix.T + 1.0, smoothing=smoothing)
+    probes = rng.normal(size=(50, 3)) * 10
+    np.testing.assert_allclose(rbf(probes), probes @ matrix.T + 1.0, atol=1e-8 * 50)
+
+
+def test_smoothing_follows_the_trend_not_the_noise():
+    """Noisy samples of a smooth map: the ridge fit stays nearer the map between the centres,
+    and no longer passes through each noisy target."""
+    rng = np.random.default_rng(7)
+    centres = rng.uniform(-5, 5, size=(60, 3))
+
+    def smooth(p):
+        return p + 0.3 * np.sin(p[:, [1, 2, 0]] / 3)
+
+    noisy = smooth(centres) + rng.normal(scale=0.05, size=centres.shape)
+    probes = rng.uniform(-4, 4, size=(400, 3))
+    exact = fit_hardy_rbf(centres, noisy)
+    ridge = fit_hardy_rbf(centres, noisy, smoothing=2.0)
+    error = lambda rbf: np.abs(rbf(probes) - smooth(probes)).mean()  # noqa: E731
+    assert error(ridge) < error(exact)
+    np.testing.assert_allclose(exact(centres), noisy, atol=1e-8)
+    assert np.abs(ridge(centres) - noisy).max() > 1e-3
