@@ -7,7 +7,7 @@ points already aligned onto the target (the same landmark similarity as the base
 ``<c>/source_triangles``, ``<c>/deltas`` (S, N, 3) aligned source deltas, ``<c>/target``
 (M, 3), ``<c>/target_triangles``, and ``cases`` (the case names). OUT.npz gets ``<c>/deltas``
 (S, M, 3), per run ``<c>/bind_s``, ``<c>/evaluate_s`` and ``<c>/peak_bytes`` (benchmarks/memory.py),
-``<c>/error`` (empty when it worked) and ``blender_version``.
+``<c>/error`` (empty when it worked), ``<c>/memory_method`` and ``blender_version``.
 
 How: the target gets a Surface Deform modifier whose target is the source; it is bound once at rest
 (timed as the fit), then each shape key of the source is set to 1 alone and the evaluated target
@@ -94,7 +94,7 @@ def main(argv):
         try:
             binds, evaluations, peaks = [], [], []
             for _ in range(repeat):
-                with PeakRss() as peak:
+                with PeakRss(thread=False) as peak:  # no thread beside bpy (memory.py)
                     deltas, bind_s, evaluate_s = run_case(
                         bpy, data[f"{case}/source"], data[f"{case}/source_triangles"],
                         data[f"{case}/deltas"], data[f"{case}/target"],
@@ -102,9 +102,11 @@ def main(argv):
                 binds.append(bind_s)
                 evaluations.append(evaluate_s)
                 peaks.append(peak.bytes)
+                method = peak.method
             result.update({f"{case}/deltas": deltas, f"{case}/bind_s": np.array(binds),
                            f"{case}/evaluate_s": np.array(evaluations),
-                           f"{case}/peak_bytes": np.array(peaks), f"{case}/error": np.array("")})
+                           f"{case}/peak_bytes": np.array(peaks), f"{case}/error": np.array(""),
+                           f"{case}/memory_method": np.array(method)})
         except Exception as exc:  # reported per case in the benchmark table, not hidden
             result[f"{case}/error"] = np.array(f"{type(exc).__name__}: {exc}")
     np.savez(out_file, **result)

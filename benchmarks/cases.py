@@ -8,6 +8,7 @@ self_ict           the ICT face (9,409 skin + 3,140 eyeball vertices, 53 shapes)
 self_mediapipe     the MediaPipe face (468) with the shapes the sample clones onto it, onto itself
 remesh_50          ICT onto its own surface remeshed to ~50 % of the skin vertices
 remesh_200         ICT onto its own surface remeshed to ~200 % of the skin vertices
+remesh_200_detail  the same target with 0.5 mm bumps along the normal (detail finer than ICT)
 warp               ICT onto a known smooth non-rigid warp of itself (same mesh)
 paper_size         ICT remeshed to ~1,500 skin vertices (source) onto ICT remeshed to ~1,100
                    and warped (target): meshes the size of the paper's Table 1 (367-2,197)
@@ -18,6 +19,8 @@ Reference shapes:
 * remeshed targets: every target vertex lies on the source surface (benchmarks/remesh.py), at a
   known triangle and barycentric coordinates; its reference delta is the source deltas
   interpolated there;
+* remesh_200_detail: the remeshed reference plus the bumps' height times the turn of the
+  source's normal under the shape (case_remesh_detail);
 * warp W: reference = W(neutral + delta) - W(neutral), on the remeshed points for paper_size.
 
 Landmarks of a remeshed face: for each source FDP, the new vertex nearest to it *along the source
@@ -42,6 +45,7 @@ from scipy.sparse.csgraph import dijkstra
 
 from fmc_pipeline.cloning.clone import Face, PartPair, clone
 from fmc_pipeline.cloning.contours import MeshGraph
+from fmc_pipeline.geometry import vertex_normals
 from fmc_pipeline.io import read_face
 from fmc_pipeline.landmarks import fitting_fdps, load_landmarks
 
@@ -257,6 +261,60 @@ def case_remesh(vertex_count: int, name: str, seed: int, names=None) -> Case:
                 [PartPair("eye_a"), PartPair("eye_b")])
 
 
+DETAIL_AMPLITUDE = 0.05  # cm: 0.5 mm bumps
+DETAIL_WAVELENGTH = 1.2  # cm: about 6 edges of the 200 % remesh per period, 4 of ICT's
+
+
+def detail_height(points: np.ndarray, amplitude: float = DETAIL_AMPLITUDE,
+                  wavelength: float = DETAIL_WAVELENGTH) -> np.ndarray:
+    """(K,) a known height field (cm): an egg-crate of +-``amplitude`` bumps, ``wavelength``
+    apart in the face's x and y."""
+    k = 2 * np.pi / wavelength
+    return amplitude * np.sin(k * points[:, 0]) * np.sin(k * points[:, 1])
+
+
+def _surface_normals(remeshed, points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """(K, 3) the smooth (area-weighted vertex normal, barycentric, unit) normal of the mesh
+    (points, triangles) at each remeshed vertex's place on it."""
+    interpolated = remeshed.sample(triangles, vertex_normals(points, triangles))
+    return interpolated / np.linalg.norm(interpolated, axis=1, keepdims=True)
+
+
+def case_remesh_detail(vertex_count: int, name: str, seed: int, names=None) -> Case:
+    """The remesh case with surface detail finer than the source: every target skin vertex p
+    (ON the source surface) is pushed along the source's smooth normal n(p) by a known height
+    h(p) (:func:`detail_height`, 0.5 mm bumps). The reference shape carries the detail turned
+    with the surface: with d(p) the source deltas and n'(p) the normal of the moved source
+    (neutral + deltas) at the same place, reference = d(p) + h(p) (n'(p) - n(p)), i.e. the
+    detail rides the skin as a displacement map does. (This is the model the core's
+    ``normal_offsets`` encodes, with G's normals: the case shows what that encoding can gain.)"""
+    data = ict()
+    remeshed = remeshed_ict(vertex_count, seed)
+    new = remeshed.remeshed
+    skin_points, skin_triangles = data.points[:SKIN], data.skin_triangles
+    height = detail_height(new.points)[:, None]
+    normal = _surface_normals(new, skin_points, skin_triangles)
+    detailed = RemeshedIct(Remeshed(new.points + height * normal, new.triangles, new.host,
+                                    new.barycentric), remeshed.landmarks, remeshed.shapes)
+    points, triangles, landmarks = _with_eyes(detailed)
+    offset = len(new.points)
+    target = Face(points, triangles, landmarks, eye_parts(offset), "remeshed_detail")
+    shapes = _pick(data.shapes, names)
+    eyes = len(data.points) - SKIN
+    reference = {}
+    for shape, sampled in remeshed.shapes:
+        if shape not in dict(shapes):
+            continue
+        moved = _surface_normals(new, skin_points + dict(data.shapes)[shape][:SKIN],
+                                 skin_triangles)
+        reference[shape] = np.vstack([sampled + height * (moved - normal), np.zeros((eyes, 3))])
+    share = round(100 * offset / SKIN)
+    return Case(name, f"ICT onto its surface remeshed to {offset:,} skin vertices ({share} %) "
+                f"with +-{10 * DETAIL_AMPLITUDE:g} mm bumps along the normal + eyeballs",
+                ict_face(label="source"), target, shapes, reference, data.fdps,
+                [PartPair("eye_a"), PartPair("eye_b")])
+
+
 def case_warp(names=None) -> Case:
     data = ict()
     target = ict_face(smooth_warp(data.points), "warped")
@@ -313,6 +371,8 @@ CASES = {
     "self_mediapipe": case_self_mediapipe,
     "remesh_50": lambda names=None: case_remesh(SKIN // 2, "remesh_50", 1, names),
     "remesh_200": lambda names=None: case_remesh(2 * SKIN, "remesh_200", 2, names),
+    "remesh_200_detail": lambda names=None: case_remesh_detail(2 * SKIN, "remesh_200_detail", 2,
+                                                               names),
     "warp": case_warp,
     "paper_size": case_paper_size,
 }

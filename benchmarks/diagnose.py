@@ -4,8 +4,8 @@ On the cross-topology cases the right *binding* is known (each target vertex's t
 barycentric coordinates on the source, benchmarks/remesh.py) and the right *morph* is the
 identity (the target is the source's own surface). So the core's error splits into:
 
-* G alone: the core's fitted G, with the true binding;
-* G on the feature points alone (stage 1, no contours), with the true binding;
+* G alone: the core's fitted G (default settings: the feature points only, decision 002), with
+  the true binding;
 * the binding alone: the core's projection, with G = identity;
 * both: the core as it is.
 
@@ -21,7 +21,6 @@ import sys
 import numpy as np
 import scipy.sparse
 
-from fmc_pipeline.cloning import fit as fitting
 from fmc_pipeline.cloning.clone import clone
 from fmc_pipeline.evaluate import evaluate, format_rows
 
@@ -51,8 +50,6 @@ def diagnose(name: str) -> str:
     core = _weights(skin_triangles, result.projection.triangle, result.projection.barycentric,
                     len(source))
     fdps = result.report["feature_points_used"]
-    stage1 = fitting.solve(source, fitting.Correspondences(fixed={
-        case.source.landmarks[f]: case.target.points[case.target.landmarks[f]] for f in fdps}))
 
     def transfer(weights, morph):
         fitted = source if morph is None else morph(source)
@@ -65,8 +62,7 @@ def diagnose(name: str) -> str:
         return out
 
     rows = []
-    for label, weights, morph in [("core G (FDPs + contours), true binding", true, result.rbf),
-                                  ("G on the FDPs only, true binding", true, stage1),
+    for label, weights, morph in [("core G, true binding", true, result.rbf),
                                   ("core binding, G = identity", core, None),
                                   ("core (both)", core, result.rbf)]:
         overall = evaluate(case.target.points, case.reference, transfer(weights, morph),

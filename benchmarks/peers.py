@@ -12,6 +12,7 @@ reference shapes never move them).
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import tempfile
 from pathlib import Path
@@ -38,6 +39,22 @@ def blender_python() -> tuple[str | None, str]:
             return candidate, probe.stdout.strip().splitlines()[-1]
         reasons.append(f"{candidate}: import bpy failed")
     return None, "; ".join(reasons) or "no interpreter with bpy"
+
+
+def _failure(run: subprocess.CompletedProcess) -> str:
+    """Why the Blender process failed, in one line: its exit code (or the signal that killed
+    it: a crash leaves no Python traceback) and the last lines of stderr and stdout."""
+    code = run.returncode
+    if code < 0:
+        try:
+            what = f"killed by {signal.Signals(-code).name}"
+        except ValueError:
+            what = f"killed by signal {-code}"
+    else:
+        what = f"exit code {code}" if code else "exit code 0 but no output file"
+    tail = [line for text in (run.stderr, run.stdout)
+            for line in (text or "").strip().splitlines()[-2:] if line.strip()]
+    return f"Blender run failed ({what})" + (": " + " | ".join(tail) if tail else "")
 
 
 def _skin(face):
@@ -69,10 +86,10 @@ def surface_deform(cases: list[Case], python: str, repeat: int) -> dict[str, dic
         source_file, out_file = Path(folder) / "in.npz", Path(folder) / "out.npz"
         np.savez(source_file, **payload)
         run = subprocess.run([python, str(SCRIPT), str(source_file), str(out_file), str(repeat)],
-                             capture_output=True, text=True, timeout=1800)
+                             capture_output=True, text=True, timeout=1800,
+                             stdin=subprocess.DEVNULL)
         if run.returncode != 0 or not out_file.exists():
-            tail = (run.stderr or run.stdout).strip().splitlines()[-3:]
-            return {c.name: {"error": "Blender run failed: " + " | ".join(tail)} for c in cases}
+            return {c.name: {"error": _failure(run)} for c in cases}
         result = np.load(out_file)
         version = str(result["blender_version"])
         out = {}
@@ -91,9 +108,12 @@ def surface_deform(cases: list[Case], python: str, repeat: int) -> dict[str, dic
             binds = result[f"{case.name}/bind_s"].tolist()
             evaluations = result[f"{case.name}/evaluate_s"].tolist()
             peaks = result[f"{case.name}/peak_bytes"].tolist()
+            memory = (str(result[f"{case.name}/memory_method"])
+                      if f"{case.name}/memory_method" in result else "")
             out[case.name] = {
-                "deltas": deltas, "version": version,
-                "runs": [{"fit": b, "clone": e, "total": b + e, "peak_bytes": p}
+                "deltas": deltas, "version": version, "memory_method": memory,
+                "runs": [{"fit": b, "clone": e, "total": b + e, "peak_bytes": p,
+                          "per_shape": e / max(len(case.shapes), 1)}
                          for b, e, p in zip(binds, evaluations, peaks)],
                 "report": {"moving_vertices": None, "correspondences": correspondences,
                            "iterations": 0},

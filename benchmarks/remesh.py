@@ -7,7 +7,8 @@ triangle of the source mesh by barycentric coordinates, so any per-vertex field 
 How (benchmark-only dependency: ``fast-simplification``, see ``benchmarks/requirements.txt``):
 
 1. for more vertices than the source, split every triangle into four at its edge midpoints (the
-   midpoints lie on the source triangles); for fewer, start from the source itself;
+   midpoints lie on the source triangles), twice if once is not enough (targets of more than
+   ~4x the source's vertices); for fewer, start from the source itself;
 2. quadric decimation (Fast-Quadric-Mesh-Simplification) down to the wanted vertex count: new
    connectivity, new positions (near, not on, the surface);
 3. every vertex slides a random fraction (0-0.3) of the way towards one of its neighbours
@@ -84,18 +85,24 @@ def _ring_triangles(triangles: np.ndarray, vertex_count: int,
 
 def closest_on_candidates(points: np.ndarray, candidates: scipy.sparse.csr_matrix,
                           rows: np.ndarray, source_points: np.ndarray,
-                          source_triangles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                          source_triangles: np.ndarray,
+                          chunk: int = 20000) -> tuple[np.ndarray, np.ndarray]:
     """For each point k, the closest point on the source triangles listed in row rows[k] of
     ``candidates``. Returns (host triangle (K,), closest point (K, 3))."""
-    sub = candidates[rows]
-    pair_point = np.repeat(np.arange(len(points)), np.diff(sub.indptr))
-    pair_triangle = sub.indices
-    corners = source_points[source_triangles[pair_triangle]]
-    where = trimesh.triangles.closest_point(corners, points[pair_point])
-    distance = np.linalg.norm(where - points[pair_point], axis=1)
-    order = np.lexsort((distance, pair_point))
-    first = order[np.concatenate([[True], pair_point[order][1:] != pair_point[order][:-1]])]
-    return pair_triangle[first], where[first]
+    host = np.zeros(len(points), dtype=np.int64)
+    closest = np.zeros((len(points), 3))
+    for start in range(0, len(points), chunk):  # bounded memory on 100k-vertex meshes
+        part = slice(start, start + chunk)
+        sub = candidates[rows[part]]
+        pair_point = np.repeat(np.arange(len(points[part])), np.diff(sub.indptr))
+        pair_triangle = sub.indices
+        corners = source_points[source_triangles[pair_triangle]]
+        where = trimesh.triangles.closest_point(corners, points[part][pair_point])
+        distance = np.linalg.norm(where - points[part][pair_point], axis=1)
+        order = np.lexsort((distance, pair_point))
+        first = order[np.concatenate([[True], pair_point[order][1:] != pair_point[order][:-1]])]
+        host[part], closest[part] = pair_triangle[first], where[first]
+    return host, closest
 
 
 def remesh(points: np.ndarray, triangles: np.ndarray, vertex_count: int, seed: int = 0,
@@ -110,7 +117,12 @@ def remesh(points: np.ndarray, triangles: np.ndarray, vertex_count: int, seed: i
     used = np.unique(triangles)
     rng = np.random.default_rng(seed)
     if vertex_count > len(used):
-        work_points, work_triangles, work_host = _subdivide(points, triangles)
+        # Split until there are more vertices than wanted (once up to ~4x the source, twice
+        # up to ~16x). Quarter k of a split lies in triangle k % T of the mesh split, so
+        # triangle k of any level lies in source triangle k % len(triangles).
+        work_points, work_triangles, _ = _subdivide(points, triangles)
+        while len(work_points) < vertex_count:
+            work_points, work_triangles, _ = _subdivide(work_points, work_triangles)
         # Midpoints on straight edges and coplanar quarters give the decimation collinear
         # vertices (zero-area triangles): first slide every vertex a random fraction of the way
         # towards the centre of one of its triangles, which keeps it on that source triangle.

@@ -4,13 +4,17 @@ Builds every case (benchmarks/cases.py), runs each method on it ``--repeat`` tim
 last run with :func:`fmc_pipeline.evaluate.evaluate`, prints one compact table and writes the
 whole record to ``benchmarks/results/<timestamp>.json`` and ``benchmarks/results/latest.json``.
 
-Methods: this project's ``clone`` with default settings (``fmc``) and with
-``CloneSettings(refine=True)`` (``fmc_refine``), the nearest-vertex and Pandzic baselines
+Methods: this project's ``clone`` with default settings (``fmc``), with
+``CloneSettings(refine=True)`` (``fmc_refine``) and with ``CloneSettings(normal_offsets=True)``
+(``fmc_normal_offsets``), the nearest-vertex and Pandzic baselines
 (benchmarks/baselines.py) and, when a Python with ``bpy`` is found, Blender's Surface Deform
 (benchmarks/peers.py). Times are medians over the runs; each ratio divides a method's number by
-``fmc``'s in the same run. The refinement row runs ``--refine-repeat`` times (default 1): one
-run costs 20-30 s on the 12k-vertex cases, and three would blow the suite's 3-minute budget.
-Peak memory: benchmarks/memory.py (RSS increase during the call, sampled every 2 ms).
+``fmc``'s in the same run. The refinement row runs ``--refine-repeat`` times (default 1):
+one run cost 15-30 s on the 12k-vertex cases with the paper's interpolating fit (2-4 s with the
+ridge term of decision 003).
+Peak memory: benchmarks/memory.py (RSS increase during the call: the kernel's high-water mark,
+reset before the call). How time and memory grow with the target: ``python -m
+benchmarks.scaling`` (benchmarks/scaling.py).
 """
 
 from __future__ import annotations
@@ -44,23 +48,24 @@ QUICK_CASES = ("self_mediapipe", "remesh_50", "warp", "paper_size")
 QUICK_SHAPES = ("jawOpen", "mouthClose", "mouthFunnel", "mouthRollLower", "mouthSmile_L",
                 "mouthPucker", "eyeBlink_L", "eyeBlink_R", "eyeSquint_L", "browInnerUp_R",
                 "cheekPuff_L", "noseSneer_R")
-QUICK_REFINE_CASES = ("self_mediapipe", "paper_size")  # refinement is 20-30 s on the others
+QUICK_REFINE_CASES = ("self_mediapipe", "paper_size")  # refinement is 2-4 s on the others
 
 METHODS = {
     "fmc": "this project, default settings",
     "fmc_refine": "this project, CloneSettings(refine=True)",
+    "fmc_normal_offsets": "this project, CloneSettings(normal_offsets=True)",
     "nearest_vertex": "baseline: nearest-vertex delta copy after a landmark similarity",
     "pandzic": "baseline: closest-point barycentric transfer after a landmark similarity",
     "blender": "peer: Blender Surface Deform (bpy) after a landmark similarity",
 }
 
 
-def _call(method: str, case: Case):
-    if method == "fmc":
-        return clone(case.source, case.target, case.shapes, case.fit_fdps, parts=case.parts)
-    if method == "fmc_refine":
-        return clone(case.source, case.target, case.shapes, case.fit_fdps,
-                     CloneSettings(refine=True), parts=case.parts)
+def _call(method: str, case: Case, progress=None):
+    settings = {"fmc": CloneSettings(), "fmc_refine": CloneSettings(refine=True),
+                "fmc_normal_offsets": CloneSettings(normal_offsets=True)}
+    if method in settings:
+        return clone(case.source, case.target, case.shapes, case.fit_fdps, settings[method],
+                     parts=case.parts, progress=progress)
     if method == "nearest_vertex":
         return baselines.nearest_vertex(case.source, case.target, case.shapes, case.fit_fdps,
                                         case.parts)
@@ -71,13 +76,26 @@ def _call(method: str, case: Case):
 
 
 def _timed(method: str, case: Case):
+    marks: list[float] = []
+
+    def progress(stage: str, done: int, total: int) -> None:
+        if stage == "transfer":
+            marks.append(time.perf_counter())
+
     with PeakRss() as peak:
         started = time.perf_counter()
-        result = _call(method, case)
+        result = _call(method, case, progress if method.startswith("fmc") else None)
         total = time.perf_counter() - started
     timings = result.report["timings_s"]
+    shapes = len(case.shapes)
+    # Per shape: the core's transfer of one shape (from its progress callback: the time from the
+    # first shape's end to the last's, over the shapes in between), the projection left out as
+    # Blender's binding is; the baselines' clone / shapes.
+    per_shape = ((marks[-1] - marks[0]) / (len(marks) - 1) if len(marks) > 1
+                 else timings["clone"] / max(shapes, 1))
     return result, {"fit": timings["fit"], "clone": timings["clone"], "total": total,
-                    "peak_bytes": peak.bytes}
+                    "per_shape": per_shape, "peak_bytes": peak.bytes,
+                    "peak_rss_bytes": peak.absolute, "memory_method": peak.method}
 
 
 def _report(report: dict) -> dict:
@@ -86,8 +104,9 @@ def _report(report: dict) -> dict:
 
 
 def _median(runs: list[dict]) -> dict:
-    return {k: statistics.median(r[k] for r in runs) for k in ("fit", "clone", "total")} | {
-        "peak_mib": statistics.median(r["peak_bytes"] for r in runs) / 2 ** 20}
+    out = {k: statistics.median(r[k] for r in runs) for k in ("fit", "clone", "total")}
+    out["per_shape"] = statistics.median(r.get("per_shape", 0.0) for r in runs)
+    return out | {"peak_mib": statistics.median(r["peak_bytes"] for r in runs) / 2 ** 20}
 
 
 def _regions(case: Case) -> dict[str, np.ndarray]:
@@ -147,6 +166,14 @@ def _versions() -> dict:
     return out
 
 
+THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def _threads() -> dict:
+    """The thread-count variables of the environment (None: unset, the libraries' default)."""
+    return {k: os.environ.get(k) for k in THREAD_VARIABLES}
+
+
 def _cpu() -> str:
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -169,7 +196,8 @@ def _seconds(value):
     return "-" if value is None else ("<0.01" if value < 0.005 else f"{value:.2f}")
 
 
-HEADERS = ["case / method", "moving", "corr", "iter", "fit s", "clone s", "total s", "x time",
+HEADERS = ["case / method", "moving", "corr", "iter", "fit s", "clone s", "ms/shape", "total s",
+           "x time",
            "peak MiB", "eq11 %", "motion %", "x motion", "max %", "lips %", "lids %"]
 
 
@@ -207,6 +235,7 @@ def table(record: dict, plain_rows: bool = False):
             rows.append([
                 label, _fmt(report["moving_vertices"], 0), _fmt(report["correspondences"], 0),
                 _fmt(report["iterations"], 0), _seconds(median["fit"]), _seconds(median["clone"]),
+                _fmt(1e3 * median["per_shape"] if "per_shape" in median else None),
                 _seconds(median["total"]), _fmt(ratio["total_s"]), _fmt(median["peak_mib"], 1),
                 _fmt(s["eq11"], 4), _fmt(s["motion"]), _fmt(ratio["motion"]),
                 _fmt(s["max_error"]), _fmt(s["lips_motion"]), _fmt(s["eyelids_motion"])])
@@ -214,8 +243,9 @@ def table(record: dict, plain_rows: bool = False):
         ("eq11: paper's error on positions; motion: sum|d_ref-d|/sum|d_ref| over moving "
          "vertices; max: worst vertex, % of bbox diagonal; lips/lids: motion error there"),
         ("x time, x motion: this row / fmc in the same run (total seconds, motion error); "
-         f"times: median of {record['settings']['repeat']} run(s); peak MiB: RSS increase "
-         "during the call (benchmarks/memory.py)"),
+         f"times: median of {record['settings']['repeat']} run(s); ms/shape: the core's "
+         "transfer of one shape (projection excluded, like Blender's binding), others clone / "
+         "shapes; peak MiB: RSS increase during the call (benchmarks/memory.py)"),
     ]
     peer = record["peers"]["blender"]
     if not peer["available"]:
@@ -263,7 +293,8 @@ def main(argv=None) -> int:
         "version": 1, "timestamp": stamp,
         "command": "python -m benchmarks " + " ".join(sys.argv[1:] if argv is None else argv),
         "machine": {"cpu": _cpu(), "cores": os.cpu_count(), "platform": platform.platform(),
-                    "load_average_at_start": list(os.getloadavg()), **_versions()},
+                    "load_average_at_start": list(os.getloadavg()), "threads": _threads(),
+                    **_versions()},
         "settings": {"repeat": repeat, "refine_repeat": args.refine_repeat, "quick": args.quick,
                      "shapes": list(names) if names else "all"},
         "methods": {m: METHODS[m] for m in methods},
