@@ -153,7 +153,7 @@ def _assert_usd_shape_keys(mesh: dict, asset: FaceAsset, names: list[str]) -> No
 
 
 def test_blender_imports_every_cloned_usd_shape_as_a_shape_key(bpy_python, outputs):
-    report = blender_import(bpy_python, "import_usd.py", outputs["usd"], outputs["layer"])
+    report = blender_import(bpy_python, "import_shape_keys.py", outputs["usd"], outputs["layer"])
     asset = outputs["asset"]
     names = [s.name for s in asset.blendshapes]
     assert len(names) == 53
@@ -163,7 +163,7 @@ def test_blender_imports_every_cloned_usd_shape_as_a_shape_key(bpy_python, outpu
 
 
 def test_blender_imports_every_cloned_gltf_shape_as_a_shape_key(bpy_python, outputs):
-    report = blender_import(bpy_python, "import_gltf.py", outputs["glb"])
+    report = blender_import(bpy_python, "import_shape_keys.py", outputs["glb"])
     mesh = _one_mesh(report, outputs["glb"])
     glb = read_face(outputs["glb"])
     assert list(mesh["shape_keys"]) == [s.name for s in glb.blendshapes]

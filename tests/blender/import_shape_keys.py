@@ -1,18 +1,25 @@
-"""Run in Blender's Python (the bpy module): import USD files as a user would, print JSON.
+"""Run in Blender's Python (the bpy module): import files as a user would, print JSON.
 
-    python import_usd.py FILE [FILE ...]
+    python import_shape_keys.py FILE [FILE ...]
 
-Each file goes into an empty scene through ``bpy.ops.wm.usd_import`` (default options). Printed,
-on one line starting ``FMC-JSON``: ``{file: {"result": ..., "meshes": [...]}}`` where each mesh is
-``{"name", "vertices", "matrix_world" (4x4 rows), "basis" (N x 3), "shape_keys": {name: deltas
-(N x 3, key block coordinates minus the basis)}}`` in Blender's mesh (object-local) space.
+Each file goes into an empty scene through Blender's own importer for its suffix (default
+options): ``bpy.ops.wm.usd_import`` for .usd/.usda/.usdc/.usdz, ``bpy.ops.import_scene.gltf``
+for .glb/.gltf. Printed, on one line starting ``FMC-JSON``: ``{file: {"result": ..., "meshes":
+[...]}}`` where each mesh is ``{"name", "vertices", "matrix_world" (4x4 rows), "basis" (N x 3),
+"shape_keys": {name: deltas (N x 3, key block coordinates minus the basis)}}`` in Blender's mesh
+(object-local) space; the glTF importer has already turned the coordinates Z-up, the USD
+importer puts the turn in the object's matrix.
 """
 
 import json
 import sys
+from pathlib import Path
 
 import bpy
 import numpy as np
+
+IMPORTERS = {".usd": "usd", ".usda": "usd", ".usdc": "usd", ".usdz": "usd",
+             ".glb": "gltf", ".gltf": "gltf"}
 
 
 def meshes() -> list[dict]:
@@ -45,7 +52,10 @@ def main(paths: list[str]) -> None:
     report = {}
     for path in paths:
         bpy.ops.wm.read_factory_settings(use_empty=True)
-        result = bpy.ops.wm.usd_import(filepath=path)
+        if IMPORTERS[Path(path).suffix.lower()] == "usd":
+            result = bpy.ops.wm.usd_import(filepath=path)
+        else:
+            result = bpy.ops.import_scene.gltf(filepath=path)
         report[path] = {"result": sorted(result), "meshes": meshes()}
     sys.stdout.write("FMC-JSON " + json.dumps(report) + "\n")
     sys.stdout.flush()
