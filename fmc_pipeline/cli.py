@@ -92,17 +92,16 @@ def _command(name: str):
 
 
 def _add_more_commands(commands) -> None:
-    path = Path
     evaluate = commands.add_parser(
         "evaluate", help="clone as a config says and score it against reference shapes",
         description="Clone as CONFIG says (nothing is written but the score files) and compare "
                     "the cloned shapes, by name, with the target's reference shapes: the paper's "
                     "eq. 11, the motion error, the largest vertex error, per region.")
-    evaluate.add_argument("config", type=path)
-    evaluate.add_argument("--reference", type=path, required=True,
+    evaluate.add_argument("config", type=Path)
+    evaluate.add_argument("--reference", type=Path, required=True,
                           help="the target with reference blendshapes (any supported format)")
-    evaluate.add_argument("--json", type=path, help="write the scores as JSON here")
-    evaluate.add_argument("--plot", type=path, help="write a PNG of the per-vertex error here")
+    evaluate.add_argument("--json", type=Path, help="write the scores as JSON here")
+    evaluate.add_argument("--plot", type=Path, help="write a PNG of the per-vertex error here")
     evaluate.add_argument("--max-shapes", type=int, default=None, help="rows in the table")
     evaluate.set_defaults(handler=_command("evaluate"))
 
@@ -111,29 +110,29 @@ def _add_more_commands(commands) -> None:
         description="Bake an MPEG-4 FAP stream (.fap) onto a face whose blendshapes carry FAP "
                     "metadata: a glTF weights animation (plus head/eye rotations), or USD "
                     "blendShapeWeights time samples.")
-    animate.add_argument("asset", type=path)
-    animate.add_argument("stream", type=path)
-    animate.add_argument("-o", "--output", type=path, required=True, help=".glb .gltf .usd(a/c)")
-    animate.add_argument("--landmarks", type=path, help="feature points of the asset (for 7.1)")
+    animate.add_argument("asset", type=Path)
+    animate.add_argument("stream", type=Path)
+    animate.add_argument("-o", "--output", type=Path, required=True, help=".glb .gltf .usd(a/c)")
+    animate.add_argument("--landmarks", type=Path, help="feature points of the asset (for 7.1)")
     animate.set_defaults(handler=_command("animate"))
 
     preview = commands.add_parser(
         "preview", help="render faces and their shapes to a PNG",
         description="A grid of faces (columns) by shapes (rows), like the paper's Figs. 6-9; "
                     "with --stream, a strip of frames of the FAP stream on the first face.")
-    preview.add_argument("assets", type=path, nargs="+")
-    preview.add_argument("-o", "--output", type=path, required=True)
+    preview.add_argument("assets", type=Path, nargs="+")
+    preview.add_argument("-o", "--output", type=Path, required=True)
     preview.add_argument("--shapes", help="comma-separated shape names (default: all)")
-    preview.add_argument("--stream", type=path, help="a .fap stream to show as a strip")
+    preview.add_argument("--stream", type=Path, help="a .fap stream to show as a strip")
     preview.add_argument("--frames", type=int, default=8, help="frames in the strip")
     preview.set_defaults(handler=_command("preview"))
     synthesize = commands.add_parser(
         "synthesize", help="make the MPEG-4 morph targets on an annotated neutral face",
         description="Make every low-level FAP that deforms the face, the 14 visemes and the 6 "
                     "expressions as blendshapes with FAP metadata (docs/mpeg4-shapes.md).")
-    synthesize.add_argument("asset", type=path)
-    synthesize.add_argument("-o", "--output", type=path, required=True)
-    synthesize.add_argument("--landmarks", type=path, help="feature points (else on the asset)")
+    synthesize.add_argument("asset", type=Path)
+    synthesize.add_argument("-o", "--output", type=Path, required=True)
+    synthesize.add_argument("--landmarks", type=Path, help="feature points (else on the asset)")
     synthesize.add_argument("--rigid", action="append", metavar="GROUP|START:STOP",
                             help="vertices that are not skin (eyeballs, teeth); repeatable")
     synthesize.set_defaults(handler=_command("synthesize"))
