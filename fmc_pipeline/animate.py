@@ -4,8 +4,8 @@
 :class:`~fmc_pipeline.model.FaceAsset` into an :class:`Animation`: plain arrays, no file format,
 which a writer bakes (glTF: ``io/gltf_animation.py``, a ``weights`` channel plus node rotations;
 USD: ``io/usd.py`` ``write_animated_usd``, a SkelAnimation with ``blendShapeWeights`` time
-samples at ``timeCodesPerSecond = fps``; the rotations are not baked into USD yet: they would be
-joints with rigid skinning, which :func:`joint_bake` prepares and a test checks).
+samples at ``timeCodesPerSecond = fps`` and the rotations as joints with rigid skinning, from
+:func:`joint_bake`).
 
 What is played
     Weights: :func:`~fmc_pipeline.mpeg4.playback.stream_weights` from each blendshape's metadata

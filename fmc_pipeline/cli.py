@@ -108,8 +108,8 @@ def _add_more_commands(commands) -> None:
     animate = commands.add_parser(
         "animate", help="bake a FAP stream onto a face with MPEG-4 blendshapes",
         description="Bake an MPEG-4 FAP stream (.fap) onto a face whose blendshapes carry FAP "
-                    "metadata: a glTF weights animation (plus head/eye rotations), or USD "
-                    "blendShapeWeights time samples.")
+                    "metadata: a glTF weights animation plus head/eye node rotations, or USD "
+                    "blendShapeWeights time samples plus head/eye joints.")
     animate.add_argument("asset", type=Path)
     animate.add_argument("stream", type=Path)
     animate.add_argument("-o", "--output", type=Path, required=True, help=".glb .gltf .usd(a/c)")

@@ -567,3 +567,43 @@ def test_the_gltf_writer_checks_its_pieces_option(face, tmp_path):
     for mine, theirs in zip(face.blendshapes, back.blendshapes):
         np.testing.assert_allclose(theirs.deltas, mine.deltas, atol=1e-6)
         assert theirs.metadata == mine.metadata
+
+
+def test_usd_bakes_the_rotations_as_joints(face, tmp_path):
+    """write_animated_usd: at frame k, UsdSkel's own evaluation (blendshapes, then skinning by the
+    baked joints) gives Animation.pose(k): the shapes, the eyes turned about their centres, the
+    head about 7.1; and the stage passes the validators."""
+    from pxr import Usd, UsdGeom, UsdSkel, Vt
+
+    from fmc_pipeline.io.usd import validation_errors, write_animated_usd
+
+    animation, _ = build_animation(face, STREAM, landmarks=landmarks())
+    assert set(animation.rotations) == {HEAD, EYE_LEFT, EYE_RIGHT}
+    [path], warnings = write_animated_usd(tmp_path / "turn.usda", face, animation)
+    assert warnings == []
+    stage = Usd.Stage.Open(str(path))
+    assert validation_errors(stage) == []
+    mesh = next(p for p in stage.Traverse() if p.IsA(UsdGeom.Mesh))
+    (root,) = [p for p in stage.Traverse() if p.IsA(UsdSkel.Root)]
+    cache = UsdSkel.Cache()
+    cache.Populate(UsdSkel.Root(root), Usd.PrimDefaultPredicate)
+    skinning = cache.GetSkinningQuery(mesh)
+    binding = UsdSkel.BindingAPI(mesh)
+    skel_query = cache.GetSkelQuery(binding.GetInheritedSkeleton())
+    shapes = UsdSkel.BlendShapeQuery(binding)
+    anim = skel_query.GetAnimQuery()
+    for frame in range(animation.n_frames):
+        time = Usd.TimeCode(float(frame))
+        weights = anim.ComputeBlendShapeWeights(time)
+        order = list(anim.GetBlendShapeOrder())
+        by_name = dict(zip(order, weights))
+        weights = Vt.FloatArray([float(by_name[n]) for n in binding.GetBlendShapesAttr().Get()])
+        sub, shape_idx, sub_idx = shapes.ComputeSubShapeWeights(weights)
+        points = Vt.Vec3fArray(UsdGeom.Mesh(mesh).GetPointsAttr().Get())
+        assert shapes.ComputeDeformedPoints(sub, shape_idx, sub_idx,
+                                            shapes.ComputeBlendShapePointIndices(),
+                                            shapes.ComputeSubShapePointOffsets(), points)
+        xforms = skel_query.ComputeSkinningTransforms(time)
+        assert skinning.ComputeSkinnedPoints(xforms, points, time)
+        want = animation.pose_asset(frame, face)
+        np.testing.assert_allclose(np.array(points), want, atol=2e-4, err_msg=f"frame {frame}")

@@ -1358,25 +1358,57 @@ register(Adapter("usd", SUFFIXES, read=read_usd, write=write_usd,
                  options={"mode": _MODES, "up_axis": ("Y", "Z"), "meters_per_unit": float}))
 
 
+def _bake_joints(stage: Usd.Stage, animation) -> None:
+    """Head and eye rotations as joints with rigid skinning (animate.joint_bake): a static
+    ``root`` joint, under it ``head`` (about 7.1) and the eyes (about their centres); every
+    vertex weighs 1 on one joint. Nothing is authored when nothing turns."""
+    from ..animate import joint_bake
+
+    bake = joint_bake(animation)
+    if not bake.joints:
+        return
+    skel = next(UsdSkel.Skeleton(p) for p in stage.Traverse() if p.IsA(UsdSkel.Skeleton))
+    anim = next(UsdSkel.Animation(p) for p in stage.Traverse() if p.IsA(UsdSkel.Animation))
+    mesh = next(p for p in stage.Traverse() if p.IsA(UsdGeom.Mesh))
+    joints = Vt.TokenArray(["root", *(f"root/{j}" for j in bake.joints)])
+    # Gf matrices act on row vectors: the transpose of the bake's column-vector matrices.
+    bind = [Gf.Matrix4d(1.0)] + [Gf.Matrix4d(m.T.tolist()) for m in bake.bind]
+    rest = [Gf.Matrix4d(1.0)] + [Gf.Matrix4d(1.0).SetTranslate(Gf.Vec3d(*t.tolist()))
+                                 for t in bake.translations]
+    skel.CreateJointsAttr(joints)
+    skel.CreateBindTransformsAttr(Vt.Matrix4dArray(bind))
+    skel.CreateRestTransformsAttr(Vt.Matrix4dArray(rest))
+    anim.CreateJointsAttr(joints)
+    translations = np.vstack([np.zeros((1, 3)), bake.translations]).astype(np.float32)
+    anim.CreateTranslationsAttr(Vt.Vec3fArray.FromNumpy(translations))
+    anim.CreateScalesAttr(Vt.Vec3hArray([Gf.Vec3h(1, 1, 1)] * len(joints)))
+    rotations = anim.CreateRotationsAttr()
+    for frame in range(animation.n_frames):
+        quats = [Gf.Quatf(1.0)] + [Gf.Quatf(float(q[3]), float(q[0]), float(q[1]), float(q[2]))
+                                   for q in bake.rotations[frame]]
+        rotations.Set(Vt.QuatfArray(quats), Usd.TimeCode(float(frame)))
+    binding = UsdSkel.BindingAPI(mesh)
+    indices = (np.where(bake.vertex_joint < 0, -1, bake.vertex_joint) + 1).astype(np.int32)
+    binding.CreateJointIndicesPrimvar(False, 1).Set(Vt.IntArray.FromNumpy(indices))
+    binding.CreateJointWeightsPrimvar(False, 1).Set(
+        Vt.FloatArray.FromNumpy(np.ones(len(indices), dtype=np.float32)))
+    binding.CreateGeomBindTransformAttr(Gf.Matrix4d(1.0))
+
+
 def write_animated_usd(path: Path, asset: FaceAsset, animation) -> tuple[list[Path], list[str]]:
     """A standalone stage (as :func:`write_usd`) whose SkelAnimation carries the weights of every
-    frame as ``blendShapeWeights`` time samples: frame k at time code k, ``timeCodesPerSecond``
-    = the stream's fps. Head and eye rotations are not baked into USD yet (they need joints on
-    the skeleton); a warning says so when the stream has them.
+    frame as ``blendShapeWeights`` time samples (frame k at time code k, ``timeCodesPerSecond``
+    = the stream's fps), and the head and eye rotations as joints with rigid skinning.
 
     animation : :class:`fmc_pipeline.animate.Animation` built for ``asset``.
     """
     path = Path(path)
     if path.suffix.lower() not in (".usd", ".usda", ".usdc"):
         raise OutputError("animated USD output must end in .usd, .usda or .usdc", file=str(path))
-    warnings = []
-    turning = [part for part, matrices in animation.rotations.items()
-               if not np.allclose(matrices, np.eye(3), atol=1e-12)]
-    if turning:
-        warnings.append(f"{', '.join(turning)} rotation(s) dropped: USD output bakes blendshape "
-                        "weights only (write .glb for rotations)")
+    warnings: list[str] = []
     try:
         stage, paths = build_standalone(asset, {}, path)
+        _bake_joints(stage, animation)
         anims = [UsdSkel.Animation(p) for p in stage.Traverse() if p.IsA(UsdSkel.Animation)]
         if len(anims) != 1:
             raise OutputError(f"expected one SkelAnimation, found {len(anims)}", file=str(path))
