@@ -61,10 +61,12 @@ class MeshGraph:
         self.scale = float(np.ptp(points, axis=0).max()) if len(points) else 1.0
         edges = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
         edges = np.sort(edges, axis=1)
-        unique, counts = np.unique(edges, axis=0, return_counts=True)
+        n = len(points)
+        # One int64 key per edge: a 1-D unique is ~10x faster than np.unique(axis=0) on rows.
+        keys, counts = np.unique(edges[:, 0] * n + edges[:, 1], return_counts=True)
+        unique = np.stack([keys // n, keys % n], axis=1)
         self.edges = unique
         self.boundary_edges = unique[counts == 1]
-        n = len(points)
         lengths = np.linalg.norm(points[unique[:, 0]] - points[unique[:, 1]], axis=1)
         graph = scipy.sparse.coo_matrix((lengths, (unique[:, 0], unique[:, 1])), shape=(n, n))
         self.weighted = (graph + graph.T).tocsr()
