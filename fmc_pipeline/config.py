@@ -79,7 +79,7 @@ class RefineOptions:
     enabled: bool = False  # measured harmful by default: docs/decisions/001-...
     pairs_per_round: int = 125  # the paper's value
     max_rounds: int = 20
-    min_spacing: float = 0.05
+    min_spacing: float = 0.3  # x ENS0; with the ridge term this makes refinement pay (001)
 
 
 @dataclass(frozen=True)

@@ -178,7 +178,7 @@ def test_minimal_config_takes_every_default(folder):
     assert config.parts == ()
     assert config.cloning == CloningOptions()
     assert config.cloning.projection_ray_length == config.cloning.ray_length == 0.3125
-    assert config.cloning.refine == RefineOptions(False, 125, 20, 0.05)
+    assert config.cloning.refine == RefineOptions(False, 125, 20, 0.3)
     assert config.outputs == (OutputSpec(folder / "out/target.glb", {}),)
     # default report: next to the first output, <stem>.report.json
     assert config.report == folder / "out/target.report.json"

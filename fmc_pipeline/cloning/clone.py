@@ -48,7 +48,7 @@ class CloneSettings:
     refine: bool = False
     pairs_per_round: int = 125
     max_rounds: int = 20
-    min_spacing: float = 0.05
+    min_spacing: float = 0.3
     projection_ray_length: float | None = None
     normal_offsets: bool = False
     contour_pairs: bool = False
