@@ -34,7 +34,8 @@ from pxr import Sdf, Usd
 
 from .cloning.clone import CloneSettings, Face, PartPair, clone
 from .errors import AssetError, LandmarkError
-from .io.usd import author_shapes, read_prim, shape_spec
+from .io.usd_author import author_shapes, shape_spec
+from .io.usd_read import read_prim
 from .landmarks import REQUIRED_FDPS, fitting_fdps, validate_landmarks
 from .model import BlendShape, Landmarks
 

@@ -575,7 +575,8 @@ def test_usd_bakes_the_rotations_as_joints(face, tmp_path):
     head about 7.1; and the stage passes the validators."""
     from pxr import Usd, UsdGeom, UsdSkel, Vt
 
-    from fmc_pipeline.io.usd import validation_errors, write_animated_usd
+    from fmc_pipeline.io.usd import write_animated_usd
+    from fmc_pipeline.io.usd_author import validation_errors
 
     animation, _ = build_animation(face, STREAM, landmarks=landmarks())
     assert set(animation.rotations) == {HEAD, EYE_LEFT, EYE_RIGHT}

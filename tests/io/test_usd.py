@@ -18,7 +18,7 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, UsdValidation, Vt
 
 from fmc_pipeline.errors import AssetError, OutputError
 from fmc_pipeline.io import ReadOptions, read_face, write_face
-from fmc_pipeline.io.usd import (
+from fmc_pipeline.io.usd_read import (
     LANDMARK_FDPS_ATTR,
     LANDMARK_INDICES_ATTR,
     UsdDocument,
