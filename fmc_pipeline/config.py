@@ -108,7 +108,9 @@ class CloningOptions:
     projection_ray_length: float | None = None
     normal_offsets: bool = False
     contours: ContourOptions = field(default_factory=ContourOptions)
-    smoothing: float = 1.0  # x ENS0; 0 = the paper's interpolation (docs/decisions/003)
+    smoothing: float = 2.0  # x ENS0; 0 = the paper's interpolation (docs/decisions/003, 004)
+    slide_rounds: int = 20  # feature points slide over their one-ring; 0 = off (decision 004)
+    projection_closest_ratio: float = 3.0  # 0 = every ray hit kept, as the paper (decision 004)
 
     def __post_init__(self):
         if self.projection_ray_length is None:
@@ -555,6 +557,9 @@ class _Builder:
             refine=RefineOptions(**{k: _REFINE_TYPES[k](v) for k, v in refine.items()}),
             projection_ray_length=float(projection["ray_length"])
             if "ray_length" in projection else None,
+            **({"projection_closest_ratio": float(projection["closest_ratio"])}
+               if "closest_ratio" in projection else {}),
+            **{k: int(data[k]) for k in ("slide_rounds",) if k in data},
             **{k: bool(data[k]) for k in ("normal_offsets",) if k in data},
             contours=ContourOptions(**{k: _CONTOUR_TYPES[k](v) for k, v in contours.items()}),
         )

@@ -207,7 +207,8 @@ def settings_from(config: Config) -> CloneSettings:
         projection_ray_length=options.projection_ray_length,
         normal_offsets=options.normal_offsets, contour_pairs=options.contours.pairs,
         contour_walk=options.contours.walk, contour_spacing=options.contours.spacing,
-        smoothing=options.smoothing)
+        smoothing=options.smoothing, slide_rounds=options.slide_rounds,
+        projection_closest_ratio=options.projection_closest_ratio)
 
 
 def clone_job(config: Config, job: Job, progress: Progress | None = None) -> CloneResult:

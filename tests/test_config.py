@@ -192,6 +192,15 @@ def test_value_types_are_the_annotated_ones(folder):
     assert config.cloning.projection_ray_length == 1.0
 
 
+def test_slide_rounds_and_closest_ratio_are_read(folder):
+    text = MINIMAL + "cloning:\n  slide_rounds: 3\n  projection: {closest_ratio: 1.5}\n"
+    config = load_config(write(folder, text))
+    assert config.cloning.slide_rounds == 3 and type(config.cloning.slide_rounds) is int
+    assert config.cloning.projection_closest_ratio == 1.5
+    with pytest.raises(ConfigError, match="slide_rounds"):
+        load_config(write(folder, MINIMAL + "cloning: {slide_rounds: -1}\n"))
+
+
 def test_projection_ray_length_follows_ray_length_unless_overridden(folder):
     config = load_config(write(folder, MINIMAL + "cloning: {ray_length: 0.2}\n"))
     assert config.cloning.projection_ray_length == 0.2
@@ -774,6 +783,9 @@ def test_schema_defaults_equal_the_dataclass_defaults():
         assert default("cloning", "refine", f.name) == getattr(refine, f.name), f.name
     assert "default" not in _schema_at("cloning", "projection", "ray_length")  # = ray_length
     assert cloning.projection_ray_length == cloning.ray_length
+    assert default("cloning", "smoothing") == cloning.smoothing
+    assert default("cloning", "slide_rounds") == cloning.slide_rounds
+    assert default("cloning", "projection", "closest_ratio") == cloning.projection_closest_ratio
     assert default("parts", "motion") == PartSpec("n", [], []).motion
     assert default("outputs", "options") == OutputSpec(Path("x")).options
     spec = FaceSpec(Path("f"), None, Path("l"))
@@ -787,13 +799,14 @@ def test_schema_defaults_equal_the_dataclass_defaults():
 def test_every_cloning_option_is_in_the_schema_and_back():
     props = _schema_at("cloning")["properties"]
     assert set(props) == {"moving_threshold", "ray_length", "refine", "projection",
-                          "normal_offsets", "contours", "smoothing"}
+                          "normal_offsets", "contours", "smoothing", "slide_rounds"}
+    assert set(props["projection"]["properties"]) == {"ray_length", "closest_ratio"}
     assert set(props["contours"]["properties"]) == {f.name for f in
                                                     dataclasses.fields(ContourOptions)}
     assert set(props["refine"]["properties"]) == {f.name for f in dataclasses.fields(RefineOptions)}
     assert {f.name for f in dataclasses.fields(CloningOptions)} == \
         {"moving_threshold", "ray_length", "refine", "projection_ray_length", "normal_offsets",
-         "contours", "smoothing"}
+         "contours", "smoothing", "slide_rounds", "projection_closest_ratio"}
 
 
 def test_config_fields():

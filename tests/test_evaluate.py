@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fmc_pipeline.cloning.clone import clone
+from fmc_pipeline.cloning.clone import CloneSettings, clone
 from fmc_pipeline.errors import AssetError
 from fmc_pipeline.evaluate import (
     evaluate,
@@ -192,10 +192,11 @@ def _motion(case, deltas):
 
 
 # Measured when pinned (53 shapes; python -m benchmarks for the full-size cases):
-#   small_warp:   this project 2.73 %, nearest vertex 20.0 %, Pandzic 21.2 %
-#   small_remesh: this project 4.86 %, nearest vertex 4.6 %, Pandzic 2.0 %
-SMALL_WARP_BOUND = 3.5  # % motion error, 2.73 + 30 % (smoothing 1.0, decision 003)
-SMALL_REMESH_BOUND = 6.3  # % motion error, 4.86 + 30 % (nearest-vertex copy: 4.60)
+#   small_warp:   this project 2.06 %, nearest vertex 20.0 %, Pandzic 21.2 %
+#   small_remesh: this project 1.66 %, nearest vertex 4.6 %, Pandzic 1.96 %;
+#                 3.49 % with the feature points kept on their vertices (decision 004)
+SMALL_WARP_BOUND = 2.7  # % motion error, 2.06 + 30 %
+SMALL_REMESH_BOUND = 2.2  # % motion error, 1.66 + 30 %
 
 
 def test_stored_remesh_lies_on_the_ict_surface():
@@ -215,12 +216,25 @@ def test_cross_shape_motion_error_is_pinned_and_beats_nearest_vertex():
     assert ours["motion"] < nearest["motion"], (ours["motion"], nearest["motion"])
 
 
-def test_cross_topology_motion_error_is_pinned():
-    """On a 2k remesh of its own surface the core is level with a nearest-vertex copy (4.9 %
-    against 4.6 %; the target's landmarks sit up to half an edge off: docs/decisions/003). The
-    bound stops it from getting worse: tighten it when the core improves."""
+def test_cross_topology_motion_error_is_pinned_and_beats_pandzic():
+    """On a 2k remesh of its own surface, where the Pandzic-style baseline is exact but for its
+    landmark alignment. The bound stops the core from getting worse: tighten it when the core
+    improves."""
     case = case_small_remesh(_small())
     deltas = clone(case.source, case.target, case.shapes, case.fit_fdps).deltas
     assert all(np.isfinite(d).all() for d in deltas.values())
     ours = _motion(case, deltas)
     assert ours["motion"] < SMALL_REMESH_BOUND, ours["motion"]
+    pandzic = _motion(case, baselines.pandzic(case.source, case.target, case.shapes,
+                                              case.fit_fdps).deltas)
+    assert ours["motion"] < pandzic["motion"], (ours["motion"], pandzic["motion"])
+
+
+def test_sliding_feature_points_earns_its_keep_on_a_coarse_target():
+    """Decision 004: with the target's feature points held on their vertices, G bends to reach
+    their quantisation error (3.49 % against 1.66 % when pinned)."""
+    case = case_small_remesh(_small())
+    held = clone(case.source, case.target, case.shapes, case.fit_fdps,
+                 CloneSettings(slide_rounds=0)).deltas
+    slid = clone(case.source, case.target, case.shapes, case.fit_fdps).deltas
+    assert _motion(case, slid)["motion"] < 0.6 * _motion(case, held)["motion"]

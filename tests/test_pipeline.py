@@ -86,7 +86,7 @@ def test_prepare_reads_and_checks_without_writing(workspace):
 
 def test_every_cloning_option_reaches_the_core(workspace):
     cloning = {"moving_threshold": 0.002, "ray_length": 0.25, "normal_offsets": True,
-               "projection": {"ray_length": 0.5},
+               "projection": {"ray_length": 0.5, "closest_ratio": 0.0}, "slide_rounds": 0,
                "refine": {"enabled": True, "pairs_per_round": 7, "max_rounds": 3,
                           "min_spacing": 0.01},
                "contours": {"walk": "greedy", "pairs": True, "spacing": 0.1},
@@ -95,7 +95,8 @@ def test_every_cloning_option_reaches_the_core(workspace):
     assert settings == CloneSettings(
         moving_threshold=0.002, ray_length=0.25, refine=True, pairs_per_round=7, max_rounds=3,
         min_spacing=0.01, projection_ray_length=0.5, normal_offsets=True, contour_pairs=True,
-        contour_walk="greedy", contour_spacing=0.1, smoothing=0.5)
+        contour_walk="greedy", contour_spacing=0.1, smoothing=0.5, slide_rounds=0,
+        projection_closest_ratio=0.0)
     defaults = CloneSettings()
     unchanged = [name for name in CloneSettings.__dataclass_fields__
                  if getattr(settings, name) == getattr(defaults, name)]

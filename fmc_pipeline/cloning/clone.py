@@ -26,6 +26,9 @@ from .transfer import Transfer
 
 Progress = Callable[[str, int, int], None]
 
+# Feature points have stopped sliding when none moves more than this (x the target's ENS0).
+_SLIDE_TOLERANCE = 1e-4
+
 
 @dataclass(frozen=True)
 class Face:
@@ -52,9 +55,11 @@ class CloneSettings:
     projection_ray_length: float | None = None
     normal_offsets: bool = False
     contour_pairs: bool = False
-    smoothing: float = 1.0
+    smoothing: float = 2.0
     contour_walk: str = "geodesic"
     contour_spacing: float = 0.0
+    slide_rounds: int = 20
+    projection_closest_ratio: float = 3.0
 
 
 @dataclass(frozen=True)
@@ -129,6 +134,11 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
     pairs = fitting.Correspondences(fixed={source.landmarks[f]: target.points[target.landmarks[f]]
                                            for f in fdps})
     rbf = fitting.solve(source.points, pairs, settings.smoothing * source_fapu.ens0)
+    rbf, slide_rounds = fitting.slide_feature_points(
+        rbf, pairs, source.points, np.array([source.landmarks[f] for f in fdps]), target.points,
+        target_triangles, np.array([target.landmarks[f] for f in fdps]),
+        settings.smoothing * source_fapu.ens0, settings.slide_rounds,
+        _SLIDE_TOLERANCE * target_fapu.ens0)
     stages = {"feature_points": len(pairs)}
 
     # Stage 2: eye and lip contours.
@@ -191,7 +201,8 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
     projection_length = (settings.projection_ray_length or settings.ray_length) * target_fapu.ens0
     projection = project(target.points[target_vertices], normals, fitted_surface,
                          projection_length,
-                         [(t[target_vertices], s) for t, s in zip(target_labels, source_labels)])
+                         [(t[target_vertices], s) for t, s in zip(target_labels, source_labels)],
+                         settings.projection_closest_ratio)
     weights = projection.weights(source_triangles, len(source.points))
     transfer = Transfer(rbf, source.points, fitted_source, source_triangles, weights,
                         target.points[target_vertices], settings.normal_offsets)
@@ -217,6 +228,7 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
         "correspondences": int(len(pairs)),
         "correspondences_by_stage": stages,
         "iterations": int(rounds),
+        "slide_rounds": int(slide_rounds),
         "feature_points_used": fdps,
         "fallback_vertices": int(projection.fallback.sum()),
         "timings_s": {"fit": fitted_at - started, "clone": finished - fitted_at},

@@ -1,7 +1,8 @@
 """Fitting the source face onto the target (paper, sections 5.2 and 5.3).
 
 Three stages, each re-solving G from the *neutral* source with all correspondences so far:
-1. the feature points alone;
+1. the feature points alone (then, beyond the paper, sliding each target feature point over its
+   vertex's one-ring: ``slide_feature_points``);
 2. plus every source eye/lip contour vertex, paired with the nearest point of the target's
    matching contour (upper with upper, lower with lower);
 3. refinement: rays of fixed length along the normals of the fitted source's movable vertices
@@ -21,7 +22,7 @@ from scipy.spatial import cKDTree
 
 from ..geometry import vertex_normals
 from .contours import Opening
-from .raycast import Surface
+from .raycast import Surface, closest_on_triangles
 from .rbf import HardyRBF, fit_hardy_rbf
 from .regions import forbidden_triangles
 
@@ -60,6 +61,57 @@ def solve(source_points: np.ndarray, pairs: Correspondences,
           smoothing: float = 0.0) -> HardyRBF:
     _, centres, targets = pairs.arrays(source_points)
     return fit_hardy_rbf(centres, targets, smoothing=smoothing)
+
+
+def vertex_fans(triangles: np.ndarray, vertices: np.ndarray) -> list[np.ndarray]:
+    """The triangles around each of ``vertices`` (its one-ring), as index arrays."""
+    rows, corner = np.nonzero(np.isin(triangles, vertices))
+    owner = triangles[rows, corner]
+    order = np.argsort(owner, kind="stable")
+    rows, owner = rows[order], owner[order]
+    starts = np.searchsorted(owner, vertices)
+    ends = np.searchsorted(owner, vertices, side="right")
+    return [rows[a:b] for a, b in zip(starts, ends)]
+
+
+def closest_on_fans(queries: np.ndarray, points: np.ndarray, triangles: np.ndarray,
+                    vertices: np.ndarray, fans: list[np.ndarray]) -> np.ndarray:
+    """(k, 3) nearest point to each query on the one-ring of its own vertex (the vertex itself
+    when it has no triangles)."""
+    out = points[vertices].copy()
+    for k, (query, fan) in enumerate(zip(queries, fans)):
+        if len(fan):
+            where = closest_on_triangles(points[triangles[fan]],
+                                         np.repeat(query[None], len(fan), axis=0))
+            out[k] = where[np.linalg.norm(where - query, axis=1).argmin()]
+    return out
+
+
+def slide_feature_points(rbf: HardyRBF, pairs: Correspondences, source_points: np.ndarray,
+                         source_vertices: np.ndarray, target_points: np.ndarray,
+                         target_triangles: np.ndarray, target_vertices: np.ndarray,
+                         smoothing: float, max_rounds: int, tolerance: float
+                         ) -> tuple[HardyRBF, int]:
+    """Let each target feature point slide over the triangles around its vertex (beyond the paper).
+
+    A feature point given as a vertex index is only known to within the vertex's one-ring: on a
+    coarse target the vertex nearest the true point can be half an edge off, and G bends to
+    reach it (docs/decisions/004). Each round moves every target point to the place on its
+    one-ring nearest where the smoothed G puts its source point, and re-solves; it stops when no
+    point moves more than ``tolerance``. Self- and affine clones are fixed points (G meets every
+    vertex exactly), so they stay exact. Returns G and the number of rounds run.
+    """
+    fans = vertex_fans(target_triangles, target_vertices)
+    for rounds in range(1, max_rounds + 1):
+        slid = closest_on_fans(rbf(source_points[source_vertices]), target_points,
+                               target_triangles, target_vertices, fans)
+        before = np.array([pairs.fixed[int(v)] for v in source_vertices])
+        moved = float(np.linalg.norm(slid - before, axis=1).max())
+        pairs.fixed.update(zip(source_vertices.tolist(), slid))
+        rbf = solve(source_points, pairs, smoothing)
+        if moved <= tolerance:
+            return rbf, rounds
+    return rbf, max_rounds
 
 
 def closest_on_polyline(queries: np.ndarray, polyline: np.ndarray) -> np.ndarray:

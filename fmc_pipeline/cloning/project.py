@@ -2,8 +2,9 @@
 
 A ray of fixed length along the target vertex's normal (both ways) finds the fitted source
 surface; the hit's barycentric coordinates tie the target vertex to three source vertices. A ray
-that misses, or that lands on the wrong side of an opening (a lower-lip vertex on an upper-lip
-triangle), falls back to the closest point on the allowed part of the fitted source.
+that misses, that lands on the wrong side of an opening (a lower-lip vertex on an upper-lip
+triangle), or that lands much farther away than the nearest surface point, falls back to the
+closest point on the allowed part of the fitted source.
 """
 
 from __future__ import annotations
@@ -35,9 +36,13 @@ class Projection:
 
 
 def project(target_points: np.ndarray, target_normals: np.ndarray, fitted: Surface,
-            ray_length: float, side_constraints: list[tuple[np.ndarray, np.ndarray]]) -> Projection:
+            ray_length: float, side_constraints: list[tuple[np.ndarray, np.ndarray]],
+            closest_ratio: float = 0.0) -> Projection:
     """Project target vertices onto the fitted source surface.
 
+    closest_ratio : > 0: a ray hit farther than this many times the distance to the nearest
+        point of the surface counts as a miss (beyond the paper: the ray grazed past the surface
+        under the vertex). 0 keeps every hit, as the paper does.
     side_constraints : per opening, (target vertex labels (M,), fitted-source vertex labels (N,)),
         from regions.side_labels; a labelled target vertex may only use triangles that do not
         touch the other side.
@@ -45,6 +50,15 @@ def project(target_points: np.ndarray, target_normals: np.ndarray, fitted: Surfa
     hits = fitted.cast_both_ways(target_points, target_normals, ray_length)
     triangle, point = hits.triangle.copy(), hits.point.copy()
     fallback = triangle < 0
+    if closest_ratio > 0:
+        # A ray nearly tangent to the surface under its vertex (a lid margin, a lip edge, a
+        # coarse target's normal) slips past it and hits another layer further on. Measured on
+        # the benchmark's remeshes, such hits sat 0.3-1 cm away while the surface was 0.01 cm
+        # from the vertex, and they carried a third of the motion error (docs/decisions/004).
+        hit = np.flatnonzero(~fallback)
+        near = fitted.closest(target_points[hit])
+        grazed = hits.distance[hit] > closest_ratio * near.distance + 1e-3 * ray_length
+        fallback[hit[grazed]] = True
     # Group the vertices that need a closest-point query by the set of triangles they may use.
     bad = [{side: forbidden_triangles(fitted.triangles, source_labels, side) for side in (1, -1)}
            for _, source_labels in side_constraints]

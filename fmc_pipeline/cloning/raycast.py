@@ -27,6 +27,11 @@ class Hits:
     distance: np.ndarray
 
 
+def closest_on_triangles(corners: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(k, 3) closest point of each (3, 3) triangle in ``corners`` to the matching point."""
+    return trimesh.triangles.closest_point(corners, points)
+
+
 class Surface:
     """A triangle mesh prepared for repeated ray and closest-point queries."""
 
@@ -88,7 +93,7 @@ class Surface:
         _, nearest = cKDTree(corners.mean(axis=1)).query(points, k=k)
         nearest = nearest.reshape(len(points), k)
         flat = nearest.reshape(-1)
-        where = trimesh.triangles.closest_point(corners[flat], np.repeat(points, k, axis=0))
+        where = closest_on_triangles(corners[flat], np.repeat(points, k, axis=0))
         distance = np.linalg.norm(where - np.repeat(points, k, axis=0), axis=1).reshape(-1, k)
         best = distance.argmin(axis=1)
         rows = np.arange(len(points))

@@ -1,0 +1,105 @@
+"""Feature points that slide over their one-ring (fit.slide_feature_points, decision 004)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fmc_pipeline.cloning import fit
+from fmc_pipeline.cloning.rbf import HardyRBF
+
+
+def bowl(n: int, lift: float = 0.3) -> tuple[np.ndarray, np.ndarray]:
+    """An n x n grid over [-1, 1]^2 lifted onto z = lift (x^2 + y^2), two triangles a cell."""
+    u = np.linspace(-1.0, 1.0, n)
+    x, y = (a.reshape(-1) for a in np.meshgrid(u, u, indexing="ij"))
+    points = np.column_stack([x, y, lift * (x * x + y * y)])
+    cell = np.arange(n - 1)[:, None] * n + np.arange(n - 1)[None, :]
+    a, b, c, d = ((cell + o).reshape(-1) for o in (0, n, n + 1, 1))
+    return points, np.concatenate([np.column_stack([a, b, c]), np.column_stack([a, c, d])])
+
+
+def test_fans_are_the_triangles_around_each_vertex():
+    _, triangles = bowl(4)
+    vertices = np.array([5, 0, 3])
+    fans = fit.vertex_fans(triangles, vertices)
+    for vertex, fan in zip(vertices, fans):
+        assert sorted(fan) == sorted(np.flatnonzero((triangles == vertex).any(axis=1)))
+    assert len(fans[0]) == 6 and len(fans[1]) == 2 and len(fans[2]) == 1
+
+
+def test_closest_on_fans_projects_onto_the_ring_and_clamps_at_its_rim():
+    points, triangles = bowl(5, lift=0.0)
+    vertex = np.array([12])  # the centre, (0, 0, 0)
+    fans = fit.vertex_fans(triangles, vertex)
+    above = fit.closest_on_fans(np.array([[0.1, 0.2, 1.0]]), points, triangles, vertex, fans)
+    np.testing.assert_allclose(above[0][:2], [0.1, 0.2], atol=1e-12)  # straight down
+    far = fit.closest_on_fans(np.array([[3.0, 0.0, 0.0]]), points, triangles, vertex, fans)
+    np.testing.assert_allclose(far[0], [0.5, 0.0, 0.0], atol=1e-12)  # the ring's far vertex
+    alone = fit.closest_on_fans(np.array([[3.0, 3.0, 3.0]]), points, triangles, vertex,
+                                [np.array([], dtype=np.int64)])
+    np.testing.assert_array_equal(alone, points[vertex])
+
+
+def _landmarks(source, target, count=40, seed=3):
+    """Source vertices, and the nearest target vertex to each: what a TD picking the "same"
+    vertex on a coarser mesh of the same surface gets."""
+    rng = np.random.default_rng(seed)
+    source_vertices = rng.choice(len(source), count, replace=False)
+    nearest = np.linalg.norm(source[source_vertices][:, None] - target[None], axis=2)
+    return source_vertices, nearest.argmin(axis=1)
+
+
+def _fit(source, target, source_vertices, target_vertices):
+    pairs = fit.Correspondences(fixed=dict(zip(source_vertices.tolist(),
+                                               target[target_vertices])))
+    return pairs, fit.solve(source, pairs, smoothing=0.2)
+
+
+def test_sliding_takes_the_quantisation_out_of_g():
+    """Target = the source's own surface, coarser: G should be the identity, and the vertex
+    quantisation of the target's feature points is all that keeps it from being one."""
+    source, _ = bowl(41)
+    target, target_triangles = bowl(9)
+    source_vertices, target_vertices = _landmarks(source, target)
+    pairs, rbf = _fit(source, target, source_vertices, target_vertices)
+    before = np.linalg.norm(rbf(source) - source, axis=1).max()
+    slid, rounds = fit.slide_feature_points(rbf, pairs, source, source_vertices, target,
+                                            target_triangles, target_vertices, 0.2, 50, 1e-9)
+    after = np.linalg.norm(slid(source) - source, axis=1).max()
+    assert before > 0.05  # an edge of the target is 0.25
+    assert after < 0.3 * before, (before, after)
+    assert 1 < rounds <= 50
+    # every slid point stayed on its own vertex's one-ring
+    fans = fit.vertex_fans(target_triangles, target_vertices)
+    for vertex, point, fan in zip(target_vertices, (pairs.fixed[int(v)] for v in source_vertices),
+                                  fans):
+        on_ring = fit.closest_on_fans(point[None], target, target_triangles, np.array([vertex]),
+                                      [fan])
+        np.testing.assert_allclose(on_ring[0], point, atol=1e-12)
+
+
+@pytest.mark.parametrize("affine", [np.eye(3), np.array([[1.2, 0.1, 0.0], [0.0, 0.9, 0.2],
+                                                          [0.1, 0.0, 1.1]])])
+def test_exact_feature_points_do_not_move(affine):
+    """When an affine map explains the feature points, G meets each exactly and nothing slides:
+    self- and affine clones stay exact."""
+    source, triangles = bowl(12)
+    target = source @ affine.T + [0.5, -0.2, 0.1]
+    vertices = np.array([0, 11, 60, 77, 100, 132, 143, 30])
+    pairs, rbf = _fit(source, target, vertices, vertices)
+    slid, rounds = fit.slide_feature_points(rbf, pairs, source, vertices, target, triangles,
+                                            vertices, 0.2, 20, 1e-12)
+    assert rounds == 1
+    np.testing.assert_allclose(np.array([pairs.fixed[int(v)] for v in vertices]),
+                               target[vertices], atol=1e-12)
+    np.testing.assert_allclose(slid(source), target, atol=1e-10)
+
+
+def test_no_rounds_leaves_g_alone():
+    source, triangles = bowl(6)
+    vertices = np.array([0, 5, 14, 30, 35, 21])
+    pairs, rbf = _fit(source, source + 0.01 * np.sin(source * 7), vertices, vertices)
+    same, rounds = fit.slide_feature_points(rbf, pairs, source, vertices, source, triangles,
+                                            vertices, 0.2, 0, 1e-9)
+    assert rounds == 0 and isinstance(same, HardyRBF) and same is rbf
