@@ -79,11 +79,15 @@ def closest_on_fans(queries: np.ndarray, points: np.ndarray, triangles: np.ndarr
     """(k, 3) nearest point to each query on the one-ring of its own vertex (the vertex itself
     when it has no triangles)."""
     out = points[vertices].copy()
-    for k, (query, fan) in enumerate(zip(queries, fans)):
-        if len(fan):
-            where = closest_on_triangles(points[triangles[fan]],
-                                         np.repeat(query[None], len(fan), axis=0))
-            out[k] = where[np.linalg.norm(where - query, axis=1).argmin()]
+    owner = np.repeat(np.arange(len(fans)), [len(f) for f in fans])
+    if len(owner) == 0:
+        return out
+    where = closest_on_triangles(points[triangles[np.concatenate(fans)]], queries[owner])
+    distance = np.linalg.norm(where - queries[owner], axis=1)
+    # per query, its fan's nearest point: sort by (owner, distance), take each owner's first
+    order = np.lexsort((distance, owner))
+    first = order[np.concatenate([[True], owner[order][1:] != owner[order][:-1]])]
+    out[owner[first]] = where[first]
     return out
 
 

@@ -47,18 +47,23 @@ class Transfer:
             offset = target_points - weights @ fitted_source
             self.height = np.einsum("ij,ij->i", offset, self.base_normal)[:, None]
         # Only source vertices some target vertex hangs from need G: a low-resolution target
-        # uses a few hundred of the source's thousands.
-        self.used = used
+        # uses a few hundred of the source's thousands. Everything per shape works on those.
+        self.used = np.flatnonzero(used)
+        self.used_points, self.used_fitted = source_points[self.used], fitted_source[self.used]
+        self.used_weights = weights.tocsc()[:, self.used].tocsr()
 
     def __call__(self, deltas: np.ndarray) -> np.ndarray:
         """(M, 3) target deltas for one shape's (N, 3) source deltas."""
-        moving = np.flatnonzero(np.any(deltas != 0, axis=1) & self.used)
-        fitted_deltas = np.zeros_like(self.fitted)
+        used_deltas = deltas[self.used]
+        moving = np.flatnonzero(used_deltas.any(axis=1))
+        fitted_deltas = np.zeros_like(used_deltas, dtype=np.float64)
         if len(moving):
-            fitted_deltas[moving] = (self.rbf(self.source_points[moving] + deltas[moving])
-                                     - self.fitted[moving])
-        target_deltas = np.asarray(self.weights @ fitted_deltas)
+            fitted_deltas[moving] = (self.rbf(self.used_points[moving] + used_deltas[moving])
+                                     - self.used_fitted[moving])
+        target_deltas = np.asarray(self.used_weights @ fitted_deltas)
         if self.normal_offsets and len(moving):
-            moved = vertex_normals(self.fitted + fitted_deltas, self.ring_triangles)
+            full = np.zeros_like(self.fitted)
+            full[self.used] = fitted_deltas
+            moved = vertex_normals(self.fitted + full, self.ring_triangles)
             target_deltas += self.height * (_unit(self.weights @ moved) - self.base_normal)
         return target_deltas
