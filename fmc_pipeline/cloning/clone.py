@@ -213,7 +213,8 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
         target_deltas = np.zeros_like(target.points)
         # Every vertex that moves at all: the threshold only picks refinement rays (cost), while
         # dropping small motions here would show as error in every shape.
-        target_deltas[target_vertices] = transfer(np.where(source_skin[:, None], deltas, 0.0))
+        # (the transfer reads only vertices of skin triangles, so rigid parts never leak in)
+        target_deltas[target_vertices] = transfer(deltas)
         for part in parts:
             src, tgt = source.parts[part.name], target.parts[part.name]
             target_deltas[tgt] = transfer_part(rbf, source.points[src], deltas[src],

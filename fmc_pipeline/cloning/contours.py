@@ -70,7 +70,12 @@ class MeshGraph:
         lengths = np.linalg.norm(points[unique[:, 0]] - points[unique[:, 1]], axis=1)
         graph = scipy.sparse.coo_matrix((lengths, (unique[:, 0], unique[:, 1])), shape=(n, n))
         self.weighted = (graph + graph.T).tocsr()
-        self.neighbours = np.split(self.weighted.indices, self.weighted.indptr[1:-1])
+
+    def neighbours(self, vertex: int) -> np.ndarray:
+        """The vertices sharing an edge with ``vertex`` (a view into the sparse graph: building a
+        list of arrays for every vertex cost more than all the walks)."""
+        start, end = self.weighted.indptr[vertex], self.weighted.indptr[vertex + 1]
+        return self.weighted.indices[start:end]
 
     def boundary_loop_through(self, vertices: list[int]) -> np.ndarray | None:
         """The boundary loop (ordered vertex cycle) that contains every vertex given, if any."""
@@ -112,7 +117,7 @@ class MeshGraph:
         visited = {start}
         current = start
         while current != goal:
-            candidates = [int(v) for v in self.neighbours[current]
+            candidates = [int(v) for v in self.neighbours(current)
                           if v not in visited and (v not in forbidden or v == goal)]
             if not candidates:
                 return np.concatenate([np.array(path[:-1], dtype=np.int64),
