@@ -56,7 +56,8 @@ def project(target_points: np.ndarray, target_normals: np.ndarray, fitted: Surfa
         # the benchmark's remeshes, such hits sat 0.3-1 cm away while the surface was 0.01 cm
         # from the vertex, and they carried a third of the motion error (docs/decisions/004).
         hit = np.flatnonzero(~fallback)
-        near = fitted.closest(target_points[hit])
+        # Four candidates are plenty to tell 0.01 from 0.5, and fewer can only keep more hits.
+        near = fitted.closest(target_points[hit], candidates=4)
         grazed = hits.distance[hit] > closest_ratio * near.distance + 1e-3 * ray_length
         fallback[hit[grazed]] = True
     # Group the vertices that need a closest-point query by the set of triangles they may use.

@@ -14,8 +14,9 @@ import trimesh
 from scipy.spatial import cKDTree
 from trimesh.ray.ray_pyembree import RayMeshIntersector
 
-# Nearest-centroid triangles examined per closest-point query.
+# Nearest-centroid triangles examined per closest-point query, and queries per block.
 _CANDIDATES = 16
+_BLOCK = 8192
 
 
 @dataclass(frozen=True)
@@ -79,26 +80,35 @@ class Surface:
         best.distance[hit] = distance[keep]
         return best
 
-    def closest(self, points: np.ndarray, allowed: np.ndarray | None = None) -> Hits:
+    def closest(self, points: np.ndarray, allowed: np.ndarray | None = None,
+                candidates: int = _CANDIDATES) -> Hits:
         """Closest surface point to each point, optionally only on the ``allowed`` triangles.
 
-        Candidates are the triangles with the nearest centroids (a KD-tree per triangle subset
-        costs milliseconds, where trimesh's rtree costs ~60 ms per subset); the exact
-        point-triangle distance then picks among them.
+        Candidates are the ``candidates`` triangles with the nearest centroids (a KD-tree per
+        triangle subset costs milliseconds, where trimesh's rtree costs ~60 ms per subset); the
+        exact point-triangle distance then picks among them. Fewer candidates can only find a
+        point farther than the true closest one. Queries go in blocks, so memory stays flat.
         """
         points = np.asarray(points, dtype=np.float64)
-        candidates = np.arange(len(self.triangles)) if allowed is None else np.flatnonzero(allowed)
-        corners = self.points[self.triangles[candidates]]
-        k = min(_CANDIDATES, len(candidates))
-        _, nearest = cKDTree(corners.mean(axis=1)).query(points, k=k)
-        nearest = nearest.reshape(len(points), k)
-        flat = nearest.reshape(-1)
-        where = closest_on_triangles(corners[flat], np.repeat(points, k, axis=0))
-        distance = np.linalg.norm(where - np.repeat(points, k, axis=0), axis=1).reshape(-1, k)
-        best = distance.argmin(axis=1)
-        rows = np.arange(len(points))
-        return Hits(candidates[nearest[rows, best]], where.reshape(-1, k, 3)[rows, best],
-                    distance[rows, best])
+        subset = np.arange(len(self.triangles)) if allowed is None else np.flatnonzero(allowed)
+        corners = self.points[self.triangles[subset]]
+        k = min(candidates, len(subset))
+        tree = cKDTree(corners.mean(axis=1))
+        out = Hits(np.empty(len(points), dtype=np.int64), np.empty((len(points), 3)),
+                   np.empty(len(points)))
+        for start in range(0, len(points), _BLOCK):
+            block = points[start:start + _BLOCK]
+            _, nearest = tree.query(block, k=k)
+            nearest = nearest.reshape(len(block), k)
+            repeated = np.repeat(block, k, axis=0)
+            where = closest_on_triangles(corners[nearest.reshape(-1)], repeated)
+            distance = np.linalg.norm(where - repeated, axis=1).reshape(-1, k)
+            best = distance.argmin(axis=1)
+            rows = np.arange(len(block))
+            out.triangle[start:start + len(block)] = subset[nearest[rows, best]]
+            out.point[start:start + len(block)] = where.reshape(-1, k, 3)[rows, best]
+            out.distance[start:start + len(block)] = distance[rows, best]
+        return out
 
     def barycentric(self, triangle: np.ndarray, point: np.ndarray) -> np.ndarray:
         """(k, 3) barycentric coordinates of points on the given triangles."""
