@@ -118,7 +118,8 @@ def smooth_warp(points):
 def test_smooth_warp_motion_error_is_pinned():
     """Cross-shape case: reference shapes = the warp applied to the source shapes.
 
-    The bound pins today's accuracy (about 2-3 %, see the benchmarks) so a regression fails.
+    The bound pins today's accuracy (worst of the five 3.36 %, browInnerUp_R; + 30 %) so a
+    regression fails.
     """
     asset, _, fdps = ict()
     neutral = asset.mesh.points
@@ -132,7 +133,7 @@ def test_smooth_warp_motion_error_is_pinned():
         reference = smooth_warp(neutral + deltas) - target.points
         skin = np.setdiff1d(np.arange(len(neutral)), EYES)
         errors[name] = motion_error(reference[skin], result.deltas[name][skin])
-    assert max(errors.values()) < 5.0, errors
+    assert max(errors.values()) < 4.4, errors
 
 
 def test_paper_refinement_runs_and_is_recorded():
