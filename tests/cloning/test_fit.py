@@ -103,3 +103,22 @@ def test_no_rounds_leaves_g_alone():
     same, rounds = fit.slide_feature_points(rbf, pairs, source, vertices, source, triangles,
                                             vertices, 0.2, 0, 1e-9)
     assert rounds == 0 and isinstance(same, HardyRBF) and same is rbf
+
+
+def _line_pairs(per_round):
+    """Eleven source vertices 0.1 apart on a line, the first already a feature point."""
+    points = np.column_stack([np.linspace(0.0, 1.0, 11), np.zeros(11), np.zeros(11)])
+    pairs = fit.Correspondences(fixed={0: points[0]})
+    settings = fit.RefineSettings(pairs_per_round=per_round, min_spacing=0.25)
+    hits = points + [0.0, 0.0, 1.0]
+    movable = np.arange(11)
+    added = fit._add_worst(pairs, movable, np.arange(1, 11), hits, points, settings)
+    return pairs, added
+
+
+def test_new_centres_keep_min_spacing_from_old_ones_and_each_other():
+    pairs, added = _line_pairs(per_round=125)
+    assert added == 3 and sorted(pairs.refined) == [3, 6, 9]  # worst first, 0.3 apart
+    np.testing.assert_allclose(pairs.refined[6], [0.6, 0.0, 1.0])
+    capped, added = _line_pairs(per_round=2)
+    assert added == 2 and sorted(capped.refined) == [3, 6]
