@@ -67,7 +67,8 @@ def _run(args) -> int:
     t = report["timings_s"]
     _say(args.quiet, f"cloned {len(report['blendshapes'])} shapes: {report['moving_vertices']} "
                      f"moving vertices, {report['correspondences']} correspondences, "
-                     f"{report['iterations']} refinement rounds; fit {t['fit']:.2f} s, clone "
+                     f"{report['slide_rounds']} sliding and {report['iterations']} refinement "
+                     f"rounds; fit {t['fit']:.2f} s, clone "
                      f"{t['clone']:.2f} s, total {t['total']:.2f} s")
     for warning in report["warnings"]:
         _say(args.quiet, f"warning: {warning}")

@@ -285,7 +285,8 @@ def test_run_prints_only_the_final_lines_when_stderr_is_not_a_terminal(sample_ru
     assert sample_run.stderr == ""
     lines = sample_run.stdout.splitlines()
     assert re.fullmatch(r"cloned 53 shapes: \d+ moving vertices, \d+ correspondences, \d+ "
-                        r"refinement rounds; fit [\d.]+ s, clone [\d.]+ s, total [\d.]+ s",
+                        r"sliding and \d+ refinement rounds; fit [\d.]+ s, clone [\d.]+ s, "
+                        r"total [\d.]+ s",
                         lines[0])
     assert all(line.startswith("warning: ") for line in lines[1:-2])
     assert lines[-2:] == [f"wrote {sample_run.glb}", f"wrote {sample_run.report_path}"]

@@ -104,6 +104,18 @@ def _snap(points: np.ndarray, quantum: float) -> np.ndarray:
     return np.round(points / quantum) * quantum
 
 
+def _distinct_vertices(face: Face, fdps: Sequence[str]) -> None:
+    """The pipeline's landmark files are checked for this; plain-array callers are checked here:
+    two feature points on one vertex would silently become one correspondence."""
+    seen: dict[int, str] = {}
+    for fdp in fdps:
+        vertex = face.landmarks[fdp]
+        if vertex in seen:
+            raise LandmarkError(f"{face.label}: feature points {seen[vertex]} and {fdp} are both "
+                                f"vertex {vertex}; each must be its own vertex")
+        seen[vertex] = fdp
+
+
 def _labels(graph: MeshGraph, openings: dict[str, Opening], fapu: Fapu) -> list[np.ndarray]:
     """Upper/lower side of each opening, within half the mouth-nose separation of the lips and
     one iris diameter of the lids: far enough to cover lips and lids, not the nose or brows."""
@@ -131,14 +143,18 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
     if len(fdps) < 4:
         raise LandmarkError(f"only {len(fdps)} feature points lie on the skin of both faces; "
                             "the fit needs at least 4")
+    for face in (source, target):
+        _distinct_vertices(face, fdps)
     pairs = fitting.Correspondences(fixed={source.landmarks[f]: target.points[target.landmarks[f]]
                                            for f in fdps})
     rbf = fitting.solve(source.points, pairs, settings.smoothing * source_fapu.ens0)
-    rbf, slide_rounds = fitting.slide_feature_points(
-        rbf, pairs, source.points, np.array([source.landmarks[f] for f in fdps]), target.points,
-        target_triangles, np.array([target.landmarks[f] for f in fdps]),
-        settings.smoothing * source_fapu.ens0, settings.slide_rounds,
-        _SLIDE_TOLERANCE * target_fapu.ens0)
+    slide = fitting.slide_feature_points(
+        rbf, pairs, source.points, target.points, target_triangles,
+        source_vertices=np.array([source.landmarks[f] for f in fdps]),
+        target_vertices=np.array([target.landmarks[f] for f in fdps]),
+        smoothing=settings.smoothing * source_fapu.ens0, max_rounds=settings.slide_rounds,
+        tolerance=_SLIDE_TOLERANCE * target_fapu.ens0)
+    rbf = slide.rbf
     stages = {"feature_points": len(pairs)}
 
     # Stage 2: eye and lip contours.
@@ -229,7 +245,8 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
         "correspondences": int(len(pairs)),
         "correspondences_by_stage": stages,
         "iterations": int(rounds),
-        "slide_rounds": int(slide_rounds),
+        "slide_rounds": int(slide.rounds),
+        "slide_last_move": float(slide.last_move),
         "feature_points_used": fdps,
         "fallback_vertices": int(projection.fallback.sum()),
         "timings_s": {"fit": fitted_at - started, "clone": finished - fitted_at},

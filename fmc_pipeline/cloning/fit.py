@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ..errors import CloningError
 from ..geometry import vertex_normals
 from .contours import Opening
 from .raycast import Surface, closest_on_triangles
@@ -91,31 +92,46 @@ def closest_on_fans(queries: np.ndarray, points: np.ndarray, triangles: np.ndarr
     return out
 
 
+@dataclass(frozen=True)
+class Slide:
+    """The outcome of slide_feature_points: G, the rounds that moved a point (each re-solved G),
+    and the largest move of the last round looked at (target units)."""
+
+    rbf: HardyRBF
+    rounds: int
+    last_move: float
+
+
 def slide_feature_points(rbf: HardyRBF, pairs: Correspondences, source_points: np.ndarray,
-                         source_vertices: np.ndarray, target_points: np.ndarray,
-                         target_triangles: np.ndarray, target_vertices: np.ndarray,
-                         smoothing: float, max_rounds: int, tolerance: float
-                         ) -> tuple[HardyRBF, int]:
+                         target_points: np.ndarray, target_triangles: np.ndarray, *,
+                         source_vertices: np.ndarray, target_vertices: np.ndarray,
+                         smoothing: float, max_rounds: int, tolerance: float) -> Slide:
     """Let each target feature point slide over the triangles around its vertex (beyond the paper).
 
     A feature point given as a vertex index is only known to within the vertex's one-ring: on a
     coarse target the vertex nearest the true point can be half an edge off, and G bends to
     reach it (docs/decisions/004). Each round moves every target point to the place on its
-    one-ring nearest where the smoothed G puts its source point, and re-solves; it stops when no
-    point moves more than ``tolerance``. Self- and affine clones are fixed points (G meets every
-    vertex exactly), so they stay exact. Returns G and the number of rounds run.
+    one-ring nearest where the smoothed G puts its source point (updating ``pairs.fixed`` in
+    place) and re-solves. It ends when no point would move more than ``tolerance`` or after
+    ``max_rounds``; on real faces the moves shrink slowly and the budget is what usually ends it,
+    so ``max_rounds`` is a setting of the result, not only of the cost. Self- and affine clones
+    are fixed points (G meets every vertex exactly): no round moves anything and they stay exact.
     """
+    if len(set(source_vertices.tolist())) != len(source_vertices):
+        raise CloningError("two feature points share a source vertex; each must be its own vertex")
     fans = vertex_fans(target_triangles, target_vertices)
-    for rounds in range(1, max_rounds + 1):
+    rounds, moved = 0, 0.0
+    while rounds < max_rounds:
         slid = closest_on_fans(rbf(source_points[source_vertices]), target_points,
                                target_triangles, target_vertices, fans)
         before = np.array([pairs.fixed[int(v)] for v in source_vertices])
         moved = float(np.linalg.norm(slid - before, axis=1).max())
+        if moved <= tolerance:
+            break
         pairs.fixed.update(zip(source_vertices.tolist(), slid))
         rbf = solve(source_points, pairs, smoothing)
-        if moved <= tolerance:
-            return rbf, rounds
-    return rbf, max_rounds
+        rounds += 1
+    return Slide(rbf, rounds, moved)
 
 
 def closest_on_polyline(queries: np.ndarray, polyline: np.ndarray) -> np.ndarray:
@@ -188,9 +204,11 @@ def refine(rbf: HardyRBF, pairs: Correspondences, source_points: np.ndarray,
         # between the triangles meeting at a vertex hits some other surface further on.
         off = np.flatnonzero(ok)
         if len(off):
-            # (four candidate triangles find a vertex that lies on the surface; fewer than the
-            # default 16 can only call a vertex off it, never on it; same results on the benchmark
-            # cases, refinement 1.3x faster)
+            # Four candidate triangles instead of 16: a trade measured, not a guarantee. Too few
+            # can only make the distance too large, calling a vertex that lies on the target off
+            # it (and giving it a pair it does not need); on the benchmark cases four give the
+            # same pairs as sixteen, the ICT self-clone test pins "no pair", and the loop runs
+            # 1.3x faster.
             near = target.closest(fitted[movable[off]], candidates=4)
             ok[off] = near.distance > settings.tolerance
         candidates = np.flatnonzero(ok)

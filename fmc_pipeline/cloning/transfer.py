@@ -33,8 +33,7 @@ class Transfer:
     def __init__(self, rbf: HardyRBF, source_points: np.ndarray, fitted_source: np.ndarray,
                  source_triangles: np.ndarray, weights: scipy.sparse.csr_matrix,
                  target_points: np.ndarray, normal_offsets: bool = False):
-        self.rbf, self.source_points, self.fitted = rbf, source_points, fitted_source
-        self.triangles, self.weights = source_triangles, weights
+        self.rbf, self.fitted, self.weights = rbf, fitted_source, weights
         used = np.zeros(len(source_points), dtype=bool)
         used[np.unique(weights.indices)] = True
         self.normal_offsets = normal_offsets
@@ -47,7 +46,9 @@ class Transfer:
             offset = target_points - weights @ fitted_source
             self.height = np.einsum("ij,ij->i", offset, self.base_normal)[:, None]
         # Only source vertices some target vertex hangs from need G: a low-resolution target
-        # uses a few hundred of the source's thousands. Everything per shape works on those.
+        # uses a few hundred of the source's thousands. Everything per shape works on those
+        # (``used``: their indices), so a shape's deltas on other vertices, rigid parts
+        # included, are never read.
         self.used = np.flatnonzero(used)
         self.used_points, self.used_fitted = source_points[self.used], fitted_source[self.used]
         self.used_weights = weights.tocsc()[:, self.used].tocsr()

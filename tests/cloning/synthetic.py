@@ -68,3 +68,13 @@ def slit_face():
         "4.5": g(35, 33), "4.6": g(5, 33),
     }
     return points, triangles, landmarks, paths
+
+
+def bowl(n: int, lift: float = 0.3) -> tuple[np.ndarray, np.ndarray]:
+    """An n x n grid over [-1, 1]^2 lifted onto z = lift (x^2 + y^2), two triangles a cell."""
+    u = np.linspace(-1.0, 1.0, n)
+    x, y = (a.reshape(-1) for a in np.meshgrid(u, u, indexing="ij"))
+    points = np.column_stack([x, y, lift * (x * x + y * y)])
+    cell = np.arange(n - 1)[:, None] * n + np.arange(n - 1)[None, :]
+    a, b, c, d = ((cell + o).reshape(-1) for o in (0, n, n + 1, 1))
+    return points, np.concatenate([np.column_stack([a, b, c]), np.column_stack([a, c, d])])

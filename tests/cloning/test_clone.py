@@ -72,9 +72,35 @@ def test_ict_self_clone_returns_every_shape():
     worst = max(eq11(neutral + d, neutral + result.deltas[n]) for n, d in shapes())
     assert worst < 0.001  # the issue's bar; the paper reports 0.028-0.28 %
     assert max(motion_error(d, result.deltas[n]) for n, d in shapes()) < 1e-6
-    # the eyeballs turn rigidly: reproduced by the part transfer, not the skin
+    # the eyeballs turn rigidly: reproduced by the part transfer, not the skin (whose deltas
+    # stay zero: the skin transfer never reads a rigid part's vertices)
     turn = eyes_turn()[1]
     np.testing.assert_allclose(result.deltas["eyesTurn"], turn, atol=1e-9)
+    assert result.report["slide_rounds"] == 0  # every feature point is already right
+
+
+def test_ict_self_clone_with_refinement_adds_no_pair():
+    """Every source vertex already lies on the target: neither the rays nor the on-surface test
+    (four candidate triangles) may call one off it."""
+    _, _, fdps = ict()
+    picked = [s for s in shapes() if s[0] in ("jawOpen", "eyeBlink_L")]
+    result = clone(ict_face(label="source"), ict_face(label="target"), picked, fdps,
+                   CloneSettings(refine=True), parts=[PartPair(n, "rigid") for n in EYE_PARTS])
+    assert result.report["iterations"] == 0
+    assert result.report["correspondences"] == len(result.report["feature_points_used"])
+    for name, deltas in picked:
+        np.testing.assert_allclose(result.deltas[name], deltas, atol=1e-9)
+
+
+def test_two_feature_points_on_one_vertex_are_refused_by_name():
+    from fmc_pipeline.errors import LandmarkError
+
+    _, landmarks, fdps = ict()
+    source = ict_face(label="source")
+    doubled = Face(source.points, source.triangles, {**landmarks, "2.3": landmarks["2.2"]},
+                   EYE_PARTS, "target")
+    with pytest.raises(LandmarkError, match=r"target: feature points 2\.2 and 2\.3 are both"):
+        clone(source, doubled, shapes()[:1], fdps)
 
 
 def test_affine_target_gets_the_affine_transformed_shapes():

@@ -4,19 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from synthetic import bowl
 
 from fmc_pipeline.cloning import fit
 from fmc_pipeline.cloning.rbf import HardyRBF
-
-
-def bowl(n: int, lift: float = 0.3) -> tuple[np.ndarray, np.ndarray]:
-    """An n x n grid over [-1, 1]^2 lifted onto z = lift (x^2 + y^2), two triangles a cell."""
-    u = np.linspace(-1.0, 1.0, n)
-    x, y = (a.reshape(-1) for a in np.meshgrid(u, u, indexing="ij"))
-    points = np.column_stack([x, y, lift * (x * x + y * y)])
-    cell = np.arange(n - 1)[:, None] * n + np.arange(n - 1)[None, :]
-    a, b, c, d = ((cell + o).reshape(-1) for o in (0, n, n + 1, 1))
-    return points, np.concatenate([np.column_stack([a, b, c]), np.column_stack([a, c, d])])
+from fmc_pipeline.errors import CloningError
 
 
 def test_fans_are_the_triangles_around_each_vertex():
@@ -64,12 +56,14 @@ def test_sliding_takes_the_quantisation_out_of_g():
     source_vertices, target_vertices = _landmarks(source, target)
     pairs, rbf = _fit(source, target, source_vertices, target_vertices)
     before = np.linalg.norm(rbf(source) - source, axis=1).max()
-    slid, rounds = fit.slide_feature_points(rbf, pairs, source, source_vertices, target,
-                                            target_triangles, target_vertices, 0.2, 50, 1e-9)
-    after = np.linalg.norm(slid(source) - source, axis=1).max()
+    slide = fit.slide_feature_points(rbf, pairs, source, target, target_triangles,
+                                     source_vertices=source_vertices,
+                                     target_vertices=target_vertices, smoothing=0.2,
+                                     max_rounds=50, tolerance=1e-9)
+    after = np.linalg.norm(slide.rbf(source) - source, axis=1).max()
     assert before > 0.05  # an edge of the target is 0.25
     assert after < 0.3 * before, (before, after)
-    assert 1 < rounds <= 50
+    assert slide.rounds == 50 and 0 < slide.last_move < 0.01  # still creeping, by little
     # every slid point stayed on its own vertex's one-ring
     fans = fit.vertex_fans(target_triangles, target_vertices)
     for vertex, point, fan in zip(target_vertices, (pairs.fixed[int(v)] for v in source_vertices),
@@ -88,21 +82,34 @@ def test_exact_feature_points_do_not_move(affine):
     target = source @ affine.T + [0.5, -0.2, 0.1]
     vertices = np.array([0, 11, 60, 77, 100, 132, 143, 30])
     pairs, rbf = _fit(source, target, vertices, vertices)
-    slid, rounds = fit.slide_feature_points(rbf, pairs, source, vertices, target, triangles,
-                                            vertices, 0.2, 20, 1e-12)
-    assert rounds == 1
+    slide = fit.slide_feature_points(rbf, pairs, source, target, triangles,
+                                     source_vertices=vertices, target_vertices=vertices,
+                                     smoothing=0.2, max_rounds=20, tolerance=1e-12)
+    assert slide.rounds == 0 and slide.last_move < 1e-12 and slide.rbf is rbf
     np.testing.assert_allclose(np.array([pairs.fixed[int(v)] for v in vertices]),
                                target[vertices], atol=1e-12)
-    np.testing.assert_allclose(slid(source), target, atol=1e-10)
+    np.testing.assert_allclose(slide.rbf(source), target, atol=1e-10)
 
 
 def test_no_rounds_leaves_g_alone():
     source, triangles = bowl(6)
     vertices = np.array([0, 5, 14, 30, 35, 21])
     pairs, rbf = _fit(source, source + 0.01 * np.sin(source * 7), vertices, vertices)
-    same, rounds = fit.slide_feature_points(rbf, pairs, source, vertices, source, triangles,
-                                            vertices, 0.2, 0, 1e-9)
-    assert rounds == 0 and isinstance(same, HardyRBF) and same is rbf
+    slide = fit.slide_feature_points(rbf, pairs, source, source, triangles,
+                                     source_vertices=vertices, target_vertices=vertices,
+                                     smoothing=0.2, max_rounds=0, tolerance=1e-9)
+    assert slide.rounds == 0 and isinstance(slide.rbf, HardyRBF) and slide.rbf is rbf
+
+
+def test_two_feature_points_on_one_source_vertex_are_refused():
+    source, triangles = bowl(6)
+    vertices = np.array([0, 5, 14, 30, 35, 21])
+    pairs, rbf = _fit(source, source, vertices, vertices)
+    with pytest.raises(CloningError, match="share a source vertex"):
+        fit.slide_feature_points(rbf, pairs, source, source, triangles,
+                                 source_vertices=np.array([0, 5, 5]),
+                                 target_vertices=np.array([0, 5, 6]),
+                                 smoothing=0.2, max_rounds=5, tolerance=1e-9)
 
 
 def _line_pairs(per_round):

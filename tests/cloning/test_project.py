@@ -39,3 +39,20 @@ def test_a_ray_that_finds_the_surface_under_the_vertex_is_kept(ratio):
     assert int(hit.triangle[0]) in FLOOR and not hit.fallback[0]
     point = hit.barycentric[0] @ POINTS[TRIANGLES[hit.triangle[0]]]
     np.testing.assert_allclose(point, [-0.003, 0.2, 0.0], atol=1e-12)
+
+
+def test_the_graze_test_looks_only_where_the_vertex_may_bind():
+    """A lower-lid vertex 0.3 above its own floor, 0.05 from the upper lid's wall: its ray finds
+    the floor, which is right, though the wall (which it may not use) is six times closer."""
+    points = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0],
+                       [0.05, -1, 0.1], [0.05, 1, 0.1], [0.05, 1, 1], [0.05, -1, 1]], float)
+    source_labels = np.array([-1, -1, -1, -1, 1, 1, 1, 1])  # floor lower, wall upper
+    vertex, normal = np.array([[0.0, 0.0, 0.3]]), np.array([[0.0, 0.0, 1.0]])
+    surface = Surface(points, TRIANGLES)
+    lower = project(vertex, normal, surface, 1.0, [(np.array([-1]), source_labels)], 3.0)
+    assert int(lower.triangle[0]) in FLOOR and not lower.fallback[0]
+    on_floor = lower.barycentric[0] @ points[TRIANGLES[lower.triangle[0]]]
+    np.testing.assert_allclose(on_floor, [0.0, 0.0, 0.0], atol=1e-12)  # straight below
+    # unlabelled, the wall may be used: the far floor hit then is a graze, and the wall wins
+    free = project(vertex, normal, surface, 1.0, [(np.array([0]), source_labels)], 3.0)
+    assert int(free.triangle[0]) in WALL and free.fallback[0]
