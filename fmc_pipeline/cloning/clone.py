@@ -28,6 +28,11 @@ Progress = Callable[[str, int, int], None]
 
 # Feature points have stopped sliding when none moves more than this (x the target's ENS0).
 _SLIDE_TOLERANCE = 1e-4
+# A source vertex a shape moves by less than this (x the source's ENS0; 0.5 mm on ICT) is
+# carried by G's derivative instead of G itself. Measured on the benchmark cases: 40 % of the
+# per-shape time saved, every delta within 5e-5 of its shape's largest of the exact value;
+# affine maps (self- and affine clones) are exact either way.
+_LINEAR_BELOW = 0.01
 
 
 @dataclass(frozen=True)
@@ -221,7 +226,8 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
                          settings.projection_closest_ratio)
     weights = projection.weights(source_triangles, len(source.points))
     transfer = Transfer(rbf, source.points, fitted_source, source_triangles, weights,
-                        target.points[target_vertices], settings.normal_offsets)
+                        target.points[target_vertices], settings.normal_offsets,
+                        linear_below=_LINEAR_BELOW * source_fapu.ens0)
 
     # Transfer every shape: skin by the barycentric mapping, rigid parts by one transform each.
     out: dict[str, np.ndarray] = {}

@@ -63,6 +63,20 @@ class HardyRBF:
             out[start:start + _CHUNK] += _kernel(block, self.centres, self.radii) @ self.weights
         return out
 
+    def jacobian(self, points: np.ndarray) -> np.ndarray:
+        """(m, 3, 3) derivative of G at each point, J[p, k, j] = dG_j / dx_k, so that a small
+        move d of point p moves G(p) by d @ J[p]."""
+        points = np.asarray(points, dtype=np.float64)
+        out = np.broadcast_to(self.affine[:3], (len(points), 3, 3)).copy()
+        # d h_i / dx = (x - c_i) / h_i, so dG/dx = A + sum_i (x - c_i) w_i^T / h_i
+        weighted_centres = (self.centres[:, :, None] * self.weights[:, None, :]).reshape(-1, 9)
+        for start in range(0, len(points), _CHUNK):
+            block = points[start:start + _CHUNK]
+            inverse = 1.0 / _kernel(block, self.centres, self.radii)
+            out[start:start + _CHUNK] += (block[:, :, None] * (inverse @ self.weights)[:, None, :]
+                                          - (inverse @ weighted_centres).reshape(-1, 3, 3))
+        return out
+
     @property
     def size(self) -> int:
         return len(self.centres)

@@ -28,11 +28,16 @@ class Transfer:
     source_triangles : (T, 3) the skin triangles the projection used.
     weights : (M, N) barycentric weights from Projection.weights.
     target_points : (M, 3) the projected target vertices.
+    linear_below : a source vertex moved by at most this is carried by G's derivative at its
+        neutral place (a 3x3 product) instead of G itself (a sum over every centre). The error
+        is second order in the move; real shapes move most of their vertices a little, so this
+        is most of the per-shape cost. 0 evaluates G everywhere.
     """
 
     def __init__(self, rbf: HardyRBF, source_points: np.ndarray, fitted_source: np.ndarray,
                  source_triangles: np.ndarray, weights: scipy.sparse.csr_matrix,
-                 target_points: np.ndarray, normal_offsets: bool = False):
+                 target_points: np.ndarray, normal_offsets: bool = False,
+                 linear_below: float = 0.0):
         self.rbf, self.fitted, self.weights = rbf, fitted_source, weights
         used = np.zeros(len(source_points), dtype=bool)
         used[np.unique(weights.indices)] = True
@@ -52,12 +57,19 @@ class Transfer:
         self.used = np.flatnonzero(used)
         self.used_points, self.used_fitted = source_points[self.used], fitted_source[self.used]
         self.used_weights = weights.tocsc()[:, self.used].tocsr()
+        self.linear_below = linear_below
+        if linear_below > 0:
+            self.jacobian = rbf.jacobian(self.used_points)
 
     def __call__(self, deltas: np.ndarray) -> np.ndarray:
         """(M, 3) target deltas for one shape's (N, 3) source deltas."""
         used_deltas = deltas[self.used]
         moving = np.flatnonzero(used_deltas.any(axis=1))
         fitted_deltas = np.zeros_like(used_deltas, dtype=np.float64)
+        if self.linear_below > 0 and len(moving):
+            small = np.linalg.norm(used_deltas[moving], axis=1) <= self.linear_below
+            tiny, moving = moving[small], moving[~small]
+            fitted_deltas[tiny] = np.einsum("uk,ukj->uj", used_deltas[tiny], self.jacobian[tiny])
         if len(moving):
             fitted_deltas[moving] = (self.rbf(self.used_points[moving] + used_deltas[moving])
                                      - self.used_fitted[moving])

@@ -102,3 +102,25 @@ def test_smoothing_follows_the_trend_not_the_noise():
     assert error(ridge) < error(exact)
     np.testing.assert_allclose(exact(centres), noisy, atol=1e-8)
     assert np.abs(ridge(centres) - noisy).max() > 1e-3
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1))
+def test_jacobian_matches_central_differences(seed):
+    rng = np.random.default_rng(seed)
+    centres = _random_centres(seed % 1000)
+    rbf = fit_hardy_rbf(centres, centres + rng.normal(size=centres.shape))
+    probes = rng.normal(size=(25, 3)) * 5.0
+    step = 1e-5
+    numeric = np.stack([(rbf(probes + step * e) - rbf(probes - step * e)) / (2 * step)
+                        for e in np.eye(3)], axis=1)  # [p, k, j] = dG_j / dx_k
+    np.testing.assert_allclose(rbf.jacobian(probes), numeric, rtol=1e-6, atol=1e-6)
+
+
+def test_jacobian_of_an_affine_fit_is_its_matrix_everywhere():
+    centres = _random_centres(4)
+    matrix = np.array([[1.2, 0.1, 0.0], [0.0, 0.9, 0.3], [0.2, 0.0, 1.1]])
+    rbf = fit_hardy_rbf(centres, centres @ matrix.T + 1.0)
+    probes = np.random.default_rng(4).normal(size=(10, 3)) * 20
+    np.testing.assert_allclose(rbf.jacobian(probes), np.broadcast_to(matrix.T, (10, 3, 3)),
+                               atol=1e-9)

@@ -67,3 +67,27 @@ def test_part_motion_is_conjugated_by_the_local_affine_of_g():
     motion = part @ rotation_x(15).T + [0, 0.2, 0] - part
     got = transfer_part(rbf, part, motion, part @ matrix.T, "rigid")
     np.testing.assert_allclose(got, (part + motion) @ matrix.T - part @ matrix.T, atol=1e-9)
+
+
+def test_small_moves_by_the_derivative_stay_within_second_order():
+    """linear_below: vertices moved a little follow dG, the rest G itself; with G bent, the
+    difference to G everywhere is second order in the move, and an affine G is exact."""
+    points, triangles = plane()
+    centres = np.vstack([points, [[0, 0, 3.0]]])
+    bent = centres + 0.05 * np.sin(3 * centres[:, [1, 2, 0]])
+    for targets, bound in ((bent, 1e-4), (centres @ rotation_x(20).T, 1e-12)):
+        rbf = fit_hardy_rbf(centres, targets)
+        fitted = rbf(points)
+        chosen = np.arange(0, 200, 7)
+        projection = Projection(chosen, np.full((len(chosen), 3), 1 / 3),
+                                np.zeros(len(chosen), dtype=bool))
+        weights = projection.weights(triangles, len(points))
+        target = weights @ fitted
+        deltas = np.random.default_rng(3).normal(size=points.shape) * 1e-3
+        deltas[::5] *= 100  # some large moves, by G itself either way
+        exact = Transfer(rbf, points, fitted, triangles, weights, target)(deltas)
+        linear = Transfer(rbf, points, fitted, triangles, weights, target,
+                          linear_below=0.01)(deltas)
+        assert np.abs(linear - exact).max() <= bound * np.abs(exact).max()
+        if bound > 1e-12:  # the derivative path was really taken, and differs a little
+            assert np.abs(linear - exact).max() > 0
