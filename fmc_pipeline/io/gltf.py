@@ -70,7 +70,7 @@ from ..errors import AssetError, OutputError
 from ..geometry import vertex_normals
 from ..model import BlendShape, FaceAsset, Mesh
 from . import Adapter, ReadOptions, register
-from .atomic import atomic_write_bytes, atomic_write_text
+from .atomic import atomic_write_bytes, atomic_write_files
 
 _DTYPES = {5120: "<i1", 5121: "<u1", 5122: "<i2", 5123: "<u2", 5124: "<i4", 5125: "<u4",
            5126: "<f4"}
@@ -1232,11 +1232,15 @@ def _save(gltf: GLTF2, blob: bytes, patches: dict[tuple, Any], path: Path) -> li
         text = _json_text(gltf, patches)
     except (TypeError, ValueError) as exc:
         raise OutputError(f"cannot serialise the glTF document ({exc})", file=str(path)) from exc
-    if glb:
-        atomic_write_bytes(path, _glb(text, blob))
-        return [path]
-    atomic_write_bytes(bin_path, blob)
-    atomic_write_text(path, text)
+    try:
+        if glb:
+            atomic_write_bytes(path, _glb(text, blob))
+            return [path]
+        # both or neither: a .gltf must never point at a .bin of another write
+        atomic_write_files([(bin_path, blob), (path, text.encode("utf-8"))])
+    except OSError as exc:
+        raise OutputError(f"cannot write: {exc.strerror or exc}",
+                          file=str(exc.filename or path)) from exc
     return [path, bin_path]
 
 

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import os
 import re
-import secrets
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -27,7 +26,7 @@ import numpy as np
 from ..errors import AssetError, OutputError
 from ..model import BlendShape, FaceAsset, Mesh
 from . import Adapter, ReadOptions, register
-from .atomic import atomic_write_bytes
+from .atomic import atomic_write_files
 
 # surrogateescape: names in legacy 8-bit encodings survive a read/write round trip byte for byte.
 _ENCODING = ("utf-8", "surrogateescape")
@@ -604,24 +603,14 @@ def _resolved(path: str | os.PathLike) -> Path:
 
 
 def _commit(files: list[tuple[Path, Callable[[], str]]]) -> None:
-    """Stage every file beside its target (atomically), then rename them all into place."""
-    staged: list[tuple[Path, Path]] = []
-    tag = secrets.token_hex(4)
-    current = files[0][0] if files else Path()
+    """All the files or none (atomic_write_files), each rendered as it is staged."""
+    rendered = [(target, lambda render=render: render().encode(*_ENCODING))
+                for target, render in files]
     try:
-        for target, render in files:
-            current = target
-            stage = target.with_name(f".{target.name}.{tag}.staged")
-            atomic_write_bytes(stage, render().encode(*_ENCODING))
-            staged.append((stage, target))
-        for stage, target in staged:
-            current = target
-            os.replace(stage, target)
+        atomic_write_files(rendered)
     except OSError as exc:
-        raise OutputError(f"cannot write: {exc.strerror or exc}", file=str(current)) from exc
-    finally:
-        for stage, _ in staged:
-            stage.unlink(missing_ok=True)
+        raise OutputError(f"cannot write: {exc.strerror or exc}",
+                          file=str(exc.filename or files[0][0])) from exc
 
 
 register(Adapter("obj", (".obj",), read=read_obj, write=write_obj))

@@ -322,6 +322,23 @@ def grid_face() -> FaceAsset:
     return FaceAsset(mesh, shapes, path="grid.obj", format="obj")
 
 
+def test_a_gltf_and_its_bin_are_replaced_together_or_not_at_all(tmp_path):
+    """The .bin is staged first; when the .gltf cannot be replaced, the old .bin stays too, so
+    the old .gltf never points at new buffer bytes."""
+    out = tmp_path / "face.gltf"
+    write_face(out, grid_face())
+    before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
+    out.chmod(0o444)
+    moved = grid_face()
+    moved = FaceAsset(Mesh(moved.mesh.points + 1.0, moved.mesh.face_vertex_counts,
+                           moved.mesh.face_vertex_indices),
+                      moved.blendshapes)
+    with pytest.raises(OutputError, match=r"face\.gltf: cannot write: the file exists and is "
+                                          r"read-only"):
+        write_face(out, moved)
+    assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == before
+
+
 @pytest.mark.parametrize("suffix", SUFFIXES)
 def test_fresh_face_writes_valid_minimal_document(suffix, tmp_path):
     face = grid_face()
