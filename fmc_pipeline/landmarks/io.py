@@ -19,10 +19,10 @@ from pathlib import Path
 
 import jsonschema
 
-from .errors import LandmarkError, OutputError
-from .io.atomic import atomic_write_text
-from .model import Landmarks
-from .mpeg4.fdps import FDPS, FMC_CANDIDATES, FMC_EXCLUDED, GROUP_SIZES, standard_order
+from ..errors import LandmarkError, OutputError
+from ..io.atomic import atomic_write_text
+from ..model import Landmarks
+from ..mpeg4.fdps import FDPS, FMC_CANDIDATES, FMC_EXCLUDED, GROUP_SIZES, standard_order
 
 FORMAT_VERSION = 1
 SCHEMA_NAME = "landmarks.v1.schema.json"
