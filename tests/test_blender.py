@@ -191,3 +191,67 @@ def test_the_bpy_environment_is_kept_out_of_the_project(bpy_python):
     assert bpy_python.is_relative_to(BPY_VENV)
     ignored = subprocess.run(["git", "check-ignore", "-q", str(BPY_VENV / "x")], cwd=REPO)
     assert ignored.returncode == 0, f"{BPY_VENV.name}/ must be in .gitignore"
+
+
+# ----------------------------------------------------------------------------------------------
+# Units and frames: the glTF and the USD output of one run stand at the same size and place
+
+
+@pytest.fixture(scope="module")
+def gltf_target_outputs(tmp_path_factory) -> dict:
+    """A run onto a glTF target whose face sits under a node (a head 1.6 m up, authored in
+    centimetres and scaled to metres by its node, turned 20 degrees), written as GLB and USD."""
+    import yaml
+    from scipy.spatial.transform import Rotation
+
+    from fmc_pipeline.config import load_config
+    from fmc_pipeline.io import write_face
+    from fmc_pipeline.pipeline import run
+
+    folder = tmp_path_factory.mktemp("units")
+    face = read_face(SAMPLE / "mediapipe_face.obj")
+    write_face(folder / "avatar.gltf", FaceAsset(face.mesh))
+    document = json.loads((folder / "avatar.gltf").read_text())
+    document["nodes"][0].update(translation=[0.05, 1.6, 0.02], scale=[0.01, 0.01, 0.01],
+                                rotation=Rotation.from_euler("y", 20, degrees=True)
+                                .as_quat().tolist())
+    (folder / "avatar.gltf").write_text(json.dumps(document))
+    config = {"version": 1,
+              "source": {"path": str(SAMPLE / "ict_face.glb"),
+                         "landmarks": str(SAMPLE / "ict_face.landmarks.json"),
+                         "include": ["jawOpen", "eyeBlink_L"]},
+              "target": {"path": "avatar.gltf",
+                         "landmarks": str(SAMPLE / "mediapipe_face.landmarks.json")},
+              "parts": [{"name": "eyes", "source": ["9409:12549"]}],
+              "outputs": [{"path": "out/avatar.glb"}, {"path": "out/avatar.usda"}]}
+    (folder / "config.yaml").write_text(yaml.safe_dump(config))
+    run(load_config(folder / "config.yaml"))
+    return {"glb": folder / "out" / "avatar.glb", "usd": folder / "out" / "avatar.usda",
+            "world": read_face(folder / "avatar.gltf").mesh.points}
+
+
+def _world(mesh: dict) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """Blender world-space basis and shape-key deltas of an imported mesh."""
+    matrix = np.array(mesh["matrix_world"])
+    basis = np.array(mesh["basis"]) @ matrix[:3, :3].T + matrix[:3, 3]
+    return basis, {name: np.array(d) @ matrix[:3, :3].T for name, d in mesh["shape_keys"].items()}
+
+
+def test_gltf_and_usd_outputs_stand_at_the_same_size_and_place_in_blender(bpy_python,
+                                                                          gltf_target_outputs):
+    paths = gltf_target_outputs
+    report = blender_import(bpy_python, "import_shape_keys.py", paths["glb"], paths["usd"])
+    glb_basis, glb_keys = _world(_one_mesh(report, paths["glb"]))
+    usd_basis, usd_keys = _world(_one_mesh(report, paths["usd"]))
+    # In metres, Z-up: the head stands 1.6 m up (Blender's +Y-up-to-Z-up turn) and is a face's
+    # size, about 15 cm across, not 100x off.
+    assert 1.5 < np.median(usd_basis[:, 2]) < 1.7
+    assert 0.1 < np.ptp(usd_basis[:, 0]) < 0.3
+    np.testing.assert_allclose(usd_basis, paths["world"] @ Y_UP_TO_Z_UP.T, rtol=0, atol=1e-6)
+    distance, match = cKDTree(usd_basis).query(glb_basis)
+    assert distance.max() < 1e-6
+    assert sorted(glb_keys) == sorted(usd_keys) == ["eyeBlink_L", "jawOpen"]
+    for name in glb_keys:
+        assert np.abs(usd_keys[name]).max() > 1e-3, name  # the shape moves millimetres
+        np.testing.assert_allclose(glb_keys[name], usd_keys[name][match], rtol=0, atol=1e-6,
+                                   err_msg=name)

@@ -5,8 +5,12 @@ Reading
     ``ReadOptions.mesh``), once per node that instances it in the default scene (all root nodes
     when the file names no scene), in depth-first node order; meshes that no node of that
     hierarchy uses follow in mesh order, untransformed. All of it becomes ONE :class:`Mesh` in
-    world space: node matrices / TRS are composed down the hierarchy, except on skinned nodes,
-    whose bind-pose positions are used as stored (the spec ignores a skinned node's transform).
+    world space: node matrices / TRS are composed down the hierarchy, except on skinned nodes
+    (the spec ignores their transform), whose vertices are placed by linear blend skinning at
+    the pose the file's nodes stand in (joint world matrix x inverse bind matrix, JOINTS_k /
+    WEIGHTS_k), and their morph deltas turned with them: a quantized or bind-space mesh lands
+    where a viewer shows it. The stage convention of glTF (metres, +Y up) is recorded in
+    ``FaceAsset.metadata["units"]`` for writers of other formats.
     Instances whose world transform mirrors get their triangle winding flipped, so that faces are
     counter-clockwise in world space as the spec's renderers show them.
 
@@ -78,13 +82,15 @@ _DTYPES = {5120: "<i1", 5121: "<u1", 5122: "<i2", 5123: "<u2", 5124: "<i4", 5125
 _NORMALIZE_SIGNED = {5120: 127.0, 5122: 32767.0}
 _NORMALIZE_UNSIGNED = {5121: 255.0, 5123: 65535.0}
 _INDEX_TYPES = (5121, 5123, 5125)
-_WIDTHS = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4}
+_WIDTHS = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT4": 16}
 _MODES = {0: "POINTS", 1: "LINES", 2: "LINE_LOOP", 3: "LINE_STRIP", 4: "TRIANGLES",
           5: "TRIANGLE_STRIP", 6: "TRIANGLE_FAN"}
 _TRIANGLES = 4
 _FLOAT = 5126
 _ARRAY_BUFFER = 34962
 _ELEMENT_ARRAY_BUFFER = 34963
+# glTF 2.0 spec, "Coordinate System and Units": metres, +Y up.
+GLTF_UNITS = {"meters_per_unit": 1.0, "up_axis": "Y"}
 _MAX_ELEMENTS = 1 << 28  # more than any face mesh; stops a hostile count from allocating terabytes
 
 _COMPRESSION = ("EXT_meshopt_compression", "KHR_meshopt_compression",
@@ -112,6 +118,8 @@ class PrimitiveSpan:
 
     node : the instancing node, or None for a mesh no node uses. world : its (4, 4) world matrix
     (identity for skinned nodes and unused meshes); points[start:stop] = POSITION under it.
+    skin_linear : for a skinned instance, each vertex's linear part of its skinning matrix at
+    the rest pose (the writer turns world deltas back into mesh space with its inverse).
     """
 
     node: int | None
@@ -120,6 +128,7 @@ class PrimitiveSpan:
     start: int
     stop: int
     world: np.ndarray
+    skin_linear: np.ndarray | None = None  # (stop - start, 3, 3) per-vertex skinning, or None
 
 
 @dataclass(frozen=True, eq=False)
@@ -562,19 +571,90 @@ def _selected_meshes(dec: _Decoder, wanted) -> list[int]:
     return [i for i, name in enumerate(names) if name in wanted]
 
 
-def _instances(dec: _Decoder, meshes: list[int]) -> list[tuple[int | None, int, np.ndarray]]:
-    """(node, mesh, world) for each use of a selected mesh; unused meshes last, untransformed."""
+def _instances(dec: _Decoder, meshes: list[int]
+               ) -> list[tuple[int | None, int, np.ndarray, np.ndarray | None]]:
+    """(node, mesh, world, joint matrices) for each use of a selected mesh; unused meshes last,
+    untransformed. A skinned node's own transform is ignored (spec); its vertices are placed
+    by its skin instead (:func:`_joint_matrices`)."""
     selected, out = set(meshes), []
-    for index, world in _node_worlds(dec):
+    worlds = _node_worlds(dec)
+    by_node = dict(worlds)
+    for index, world in worlds:
         node = dec.gltf.nodes[index]
         if node.mesh is None:
             continue
         dec.item("meshes", node.mesh, f"nodes[{index}].mesh")
         if node.mesh in selected:
-            out.append((index, node.mesh, np.eye(4) if node.skin is not None else world))
-    used = {mesh for _, mesh, _ in out}
-    out.extend((None, mesh, np.eye(4)) for mesh in meshes if mesh not in used)
+            if node.skin is None:
+                out.append((index, node.mesh, world, None))
+            else:
+                out.append((index, node.mesh, np.eye(4),
+                            _joint_matrices(dec, node.skin, index, by_node)))
+    used = {mesh for _, mesh, _, _ in out}
+    out.extend((None, mesh, np.eye(4), None) for mesh in meshes if mesh not in used)
     return out
+
+
+def _joint_matrices(dec: _Decoder, skin_index, node_index: int,
+                    worlds: dict[int, np.ndarray]) -> np.ndarray:
+    """(J, 4, 4) world(joint) @ inverseBindMatrix per joint: the skinning matrices of the rest
+    pose the file's nodes stand in. A skinned mesh stores its vertices in bind space, which is
+    world space only when every joint's world matrix is the inverse of its bind matrix; a
+    quantized skinned mesh (KHR_mesh_quantization) keeps its dequantization there too, so the
+    stored positions alone would put it in its quantized frame."""
+    skin = dec.item("skins", skin_index, f"nodes[{node_index}].skin")
+    where = f"skins[{skin_index}]"
+    joints = skin.joints or []
+    if not joints:
+        raise dec.fail(f"{where}.joints", "a skin needs at least one joint")
+    for k, joint in enumerate(joints):
+        dec.item("nodes", joint, f"{where}.joints[{k}]")
+        if joint not in worlds:
+            raise dec.fail(f"{where}.joints[{k}]", f"joint nodes[{joint}] is not in the scene")
+    if skin.inverseBindMatrices is None:
+        inverse = np.broadcast_to(np.eye(4), (len(joints), 4, 4))
+    else:
+        values = dec.accessor(skin.inverseBindMatrices, f"{where}.inverseBindMatrices",
+                              finite=True)
+        acc = dec.gltf.accessors[skin.inverseBindMatrices]
+        if acc.type != "MAT4" or len(values) != len(joints):
+            raise dec.fail(f"{where}.inverseBindMatrices",
+                           f"must be {len(joints)} MAT4s (one per joint)")
+        inverse = values.reshape(-1, 4, 4).transpose(0, 2, 1)  # column-major
+    return np.stack([worlds[j] for j in joints]) @ inverse
+
+
+def _skinning(dec: _Decoder, prim, where: str, n: int, joint_matrices: np.ndarray
+              ) -> np.ndarray:
+    """(n, 4, 4) each vertex's weighted sum of its joints' skinning matrices (linear blend
+    skinning, JOINTS_k / WEIGHTS_k sets), weights normalised to sum 1 as the spec asks."""
+    blended = np.zeros((n, 4, 4))
+    total = np.zeros(n)
+    k = 0
+    while _attribute(prim.attributes, f"JOINTS_{k}") is not None:
+        joints_at = f"{where}.attributes.JOINTS_{k}"
+        joints = dec.accessor(_attribute(prim.attributes, f"JOINTS_{k}"), joints_at)
+        weights_index = _attribute(prim.attributes, f"WEIGHTS_{k}")
+        if weights_index is None:
+            raise dec.fail(joints_at, f"has no WEIGHTS_{k} beside it")
+        weights = dec.accessor(weights_index, f"{where}.attributes.WEIGHTS_{k}", finite=True)
+        if len(joints) != n or len(weights) != n or joints.shape[1] != 4 or \
+                weights.shape[1] != 4:
+            raise dec.fail(joints_at, f"JOINTS_{k} / WEIGHTS_{k} must be {n} VEC4s")
+        if joints.min() < 0 or joints.max() >= len(joint_matrices):
+            raise dec.fail(joints_at, f"joint {int(joints.max())} is outside the skin's "
+                                      f"{len(joint_matrices)} joints")
+        for c in range(4):
+            blended += weights[:, c, None, None] * joint_matrices[joints[:, c]]
+        total += weights.sum(axis=1)
+        k += 1
+    if k == 0:
+        raise dec.fail(f"{where}.attributes", "the node has a skin but the primitive has no "
+                                              "JOINTS_0 / WEIGHTS_0")
+    if (total <= 0).any():
+        raise dec.fail(f"{where}.attributes.WEIGHTS_0",
+                       f"{int((total <= 0).sum())} vertices have no joint weight")
+    return blended / total[:, None, None]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -633,10 +713,14 @@ class _ShapeCollector:
         return out
 
 
-def _read_primitive(dec, prim, where, world, names, start, shapes):
-    """World points and triangles of one primitive instance; records its targets' deltas."""
+def _read_primitive(dec, prim, where, world, names, start, shapes, joint_matrices=None):
+    """World points, triangles and per-vertex skinning (or None) of one primitive instance;
+    records its targets' deltas."""
     points = dec.positions(_attribute(prim.attributes, "POSITION"), f"{where}.attributes.POSITION")
     triangles = dec.triangles(prim, where, len(points))
+    if joint_matrices is not None:
+        skin = _skinning(dec, prim, where, len(points), joint_matrices)
+        return _read_skinned(dec, prim, where, names, start, shapes, points, triangles, skin)
     linear = world[:3, :3]
     if np.linalg.det(linear) < 0:
         triangles = triangles[:, [0, 2, 1]]
@@ -650,7 +734,27 @@ def _read_primitive(dec, prim, where, world, names, start, shapes):
                                                   f"{len(deltas)} elements, POSITION has "
                                                   f"{len(points)}")
         shapes.add(names[t], start, deltas @ linear.T)
-    return points @ linear.T + world[:3, 3], triangles + start
+    return points @ linear.T + world[:3, 3], triangles + start, None
+
+
+def _read_skinned(dec, prim, where, names, start, shapes, points, triangles, skin):
+    """A skinned primitive placed by its per-vertex skinning matrices; a morph delta turns with
+    its vertex's linear part (glTF morphs apply before skinning)."""
+    linear = skin[:, :3, :3]
+    mirrored = np.linalg.det(linear)[triangles].mean(axis=1) < 0
+    triangles = np.where(mirrored[:, None], triangles[:, [0, 2, 1]], triangles)
+    for t, target in enumerate(prim.targets or []):
+        index = _attribute(target, "POSITION")
+        if index is None or t >= len(names):
+            continue
+        deltas = dec.positions(index, f"{where}.targets[{t}].POSITION")
+        if len(deltas) != len(points):
+            raise dec.fail(f"accessors[{index}]", f"{where}.targets[{t}].POSITION has "
+                                                  f"{len(deltas)} elements, POSITION has "
+                                                  f"{len(points)}")
+        shapes.add(names[t], start, np.einsum("nij,nj->ni", linear, deltas))
+    placed = np.einsum("nij,nj->ni", linear, points) + skin[:, :3, 3]
+    return placed, triangles + start, linear
 
 
 def read_gltf(path: Path, options: ReadOptions) -> FaceAsset:
@@ -676,7 +780,7 @@ def _read(dec: _Decoder, document: dict[str, Any], path: Path, options: ReadOpti
     gltf = dec.gltf
     points, triangles, spans, groups = [], [], [], {}
     shapes, start = _ShapeCollector(), 0
-    for node, m, world in _instances(dec, _selected_meshes(dec, options.mesh)):
+    for node, m, world, joints in _instances(dec, _selected_meshes(dec, options.mesh)):
         mesh, name = gltf.meshes[m], _mesh_name(gltf.meshes[m], m)
         names = _target_names(mesh)
         shapes.describe(names, mesh, _node_json(document, node).get("weights"))
@@ -689,9 +793,10 @@ def _read(dec: _Decoder, document: dict[str, Any], path: Path, options: ReadOpti
                                                 "TRIANGLES (4) can be read")
             if _attribute(prim.attributes, "POSITION") is None:
                 continue
-            pts, tris = _read_primitive(dec, prim, where, world, names, start, shapes)
+            pts, tris, skin = _read_primitive(dec, prim, where, world, names, start, shapes,
+                                              joints)
             stop = start + len(pts)
-            spans.append(PrimitiveSpan(node, m, p, start, stop, world))
+            spans.append(PrimitiveSpan(node, m, p, start, stop, world, skin))
             for group in (name, f"{name}/{p}"):
                 groups.setdefault(group, []).append(np.arange(start, stop))
             points.append(pts)
@@ -703,7 +808,7 @@ def _read(dec: _Decoder, document: dict[str, Any], path: Path, options: ReadOpti
     handle = GltfDocument(gltf, document, dec.buffers, tuple(spans), path)
     return FaceAsset(face, tuple(shapes.shapes(face.vertex_count)), path=str(path),
                      format="gltf", document=handle,
-                     metadata={"default_weights": shapes.weights})
+                     metadata={"default_weights": shapes.weights, "units": dict(GLTF_UNITS)})
 
 
 def _face_mesh(points, triangles, groups, spans, gltf, path) -> Mesh:
@@ -978,6 +1083,17 @@ def _inverse_linear(span: PrimitiveSpan, path: Path) -> np.ndarray:
     return np.linalg.inv(linear)
 
 
+def _to_mesh_space(span: PrimitiveSpan, deltas: np.ndarray, path: Path) -> np.ndarray:
+    """World-space deltas of one span back in its mesh's own space (the read's inverse)."""
+    if span.skin_linear is None:
+        return deltas @ _inverse_linear(span, path).T
+    if (np.abs(np.linalg.det(span.skin_linear)) < 1e-300).any():
+        raise OutputError(f"nodes[{span.node}] has vertices whose skinning matrix is singular; "
+                          "their deltas cannot be put back in mesh space", file=str(path),
+                          field=f"nodes[{span.node}].skin")
+    return np.linalg.solve(span.skin_linear, deltas[..., None])[..., 0]
+
+
 def _rewrite_mesh(dec, stage, gltf, m, spans, asset, metadata, path) -> list[str]:
     """Replace mesh m's targets on every covered primitive; returns its old target names."""
     mesh = gltf.meshes[m]
@@ -991,9 +1107,9 @@ def _rewrite_mesh(dec, stage, gltf, m, spans, asset, metadata, path) -> list[str
         base = None
         if _attribute(prim.attributes, "NORMAL") is not None:
             base = vertex_normals(points, triangles)
-        to_local = _inverse_linear(span, path).T
-        prim.targets = [_target(stage, s.deltas[span.start:span.stop] @ to_local, points,
-                                triangles, base) for s in asset.blendshapes]
+        prim.targets = [_target(stage, _to_mesh_space(span, s.deltas[span.start:span.stop],
+                                                      path), points, triangles, base)
+                        for s in asset.blendshapes]
     names = [s.name for s in asset.blendshapes]
     mesh.weights = _relaid(mesh.weights, old, names)
     _set_targets_extras(mesh, names, metadata)

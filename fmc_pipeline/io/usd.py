@@ -59,10 +59,12 @@ Writing (writer options; the pipeline passes ``outputs[k].options``)
     matrix (as ``xformOp:transform`` on the mesh). A target from OBJ/glTF gets ``/Face/<mesh
     name>`` and ``subdivisionScheme = "none"`` (they are polygon render meshes).
     Stage metadata: ``up_axis`` (``"Y"``/``"Z"``) / ``meters_per_unit`` options when given,
-    else the target's ``upAxis`` / ``metersPerUnit`` when it came from USD, else ``"Y"`` and
-    ``0.01`` (centimetres). (The options only say what the coordinates mean: nothing is
-    rotated or scaled.) ``.usd`` is written as crate (usdc). ``.usdz``: the stage is exported to a
-    temp folder and packaged with ``UsdUtils.CreateNewUsdzPackage``.
+    else the target's ``upAxis`` / ``metersPerUnit`` when it came from USD, else its format's
+    convention (``asset.metadata["units"]``; glTF: ``"Y"`` and ``1``), else ``"Y"`` and
+    ``0.01`` (centimetres, for OBJ, which says nothing). (The options only say what the
+    coordinates mean: nothing is rotated or scaled.) ``.usd`` is written as crate (usdc).
+    ``.usdz``: the stage is exported to a temp folder and packaged with
+    ``UsdUtils.CreateNewUsdzPackage``.
 
     ``mode: layer``: a new layer that sublayers the target file (path relative to the output,
     see ``final_path``) and holds only the blendshape opinions over the target's mesh prim:
@@ -162,6 +164,16 @@ def _stage_settings(asset: FaceAsset, options, path: Path, *,
     """Stage metadata for the output (module doc); ``target_wins`` for layer mode."""
     document = asset.document if isinstance(asset.document, UsdDocument) else None
     known = dict(document.stage_metadata) if document else {}
+    # A face from another format says what its coordinates mean (glTF: metres, Y-up), so the
+    # stage stands at the same size and place as that file does in a DCC.
+    units = asset.metadata.get("units") if not document else None
+    if isinstance(units, Mapping):
+        if units.get("up_axis") in ("Y", "Z"):
+            known["upAxis"] = units["up_axis"]
+        meters_known = units.get("meters_per_unit")
+        if isinstance(meters_known, int | float) and math.isfinite(meters_known) \
+                and meters_known > 0:
+            known["metersPerUnit"] = float(meters_known)
     up_axis = _option(options, "up_axis", str, path, ("Y", "Z"))
     meters = _option(options, "meters_per_unit", int | float, path)
     if meters is not None and not (math.isfinite(meters) and meters > 0):

@@ -462,6 +462,9 @@ def read_prim(prim: Usd.Prim, file: str | None = None) -> FaceAsset:
     info = stage_metadata(stage)
     metadata["usd"] = {"up_axis": info.get("upAxis"), "meters_per_unit": info.get("metersPerUnit"),
                        "default_prim": info.get("defaultPrim"), "mesh": str(prim.GetPath())}
+    # What the coordinates mean, with UsdGeom's fallbacks where the stage authors nothing.
+    metadata["units"] = {"meters_per_unit": float(UsdGeom.GetStageMetersPerUnit(stage)),
+                         "up_axis": str(UsdGeom.GetStageUpAxis(stage))}
     matrix = UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(Usd.TimeCode.Default())
     attributes = {}
     for name in _MESH_ATTRS:

@@ -644,6 +644,89 @@ def test_decodes_quantized_strided_and_sparse_accessors(tmp_path):
     np.testing.assert_allclose(other.deltas, [[0, 0, 0], [0, 0, 0], [0, 1.5, 0], [0, 0, 0]])
 
 
+def skinned_quantized_scene(tmp_path: Path) -> tuple[Path, np.ndarray, np.ndarray]:
+    """Two skinned, KHR_mesh_quantization'ed tetrahedra (int16 POSITION, dequantized by the
+    inverse bind matrices as that extension says for skins) on two joints of one skeleton whose
+    root stands 5 units up and is scaled 2x, plus a plain mesh beside them; the second mesh
+    blends both joints half and half. Returns the path, the expected world points and the
+    expected world deltas of its one morph target."""
+    b = Builder()
+    b.json["extensionsUsed"] = b.json["extensionsRequired"] = ["KHR_mesh_quantization"]
+    quantized = np.round(TETRA * 1000).astype("<i2")  # 1 unit = 1000 steps
+    dequantize = np.diag([1e-3, 1e-3, 1e-3, 1.0])
+    delta = np.zeros((4, 3))
+    delta[3] = (0.0, 0.0, 500.0)  # quantized steps, like the positions
+    for k in range(2):
+        padded = np.hstack([quantized, np.zeros((4, 1), "<i2")])  # 4-byte aligned rows
+        b.json["accessors"].append({"bufferView": b.view(padded.tobytes(), stride=8),
+                                    "componentType": 5122, "count": 4, "type": "VEC3",
+                                    "min": quantized.min(axis=0).tolist(),
+                                    "max": quantized.max(axis=0).tolist()})
+        position = len(b.json["accessors"]) - 1
+        joints = b.accessor(np.tile([0, k, 0, 0], (4, 1)), 5121, "VEC4")
+        weights = b.accessor(np.tile([1.0, 0.0, 0, 0] if k == 0 else [0.5, 0.5, 0, 0], (4, 1)),
+                             5126, "VEC4")  # part0: the child only; part1: child and root
+        b.json["meshes"].append({"name": f"part{k}", "primitives": [{
+            "attributes": {"POSITION": position, "JOINTS_0": joints, "WEIGHTS_0": weights},
+            "indices": b.accessor(np.ravel(TETRA_FACES), 5123, "SCALAR"),
+            "targets": [{"POSITION": b.accessor(delta, 5126, bounds=True)}]}],
+            "extras": {"targetNames": ["jaw"]}})
+    # Nodes: 0 = the child joint, 1 = the root joint; the skin lists [child, root].
+    root_world = np.diag([2.0, 2.0, 2.0, 1.0])
+    root_world[:3, 3] = (0.0, 5.0, 0.0)
+    child_world = root_world.copy()
+    child_world[:3, 3] += 2 * np.array([1.0, 0.0, 0.0])  # 1 unit along x under the root
+    # Bind pose: the root at the origin unscaled and the child half a unit along x, so each
+    # IBM = inverse(bind world) @ dequantize.
+    child_bind = np.eye(4)
+    child_bind[:3, 3] = (0.5, 0.0, 0.0)
+    ibm = np.stack([np.linalg.inv(child_bind) @ dequantize, dequantize])
+    ibm_accessor = b.accessor(ibm.transpose(0, 2, 1).reshape(-1, 16), 5126, "MAT4")
+    child = b.node(root=False, name="child", translation=[1.0, 0.0, 0.0])
+    b.node(name="root", translation=[0.0, 5.0, 0.0], scale=[2.0, 2.0, 2.0], children=[child])
+    b.json["skins"] = [{"joints": [0, 1], "inverseBindMatrices": ibm_accessor}]
+    b.node(mesh=0, skin=0)
+    b.node(mesh=1, skin=0)
+    on_child, on_root = child_world @ ibm[0], root_world @ ibm[1]
+    blend = 0.5 * (on_child + on_root)
+    homogeneous = np.hstack([quantized, np.ones((4, 1))])
+    points = np.vstack([homogeneous @ on_child.T, homogeneous @ blend.T])[:, :3]
+    deltas = np.vstack([delta @ on_child[:3, :3].T, delta @ blend[:3, :3].T])
+    return b.save(tmp_path / "skinned.gltf"), points, deltas
+
+
+def test_skinned_quantized_meshes_stand_where_their_skin_puts_them(tmp_path):
+    path, expected, deltas = skinned_quantized_scene(tmp_path)
+    face = read_face(path)
+    # By hand: part0 rides the child joint, which moved 0.5 along x from its bind pose under a
+    # parent now 5 up and scaled 2x: x2, +1 in x, +5 in y; part1 half that and half the root.
+    np.testing.assert_allclose(face.mesh.points[:4], 2 * TETRA + [1.0, 5.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(face.mesh.points[4:], 2 * TETRA + [0.5, 5.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(face.mesh.points, expected, atol=1e-9)
+    np.testing.assert_allclose(by_name(face)["jaw"], deltas, atol=1e-9)
+    assert np.abs(deltas[3]).max() == pytest.approx(1.0)  # 500 steps x 1e-3 x 2
+    assert face.metadata["units"] == {"meters_per_unit": 1.0, "up_axis": "Y"}
+
+    # Written back, the deltas are in the quantized mesh space again; read, in world space.
+    out = tmp_path / "out.glb"
+    doubled = tuple(BlendShape(s.name, 2 * s.deltas) for s in face.blendshapes)
+    write_face(out, FaceAsset(face.mesh, doubled, document=face.document))
+    assert_valid(out)
+    document, bins = load_json_and_bins(out)
+    target = document["meshes"][0]["primitives"][0]["targets"][0]["POSITION"]
+    np.testing.assert_allclose(raw_accessor(document, bins, target), 2 * np.array(
+        [[0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 500.0]]), atol=1e-3)
+    again = read_face(out)
+    np.testing.assert_allclose(again.mesh.points, face.mesh.points, atol=1e-9)
+    np.testing.assert_allclose(by_name(again)["jaw"], 2 * deltas, atol=1e-5)
+
+
+def test_a_skin_without_weights_is_refused_by_name(tmp_path):
+    path, *_ = skinned_quantized_scene(tmp_path)
+    edit_json(path, lambda d: d["meshes"][1]["primitives"][0]["attributes"].pop("WEIGHTS_0"))
+    assert_asset_error(path, "meshes[1].primitives[0].attributes.JOINTS_0", "WEIGHTS_0")
+
+
 # ----------------------------------------------------------------------------------------------
 # Broken and hostile files
 

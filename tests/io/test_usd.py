@@ -534,6 +534,22 @@ def test_standalone_round_trip_keeps_everything_the_model_has(mediapipe, tmp_pat
     assert back.metadata["default_weights"] == {"jawOpen": 0.0, "noise": 0.0}
 
 
+def test_a_gltf_face_becomes_a_stage_in_metres_y_up(tmp_path):
+    """glTF's coordinates are metres, +Y up (spec): a stage written from a glTF face says so,
+    where an OBJ face (no unit) keeps the centimetre default; the options still win."""
+    glb = read_face(SAMPLE / "ict_face.glb")
+    assert glb.metadata["units"] == {"meters_per_unit": 1.0, "up_axis": "Y"}
+    write_face(tmp_path / "from_gltf.usda", glb)
+    stage = _stage(tmp_path / "from_gltf.usda")
+    assert stage.GetMetadata("upAxis") == "Y" and stage.GetMetadata("metersPerUnit") == 1.0
+    assert read_face(tmp_path / "from_gltf.usda").metadata["units"] == glb.metadata["units"]
+    write_face(tmp_path / "from_obj.usda", read_face(SAMPLE / "mediapipe_face.obj"))
+    assert _stage(tmp_path / "from_obj.usda").GetMetadata("metersPerUnit") == 0.01
+    write_face(tmp_path / "optioned.usda", glb, {"meters_per_unit": 0.01, "up_axis": "Z"})
+    stage = _stage(tmp_path / "optioned.usda")
+    assert stage.GetMetadata("upAxis") == "Z" and stage.GetMetadata("metersPerUnit") == 0.01
+
+
 def test_writer_options_set_the_stage_metadata(mediapipe, tmp_path):
     path = tmp_path / "face.usda"
     write_face(path, mediapipe, {"up_axis": "Z", "meters_per_unit": 1.0})
