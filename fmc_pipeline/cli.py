@@ -104,6 +104,9 @@ def _add_more_commands(commands) -> None:
     evaluate.add_argument("--json", type=Path, help="write the scores as JSON here")
     evaluate.add_argument("--plot", type=Path, help="write a PNG of the per-vertex error here")
     evaluate.add_argument("--max-shapes", type=int, default=None, help="rows in the table")
+    evaluate.add_argument("--mesh", action="append", default=None,
+                          help="mesh(es) of the reference to compare (repeatable; default: the "
+                               "config's target.mesh)")
     evaluate.set_defaults(handler=_command("evaluate"))
 
     animate = commands.add_parser(

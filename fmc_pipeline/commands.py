@@ -38,7 +38,9 @@ def evaluate(args) -> list[str]:
     from .pipeline import clone_job, prepare
 
     config = load_config(args.config)
-    reference = read_face(args.reference)
+    # The reference holds the target's meshes: the config's choice unless --mesh says otherwise.
+    mesh = getattr(args, "mesh", None) or config.target.mesh
+    reference = read_face(args.reference, ReadOptions(mesh=mesh))
     if not reference.blendshapes:
         raise ConfigError("has no blendshapes to compare with", file=str(args.reference),
                           field="--reference")
@@ -54,18 +56,19 @@ def evaluate(args) -> list[str]:
                           f"{target.mesh.vertex_count}", file=str(args.reference),
                           field="--reference")
     result = clone_job(config, job)
+    cloned = {job.output_name(name): deltas for name, deltas in result.deltas.items()}
     skin = np.ones(target.mesh.vertex_count, dtype=bool)
     for indices in job.target_parts.values():
         skin[indices] = False
     scores = metrics.evaluate(target.mesh.points, {s.name: s.deltas for s in reference.blendshapes},
-                              result.deltas, dict(job.target.landmarks.points), vertices=skin)
+                              cloned, dict(job.target.landmarks.points), vertices=skin)
     lines = metrics.format_table(scores, max_shapes=args.max_shapes).splitlines()
     if args.json is not None:
         atomic_write_text(args.json, json.dumps(scores, indent=2) + "\n")
         lines.append(f"wrote {clean(args.json)}")
     if args.plot is not None:
         errors = metrics.vertex_errors({s.name: s.deltas for s in reference.blendshapes},
-                                       result.deltas)
+                                       cloned)
         metrics.plot_vertex_errors(target.mesh.points, target.mesh.triangles(), errors, args.plot,
                                    title=f"max error per vertex over {len(result.deltas)} shapes")
         lines.append(f"wrote {clean(args.plot)}")

@@ -64,12 +64,26 @@ class FaceSpec:
 
 @dataclass(frozen=True)
 class PartSpec:
-    """A rigid part (eye, teeth) cloned by one rigid/affine motion per shape."""
+    """A part of the asset that is not cloned as skin.
+
+    role : ``rigid`` (eye, teeth: one rigid/affine motion per shape, of the source part),
+        ``follow`` (lashes, brows, eye occlusion: bound to the cloned target skin and carried by
+        it; target only), ``static`` (hair, glasses, body: exactly still; target only).
+    """
 
     name: str
     source: list[str]
     target: list[str]
     motion: str = "rigid"
+    role: str = "rigid"
+
+
+@dataclass(frozen=True)
+class NameOptions:
+    """What the clones are called on the target (fmc_pipeline/names.py)."""
+
+    preset: str = "none"
+    map: dict[str, str] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -136,6 +150,7 @@ class Config:
     cloning: CloningOptions
     outputs: tuple[OutputSpec, ...]
     report: Path
+    names: NameOptions = field(default_factory=NameOptions)
 
 
 # --------------------------------------------------------------------------------------------
@@ -540,10 +555,22 @@ class _Builder:
                                        f"{_show(items[owner[side][group]]['name'])}",
                                        ("parts", index, side))
                     owner[side][group] = index
-            parts.append(PartSpec(name=name, source=_as_list(item["source"]),
+            role = item.get("role", PartSpec.role)
+            if role == "rigid" and "source" not in item:
+                self.doc.error("a rigid part needs `source`: the source part whose motion it "
+                               "takes", ("parts", index))
+            if role != "rigid" and "source" in item:
+                self.doc.error(f"a {role} part takes no motion from the source; give only "
+                               "`target`", ("parts", index, "source"))
+            if role != "rigid" and "target" not in item:
+                self.doc.error(f"a {role} part needs `target`", ("parts", index))
+            parts.append(PartSpec(name=name, source=_as_list(item.get("source", [])),
                                   target=_as_list(item.get("target", [])),
-                                  motion=item.get("motion", PartSpec.motion)))
+                                  motion=item.get("motion", PartSpec.motion), role=role))
         return tuple(parts)
+
+    def names(self, data: dict) -> NameOptions:
+        return NameOptions(**{k: v for k, v in data.items() if k in ("preset", "map")})
 
     def cloning(self, data: dict) -> CloningOptions:
         self._check_finite(data, ("cloning",))
@@ -619,7 +646,7 @@ def _build(doc: _Document, config_path: Path) -> Config:
     outputs = builder.outputs(data["outputs"])
     report = builder.report(data.get("report"), outputs)
     return Config(path=config_path, source=source, target=target, parts=parts, cloning=cloning,
-                  outputs=outputs, report=report)
+                  outputs=outputs, report=report, names=builder.names(data.get("names", {})))
 
 
 # --------------------------------------------------------------------------------------------

@@ -9,7 +9,7 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +23,7 @@ from .io import ReadOptions, adapter_for, read_face
 from .landmarks import REQUIRED_FDPS, fitting_fdps, load_landmarks, validate_landmarks
 from .model import BlendShape, FaceAsset, Landmarks, select_vertices
 from .mpeg4.fapu import compute_fapu
+from .names import renames
 from .outputs import clean, write_all
 
 Progress = Callable[[str, int, int], None]
@@ -45,6 +46,10 @@ class Job:
     source_parts: dict[str, np.ndarray]
     target_parts: dict[str, np.ndarray]
     warnings: tuple[str, ...] = ()
+    renamed: dict[str, str] = field(default_factory=dict)  # source name -> output name
+
+    def output_name(self, name: str) -> str:
+        return self.renamed.get(name, name)
 
 
 # --------------------------------------------------------------------------------- reading
@@ -161,7 +166,20 @@ def prepare(config: Config) -> Job:
         raise ConfigError(f"{config.source.path.name} has no blendshapes to clone",
                           file=str(config.path), field="source")
     return Job(source, target, names, source_parts, _part_vertices(config, target, "target"),
-               tuple(warnings))
+               tuple(warnings), _renames(config, names))
+
+
+def _renames(config: Config, names: list[str]) -> dict[str, str]:
+    """The output names of the shapes to clone (config ``names``), checked for clashes."""
+    unknown = sorted(set(config.names.map) - set(names))
+    if unknown:
+        raise ConfigError(f"{', '.join(map(repr, unknown))} is not a shape this run clones",
+                          file=str(config.path), field="names.map")
+    try:
+        return renames(names, config.names.preset, config.names.map)
+    except ValueError as error:
+        raise ConfigError(str(error), file=str(config.path),
+                          field="names.map" if config.names.map else "names.preset") from None
 
 
 def _synthesized(face: LoadedFace, parts: dict[str, np.ndarray],
@@ -221,7 +239,7 @@ def clone_job(config: Config, job: Job, progress: Progress | None = None) -> Clo
             _core_face(job.target, job.target_parts, "target"),
             [(n, shapes[n].deltas) for n in job.names],
             fitting_fdps(job.source.landmarks), settings_from(config),
-            [PartPair(p.name, p.motion) for p in config.parts if p.target], progress)
+            [PartPair(p.name, p.motion, p.role) for p in config.parts if p.target], progress)
 
 
 def run(config: Config, progress: Progress | None = None) -> dict:
@@ -234,11 +252,14 @@ def run(config: Config, progress: Progress | None = None) -> dict:
     result = clone_job(config, job, progress)
     cloned_at = time.perf_counter()
 
-    cloned = [BlendShape(n, result.deltas[n], {**_carried(shapes[n].metadata),
-                                               "cloned_from": config.source.path.name,
-                                               "source_shape": n})
+    cloned = [BlendShape(job.output_name(n), result.deltas[n],
+                         {**_carried(shapes[n].metadata), "cloned_from": config.source.path.name,
+                          "source_shape": n})
               for n in names]
-    kept = [s for s in target.asset.blendshapes if s.name not in result.deltas]
+    # A target shape of a cloned name is replaced by the clone, never duplicated.
+    cloned_names = {s.name for s in cloned}
+    kept = [s for s in target.asset.blendshapes if s.name not in cloned_names]
+    replaced = [s.name for s in target.asset.blendshapes if s.name in cloned_names]
     # The target's feature points go along, so an annotated output (USD) needs no sidecar file.
     output_asset = FaceAsset(target.asset.mesh, tuple(kept + cloned), target.asset.path,
                              target.asset.format, target.asset.document,
@@ -254,7 +275,9 @@ def run(config: Config, progress: Progress | None = None) -> dict:
                    "vertices": target.asset.mesh.vertex_count},
         **{k: v for k, v in result.report.items() if k != "timings_s"},
         "timings_s": {**result.report["timings_s"], "read": read_at - started},
-        "blendshapes": names,
+        "blendshapes": [job.output_name(n) for n in names],
+        "renamed": dict(job.renamed),
+        "replaced_target_blendshapes": replaced,
         "kept_target_blendshapes": [s.name for s in kept],
         "outputs": [],
         "warnings": [*job.warnings, *result.warnings],

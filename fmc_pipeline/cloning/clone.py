@@ -17,6 +17,7 @@ from ..geometry import face_normals, vertex_normals
 from ..mpeg4.fapu import Fapu, compute_fapu
 from . import fit as fitting
 from .contours import MeshGraph, Opening, find_openings
+from .follow import bind_to_skin
 from .project import Projection, project
 from .raycast import Surface
 from .rbf import HardyRBF
@@ -69,8 +70,13 @@ class CloneSettings:
 
 @dataclass(frozen=True)
 class PartPair:
+    """A target part that is not skin. role: ``rigid`` (one transform per shape, fitted on the
+    source part of the same name; ``motion`` rigid/affine), ``follow`` (carried by the cloned
+    target skin, cloning/follow.py) or ``static`` (exactly still)."""
+
     name: str
     motion: str = "rigid"
+    role: str = "rigid"
 
 
 @dataclass
@@ -229,7 +235,14 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
                         target.points[target_vertices], settings.normal_offsets,
                         linear_below=_LINEAR_BELOW * source_fapu.ens0)
 
-    # Transfer every shape: skin by the barycentric mapping, rigid parts by one transform each.
+    # Parts that follow the skin are tied to the target's own skin surface once.
+    followers = {part.name: bind_to_skin(target.points[target.parts[part.name]],
+                                         Surface(target.points, target_triangles),
+                                         len(target.points))
+                 for part in parts if part.role == "follow"}
+
+    # Transfer every shape: skin by the barycentric mapping, rigid parts by one transform each,
+    # followers by the skin under them; static parts keep their zeros.
     out: dict[str, np.ndarray] = {}
     for k, (name, deltas) in enumerate(shapes):
         target_deltas = np.zeros_like(target.points)
@@ -238,9 +251,13 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
         # (the transfer reads only vertices of skin triangles, so rigid parts never leak in)
         target_deltas[target_vertices] = transfer(deltas)
         for part in parts:
+            if part.role != "rigid":
+                continue
             src, tgt = source.parts[part.name], target.parts[part.name]
             target_deltas[tgt] = transfer_part(rbf, source.points[src], deltas[src],
                                                target.points[tgt], part.motion)
+        for part_name, weights in followers.items():
+            target_deltas[target.parts[part_name]] = weights @ target_deltas
         out[name] = target_deltas
         if progress is not None:
             progress("transfer", k + 1, len(shapes))
@@ -255,6 +272,8 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
         "slide_last_move": float(slide.last_move),
         "feature_points_used": fdps,
         "fallback_vertices": int(projection.fallback.sum()),
+        "parts": {part.name: {"role": part.role, "vertices": int(len(target.parts[part.name]))}
+                  for part in parts},
         "timings_s": {"fit": fitted_at - started, "clone": finished - fitted_at},
         "fapu": {"source": source_fapu.to_dict(), "target": target_fapu.to_dict()},
         "contours": {face.label: {name: {"slit": o.slit, "upper": len(o.upper),
