@@ -144,6 +144,33 @@ def _add_more_commands(commands) -> None:
         command.add_argument("-q", "--quiet", action="store_true", help="print errors only")
 
 
+def _edit_landmarks(args) -> int:
+    from .landmarks.edit import edit_command
+
+    return edit_command(args)
+
+
+def _add_landmark_commands(commands) -> None:
+    landmarks = commands.add_parser(
+        "landmarks", help="feature-point files: see and fix them in a browser",
+        description="Work on feature-point (landmarks) files.")
+    actions = landmarks.add_subparsers(dest="action", required=True)
+    edit = actions.add_parser(
+        "edit", help="see and fix feature points on a mesh in a web browser",
+        description="Serve a page (on this machine only, unless --host says otherwise) that "
+                    "shows FACE with its feature points: select one, click the mesh to place it "
+                    "on the vertex under the click, see the checks, undo, mirror, save.")
+    edit.add_argument("face", type=Path, help="the mesh (.obj .gltf .glb .usd .usda .usdc)")
+    edit.add_argument("--mesh", help="which mesh inside the file (as target.mesh in a config)")
+    edit.add_argument("--landmarks", type=Path, help="feature points to start from")
+    edit.add_argument("-o", "--output", type=Path,
+                      help="where Save writes (default: --landmarks, else FACE.landmarks.json)")
+    edit.add_argument("--port", type=int, default=8080, help="port to serve on (default 8080)")
+    edit.add_argument("--host", default="127.0.0.1",
+                      help="address to listen on (default 127.0.0.1: this machine only)")
+    edit.set_defaults(handler=_edit_landmarks)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="fmc-pipeline", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"fmc-pipeline {__version__}")
@@ -156,6 +183,7 @@ def build_parser() -> argparse.ArgumentParser:
         command.add_argument("-q", "--quiet", action="store_true", help="print errors only")
         command.set_defaults(handler=handler)
     _add_more_commands(commands)
+    _add_landmark_commands(commands)
     return parser
 
 

@@ -8,6 +8,8 @@ One module per job:
 * :mod:`.checks` - geometric plausibility of a file on its mesh (sides, midline, lip/lid order).
 * :mod:`.detect` - MediaPipe Face Mesh on renders of the mesh, back-projected to vertices
   (optional extra ``[detect]``).
+* :mod:`.edit` - ``landmarks edit``: see and fix the points in a web browser (optional extra
+  ``[edit]``).
 """
 
 from .io import (

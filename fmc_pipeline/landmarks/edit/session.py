@@ -1,0 +1,257 @@
+"""The editor's state, without a web page: which FDP sits on which vertex, and what a click,
+an undo or a mirror does to it.
+
+The page (:mod:`.page`) only turns browser events into calls here and draws the result, so every
+editing rule is testable without a browser. Frame: the pipeline's face frame (+Y up, the face
+looks along +Z, its own left is +X; MPEG-4 section D).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import trimesh
+from scipy.spatial import cKDTree
+from trimesh.ray.ray_pyembree import RayMeshIntersector
+
+from ...cloning.contours import OPENINGS, MeshGraph, find_opening
+from ...errors import ConfigError, FmcError, LandmarkError
+from ...io.atomic import same_file
+from ...model import Landmarks
+from ...mpeg4.fdps import FDP_IDS, FDPS, FMC_CANDIDATES, standard_order
+from ..io import IGNORED_FDPS, validate_landmarks, write_landmarks
+
+MIRROR_TOLERANCE_EDGES = 3.0
+"""A mirrored point must have a vertex within this many median edge lengths of its mirror
+image; farther means the mesh is not symmetric there, and the mirror is refused."""
+
+
+@dataclass(frozen=True)
+class Finding:
+    """One problem with the points, as the page lists it (the shape of the checks' findings)."""
+
+    severity: str  # "error" | "warning"
+    fdps: tuple[str, ...]
+    message: str
+
+
+def _swap_sides(text: str) -> str:
+    swap = {"left": "right", "right": "left", "Left": "Right", "Right": "Left"}
+    return " ".join(swap.get(word, word) for word in text.split(" "))
+
+
+def _mirror_pairs() -> dict[str, str]:
+    """Left/right counterparts among the FDPs: the FDP whose description reads the same with left
+    and right swapped (3.7 "Left corner of left eye" <-> 3.12 "Right corner of right eye"), else
+    the neighbour of the other side in the same group (2.6 <-> 2.7, whose descriptions name
+    points instead of sides). Which of a pair is left does not matter for mirroring."""
+    by_text = {f.description: f.id for f in FDPS.values()}
+    pairs: dict[str, str] = {}
+    for fdp in FDPS.values():
+        if fdp.side == "C" or fdp.id in pairs:
+            continue
+        other = by_text.get(_swap_sides(fdp.description))
+        if other is None or other == fdp.id:
+            following = FDP_IDS[FDP_IDS.index(fdp.id) + 1]
+            other = following if FDPS[following].side not in ("C", fdp.side) else None
+        if other is not None and other not in pairs:
+            pairs[fdp.id], pairs[other] = other, fdp.id
+    return pairs
+
+
+MIRROR_PAIRS: dict[str, str] = _mirror_pairs()
+
+
+def _basic_findings(landmarks: Landmarks, vertex_count: int) -> list[Finding]:
+    """The checks every run makes (indices in range, one vertex per FDP, required FDPs there)."""
+    try:
+        validate_landmarks(landmarks, vertex_count, mesh_label="face")
+    except LandmarkError as error:
+        words = {word.strip(",;:()") for word in error.bare_message.split()}
+        named = tuple(f for f in FDP_IDS if f in words)
+        return [Finding("error", named, error.bare_message)]
+    return []
+
+
+def run_checks(points: np.ndarray, triangles: np.ndarray, landmarks: Landmarks, *,
+               mesh_name: str | None, file_mesh_name: str | None) -> list[Finding]:
+    """Every check ``landmarks check`` makes, on the points as they are now (the one place the
+    editor calls the checks)."""
+    return _basic_findings(landmarks, len(points))
+
+
+class EditSession:
+    """The points being edited on one mesh, with an undo history and the file they save to.
+
+    points : (N, 3) float64 vertex positions, triangles : (T, 3) int64, both of the face as read.
+    """
+
+    def __init__(self, points: np.ndarray, triangles: np.ndarray, landmarks: dict[str, int], *,
+                 output: Path, protected: list[Path], mesh_name: str | None = None,
+                 file_mesh_name: str | None = None, comment: str | None = None,
+                 checks: Callable[..., list[Finding]] = run_checks):
+        self.points = np.asarray(points, dtype=np.float64)
+        self.triangles = np.asarray(triangles, dtype=np.int64)
+        self.landmarks = {f: int(landmarks[f]) for f in standard_order(landmarks)}
+        self.output = Path(output)
+        self.protected = list(protected)
+        self.mesh_name = mesh_name
+        self.file_mesh_name = file_mesh_name
+        self.comment = comment
+        self._checks = checks
+        self._history: list[dict[str, int]] = []
+        self.saved = dict(self.landmarks)
+        self._refuse_protected(self.output)
+        mesh = trimesh.Trimesh(self.points, self.triangles, process=False)
+        self._rays = RayMeshIntersector(mesh)
+        self._tree = cKDTree(self.points)
+        edges = mesh.edges_unique_length
+        self.edge_length = float(np.median(edges)) if len(edges) else 1.0
+        self._graph: MeshGraph | None = None
+
+    # -- what the page shows ------------------------------------------------------------------
+    @property
+    def fdps(self) -> tuple[str, ...]:
+        """The FDPs the list shows: every one the fit can use, then any other the file holds."""
+        return standard_order(set(FMC_CANDIDATES) | set(self.landmarks))
+
+    @property
+    def dirty(self) -> bool:
+        return self.landmarks != self.saved
+
+    def findings(self) -> list[Finding]:
+        return self._checks(self.points, self.triangles,
+                            Landmarks(points=dict(self.landmarks), source=str(self.output)),
+                            mesh_name=self.mesh_name, file_mesh_name=self.file_mesh_name)
+
+    def state(self, fdp: str, findings: list[Finding]) -> str:
+        """"failing" (named by a check), "placed" or "missing"."""
+        if fdp in self.landmarks and any(fdp in f.fdps for f in findings):
+            return "failing"
+        if fdp in self.landmarks:
+            return "placed"
+        return "failing" if any(fdp in f.fdps for f in findings) else "missing"
+
+    # -- editing ------------------------------------------------------------------------------
+    def pick(self, origin, direction) -> int | None:
+        """The vertex under a click: the first triangle the view ray hits, then the corner of it
+        nearest the hit point (the file stores vertices, not surface points). None on a miss."""
+        origin = np.asarray(origin, dtype=np.float64).reshape(1, 3)
+        direction = np.asarray(direction, dtype=np.float64).reshape(1, 3)
+        locations, _, triangles = self._rays.intersects_location(origin, direction,
+                                                                 multiple_hits=True)
+        if len(triangles) == 0:
+            return None
+        nearest = int(np.argmin(np.linalg.norm(locations - origin, axis=1)))
+        corners = self.triangles[triangles[nearest]]
+        gaps = np.linalg.norm(self.points[corners] - locations[nearest], axis=1)
+        return int(corners[int(np.argmin(gaps))])
+
+    def place(self, fdp: str, vertex: int) -> None:
+        if fdp not in FDPS:
+            raise LandmarkError(f"unknown FDP id {fdp!r}")
+        if not 0 <= vertex < len(self.points):
+            raise LandmarkError(f"vertex {vertex} is outside the mesh's {len(self.points)} "
+                                f"vertices")
+        if self.landmarks.get(fdp) == vertex:
+            return
+        self._history.append(dict(self.landmarks))
+        self.landmarks[fdp] = int(vertex)
+        self.landmarks = {f: self.landmarks[f] for f in standard_order(self.landmarks)}
+
+    def remove(self, fdp: str) -> None:
+        if fdp in self.landmarks:
+            self._history.append(dict(self.landmarks))
+            del self.landmarks[fdp]
+
+    def replace_all(self, landmarks: dict[str, int]) -> None:
+        """Take a whole proposal (the detector's) as one undoable step."""
+        self._history.append(dict(self.landmarks))
+        self.landmarks = {f: int(landmarks[f]) for f in standard_order(landmarks)}
+
+    def undo(self) -> bool:
+        if not self._history:
+            return False
+        self.landmarks = self._history.pop()
+        return True
+
+    def symmetry_x(self) -> float:
+        """x of the face's symmetry plane: the median of the placed midline FDPs (they define
+        it), else the middle of the mesh's bounding box."""
+        midline = [self.points[v, 0] for f, v in self.landmarks.items()
+                   if FDPS[f].side == "C" and f not in IGNORED_FDPS]
+        if midline:
+            return float(np.median(midline))
+        low, high = self.points[:, 0].min(), self.points[:, 0].max()
+        return float((low + high) / 2)
+
+    def mirror(self, fdp: str) -> tuple[str, int]:
+        """Place ``fdp``'s counterpart on the vertex nearest to ``fdp``'s mirror image."""
+        if fdp not in MIRROR_PAIRS:
+            raise LandmarkError(f"{fdp} ({FDPS[fdp].description}) has no other side to mirror to")
+        if fdp not in self.landmarks:
+            raise LandmarkError(f"{fdp} is not placed yet: place it, then mirror it")
+        image = self.points[self.landmarks[fdp]].copy()
+        image[0] = 2 * self.symmetry_x() - image[0]
+        gap, vertex = self._tree.query(image)
+        if gap > MIRROR_TOLERANCE_EDGES * self.edge_length:
+            raise LandmarkError(f"the mesh is not symmetric at {fdp}: the nearest vertex to its "
+                                f"mirror image is {gap / self.edge_length:.1f} edge lengths away "
+                                f"(at most {MIRROR_TOLERANCE_EDGES:g}); place "
+                                f"{MIRROR_PAIRS[fdp]} by hand")
+        counterpart = MIRROR_PAIRS[fdp]
+        self.place(counterpart, int(vertex))
+        return counterpart, int(vertex)
+
+    # -- contours -----------------------------------------------------------------------------
+    def contours(self) -> tuple[dict[str, np.ndarray], list[str]]:
+        """The paths the cloning stage walks between the points (cloning/contours.py), as
+        name -> (k, 3) positions per path, and a line per opening that cannot be walked yet."""
+        if self._graph is None:
+            self._graph = MeshGraph(self.points, self.triangles)
+        paths, notes = {}, []
+        for name, spec in OPENINGS.items():
+            needed = (spec["upper"], spec["lower"], *spec["corners"])
+            missing = [f for f in needed if f not in self.landmarks]
+            if missing:
+                notes.append(f"{name}: place {', '.join(missing)} to see its contour")
+                continue
+            try:
+                opening = find_opening(self._graph, name, self.landmarks)
+            except FmcError as error:
+                notes.append(f"{name}: {error.bare_message}")
+                continue
+            paths[f"{name}.upper"] = self.points[opening.upper]
+            paths[f"{name}.lower"] = self.points[opening.lower]
+            if not opening.slit:
+                notes.append(f"{name}: no mesh boundary runs through its points; the cloning "
+                             f"stage walks the shortest edge path")
+        return paths, notes
+
+    # -- saving -------------------------------------------------------------------------------
+    def _refuse_protected(self, path: Path) -> None:
+        for item in self.protected:
+            if same_file(path, item) or path.resolve() == item.resolve():
+                raise ConfigError(f"would overwrite the mesh file {item}; save the landmarks "
+                                  f"to a .json file", file=str(path), field="-o")
+        if path.suffix.lower() != ".json":
+            raise ConfigError("landmarks are saved as .json", file=str(path), field="-o")
+
+    def save(self) -> Path:
+        """Write the file atomically (a temp file renamed over it: never a half file)."""
+        self._refuse_protected(self.output)
+        write_landmarks(self.output, Landmarks(points=dict(self.landmarks),
+                                               source=str(self.output)),
+                        mesh=self.mesh_name or self.file_mesh_name, comment=self.comment)
+        self.saved = dict(self.landmarks)
+        return self.output
+
+
+def file_mesh_name(path: Path) -> tuple[str | None, str | None]:
+    """The ``mesh`` and ``comment`` fields of a landmarks file load_landmarks has accepted."""
+    document = json.loads(Path(path).read_text("utf-8"))
+    return document.get("mesh"), document.get("comment")

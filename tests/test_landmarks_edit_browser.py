@@ -1,0 +1,202 @@
+"""The landmark editor in a real browser, used as a person would: Debian's Chromium (headless,
+WebGL through SwiftShader) driven by Playwright, with the network closed to everything but the
+editor's own server.
+
+One server start and a few interactions: open the page, wait for the mesh, see the broken file's
+check message, select an FDP, click a known pixel, save, and compare the file with the vertex
+under that pixel computed here from the camera the test set and an independent ray cast.
+"""
+
+import io
+import json
+import shutil
+import socket
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+from PIL import Image
+from playwright.sync_api import sync_playwright
+
+from fmc_pipeline.io import read_face
+from fmc_pipeline.landmarks.edit import open_session
+from fmc_pipeline.landmarks.edit.page import EditorPage
+
+SAMPLE = Path(__file__).resolve().parents[1] / "configs" / "sample"
+CHROMIUM = "/usr/bin/chromium"
+# Chromium as root in a container, offline and headless; WebGL in software (SwiftShader).
+CHROMIUM_FLAGS = [
+    "--headless=new", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+    "--disable-background-networking", "--disable-component-update", "--disable-sync",
+    "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+]
+VIEWPORT = {"width": 1280, "height": 800}
+
+
+def _free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+def _wait(condition, what: str, timeout: float = 30.0):
+    deadline = time.monotonic() + timeout
+    while True:
+        value = condition()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.1)
+
+
+def _ray(camera: dict, rect: dict, x: float, y: float) -> tuple[np.ndarray, np.ndarray]:
+    """The view ray through CSS pixel (x, y) of a pinhole camera (vertical fov) whose image is
+    the canvas ``rect``: the textbook construction, written here apart from the editor."""
+    position, target, up = (np.array(camera[k], dtype=float) for k in ("position", "look_at",
+                                                                          "up"))
+    forward = (target - position) / np.linalg.norm(target - position)
+    right = np.cross(forward, up)
+    right /= np.linalg.norm(right)
+    true_up = np.cross(right, forward)
+    ndc_x = (x - rect["x"]) / rect["width"] * 2 - 1
+    ndc_y = 1 - (y - rect["y"]) / rect["height"] * 2
+    half = np.tan(camera["fov"] / 2)
+    direction = forward + ndc_x * half * rect["width"] / rect["height"] * right \
+        + ndc_y * half * true_up
+    return position, direction / np.linalg.norm(direction)
+
+
+def _project(camera: dict, rect: dict, point: np.ndarray) -> tuple[float, float]:
+    position, target, up = (np.array(camera[k], dtype=float) for k in ("position", "look_at",
+                                                                          "up"))
+    forward = (target - position) / np.linalg.norm(target - position)
+    right = np.cross(forward, up)
+    right /= np.linalg.norm(right)
+    true_up = np.cross(right, forward)
+    v = point - position
+    half = np.tan(camera["fov"] / 2)
+    ndc_x = (v @ right) / (v @ forward) / (half * rect["width"] / rect["height"])
+    ndc_y = (v @ true_up) / (v @ forward) / half
+    return (rect["x"] + (ndc_x + 1) / 2 * rect["width"],
+            rect["y"] + (1 - ndc_y) / 2 * rect["height"])
+
+
+def _vertex_under(points, triangles, origin, direction) -> int:
+    """trimesh's pure-numpy ray/triangle test (not the embree one the editor uses): the first
+    triangle hit, then its corner nearest the hit."""
+    mesh = trimesh.Trimesh(points, triangles, process=False)
+    hits, _, tris = trimesh.ray.ray_triangle.RayMeshIntersector(mesh).intersects_location(
+        origin[None], direction[None], multiple_hits=True)
+    first = int(np.argmin(np.linalg.norm(hits - origin, axis=1)))
+    corners = triangles[tris[first]]
+    return int(corners[np.argmin(np.linalg.norm(points[corners] - hits[first], axis=1))])
+
+
+def _pixel(page, x: float, y: float) -> tuple[int, int, int]:
+    shot = Image.open(io.BytesIO(page.screenshot())).convert("RGB")
+    return shot.getpixel((int(x), int(y)))
+
+
+@pytest.fixture
+def workspace(tmp_path):
+    face = tmp_path / "head.obj"
+    shutil.copy(SAMPLE / "mediapipe_face.obj", face)
+    document = json.loads((SAMPLE / "mediapipe_face.landmarks.json").read_text())
+    truth = dict(document["points"])
+    del document["points"]["2.2"]  # a point the user still has to place
+    landmarks = tmp_path / "head.landmarks.json"
+    landmarks.write_text(json.dumps(document))
+    return face, landmarks, truth
+
+
+def test_place_a_point_by_clicking_in_chromium(workspace, tmp_path):
+    face, landmarks, truth = workspace
+    session = open_session(face, landmarks=landmarks, output=tmp_path / "fixed.json")
+    editor = EditorPage(session, title="head.obj", port=_free_port())
+    outside: list[str] = []
+    try:
+        with sync_playwright() as playwright:
+            browser = playwright.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_FLAGS)
+            page = browser.new_page(viewport=VIEWPORT)
+
+            def local_only(route):  # the network is closed: only the editor's server answers
+                url = route.request.url
+                if url.startswith((editor.url, "blob:", "data:")):
+                    route.continue_()
+                else:
+                    outside.append(url)
+                    route.abort()
+            page.route("**/*", local_only)
+            page.goto(editor.url)
+
+            # The broken file's message and the FDP's state are on the page before any edit.
+            page.get_by_text("lack 1 required FDP(s): 2.2").wait_for(timeout=60_000)
+            assert page.locator("tr[data-fdp='2.2']").get_attribute("data-state") == "failing"
+            assert page.locator("tr[data-fdp='2.3']").get_attribute("data-state") == "placed"
+            for close in page.locator(".mantine-Notification-closeButton").all():
+                close.click()  # "software WebGL" notice from SwiftShader
+
+            # Set the camera, then wait until the browser reports it back.
+            client = _wait(lambda: next(iter(editor.server.get_clients().values()), None),
+                           "the page to connect")
+            points = session.points
+            center = (points.min(axis=0) + points.max(axis=0)) / 2
+            camera = {"position": center + [3.0, 2.0, 45.0], "look_at": center,
+                      "up": (0.0, 1.0, 0.0), "fov": np.radians(35.0)}
+            with client.atomic():
+                client.camera.up_direction = camera["up"]
+                client.camera.fov = camera["fov"]
+                client.camera.position = camera["position"]
+                client.camera.look_at = camera["look_at"]
+            _wait(lambda: np.allclose(client.camera.position, camera["position"], atol=1e-3)
+                  and np.allclose(client.camera.look_at, camera["look_at"], atol=1e-3)
+                  and abs(client.camera.fov - camera["fov"]) < 1e-4, "the camera")
+            canvas = max(page.locator("canvas").all(), key=lambda c: c.bounding_box()["width"])
+            rect = canvas.bounding_box()
+            assert rect["width"] > 600  # the 3D view, beside the control panel
+
+            # Aim at the true 2.2 (upper inner lip) and wait for the mesh to be drawn there.
+            x, y = _project(camera, rect, points[truth["2.2"]])
+            x, y = round(x), round(y)
+            assert rect["x"] < x < rect["x"] + rect["width"]
+            _wait(lambda: _pixel(page, x, y) != _pixel(page, rect["x"] + 5, rect["y"] + 5),
+                  "the mesh to be drawn")
+
+            page.get_by_role("combobox", name="Feature point").click()
+            page.get_by_role("option", name="2.2", exact=True).click()
+            page.get_by_text("not placed: click the mesh").wait_for()
+            page.mouse.click(x, y)
+            origin, direction = _ray(camera, rect, x + 0.5, y + 0.5)  # the pixel's centre
+            expected = _vertex_under(points, read_face(face).mesh.triangles(), origin, direction)
+            assert expected == truth["2.2"]
+            page.get_by_text(f"2.2 placed on vertex {expected}.").wait_for()
+            page.get_by_text("Checks: all pass.").wait_for()
+            assert page.locator("tr[data-fdp='2.2']").get_attribute("data-state") == "placed"
+
+            page.get_by_role("button", name="Save").click()
+            page.get_by_text("Saved 57 points").wait_for()
+            saved = json.loads((tmp_path / "fixed.json").read_text())
+            assert saved["points"]["2.2"] == expected
+            assert saved["points"] == truth and saved["mesh"] == "mediapipe_face"
+
+            # Undo on the page takes the click back (the file keeps what was saved).
+            page.get_by_role("button", name="Undo").click()
+            page.get_by_text("Undone.").wait_for()
+            assert page.locator("tr[data-fdp='2.2']").get_attribute("data-state") == "failing"
+            assert "2.2" not in session.landmarks and session.dirty
+
+            page.get_by_role("button", name="Front").click()
+            page.get_by_label("Show contours").check()
+            time.sleep(1.0)
+            shot = tmp_path / "landmarks-edit.png"
+            page.screenshot(path=str(shot))
+            browser.close()
+    finally:
+        editor.stop()
+    assert outside == []  # nothing was fetched from anywhere but the editor
+    picture = np.asarray(Image.open(shot).convert("RGB"))
+    assert picture.shape == (VIEWPORT["height"], VIEWPORT["width"], 3)
+    assert len(np.unique(picture.reshape(-1, 3), axis=0)) > 1000  # a shaded mesh, not a blank
