@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 import trimesh
 
+from fmc_pipeline.cloning.contours import MeshGraph, find_opening
 from fmc_pipeline.errors import AssetError, ConfigError, LandmarkError
 from fmc_pipeline.io import read_face
 from fmc_pipeline.landmarks import load_landmarks
@@ -131,10 +132,13 @@ def test_contours_follow_the_cloning_walk(session):
     assert set(paths) == {f"{o}.{s}" for o in ("mouth", "eye_left", "eye_right")
                           for s in ("upper", "lower")}
     points, marks = session.points, session.landmarks
+    walked = find_opening(MeshGraph(points, read_face(OBJ).mesh.triangles()), "mouth", marks)
     upper = paths["mouth.upper"]
-    assert np.allclose(upper[0], points[marks["2.5"]]) and np.allclose(upper[-1],
-                                                                       points[marks["2.4"]])
-    assert any(np.allclose(p, points[marks["2.2"]]) for p in upper)
+    assert np.array_equal(upper, session.lifted(walked.upper))  # the cloning stage's own walk
+    lift = 0.5 * session.edge_length * 1.0001
+    assert np.linalg.norm(upper[0] - points[marks["2.5"]]) <= lift
+    assert np.linalg.norm(upper[-1] - points[marks["2.4"]]) <= lift
+    assert min(np.linalg.norm(upper - points[marks["2.2"]], axis=1)) <= lift
     session.remove("3.1")
     paths, notes = session.contours()
     assert "eye_left.upper" not in paths and any("place 3.1" in n for n in notes)

@@ -9,6 +9,7 @@ under that pixel computed here from the camera the test set and an independent r
 
 import io
 import json
+import os
 import shutil
 import socket
 import time
@@ -21,7 +22,7 @@ from PIL import Image
 from playwright.sync_api import sync_playwright
 
 from fmc_pipeline.io import read_face
-from fmc_pipeline.landmarks.edit import open_session
+from fmc_pipeline.landmarks.edit import open_session, views
 from fmc_pipeline.landmarks.edit.page import EditorPage
 
 SAMPLE = Path(__file__).resolve().parents[1] / "configs" / "sample"
@@ -189,9 +190,14 @@ def test_place_a_point_by_clicking_in_chromium(workspace, tmp_path):
             assert "2.2" not in session.landmarks and session.dirty
 
             page.get_by_role("button", name="Front").click()
+            front = views.front(points)
+            _wait(lambda: np.allclose(client.camera.position, front.position, atol=1e-3),
+                  "the front view")
             page.get_by_label("Show contours").check()
+            page.get_by_text("eye_left: no mesh boundary runs through its points").wait_for()
             time.sleep(1.0)
-            shot = tmp_path / "landmarks-edit.png"
+            # FMC_EDITOR_SCREENSHOT=docs/images/landmarks-edit.png makes the README's picture.
+            shot = Path(os.environ.get("FMC_EDITOR_SCREENSHOT", tmp_path / "landmarks-edit.png"))
             page.screenshot(path=str(shot))
             browser.close()
     finally:

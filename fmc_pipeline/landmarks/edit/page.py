@@ -196,8 +196,7 @@ class EditorPage:
         colours = [_COLOURS["selected"] if f == selected else _COLOURS["failing"]
                    if f in failing else _COLOURS["required" if f in REQUIRED_FDPS
                                                  else "optional"] for f in fdps]
-        # Markers sit a little in front of the surface so the mesh never hides them.
-        positions = self.session.points[[landmarks[f] for f in fdps]]
+        positions = self.session.lifted([landmarks[f] for f in fdps])
         scene.add_point_cloud("/markers/points", positions.astype(np.float32),
                               np.array(colours, dtype=np.uint8), point_size=self._size / 90,
                               point_shape="circle")

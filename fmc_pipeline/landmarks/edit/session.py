@@ -109,6 +109,8 @@ class EditSession:
         mesh = trimesh.Trimesh(self.points, self.triangles, process=False)
         self._rays = RayMeshIntersector(mesh)
         self._tree = cKDTree(self.points)
+        # Unit vertex normals, to lift markers and contours off the surface so it never hides them.
+        self.normals = np.asarray(mesh.vertex_normals, dtype=np.float64)
         edges = mesh.edges_unique_length
         self.edge_length = float(np.median(edges)) if len(edges) else 1.0
         self._graph: MeshGraph | None = None
@@ -207,6 +209,12 @@ class EditSession:
         self.place(counterpart, int(vertex))
         return counterpart, int(vertex)
 
+    def lifted(self, vertices) -> np.ndarray:
+        """Positions of ``vertices`` moved half an edge length off the surface along the normal
+        (what the page draws: the vertex itself stays what the file stores)."""
+        vertices = np.asarray(vertices, dtype=np.int64)
+        return self.points[vertices] + 0.5 * self.edge_length * self.normals[vertices]
+
     # -- contours -----------------------------------------------------------------------------
     def contours(self) -> tuple[dict[str, np.ndarray], list[str]]:
         """The paths the cloning stage walks between the points (cloning/contours.py), as
@@ -225,8 +233,8 @@ class EditSession:
             except FmcError as error:
                 notes.append(f"{name}: {error.bare_message}")
                 continue
-            paths[f"{name}.upper"] = self.points[opening.upper]
-            paths[f"{name}.lower"] = self.points[opening.lower]
+            paths[f"{name}.upper"] = self.lifted(opening.upper)
+            paths[f"{name}.lower"] = self.lifted(opening.lower)
             if not opening.slit:
                 notes.append(f"{name}: no mesh boundary runs through its points; the cloning "
                              f"stage walks the shortest edge path")
