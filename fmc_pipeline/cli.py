@@ -139,6 +139,13 @@ def _add_more_commands(commands) -> None:
     synthesize.add_argument("--landmarks", type=Path, help="feature points (else on the asset)")
     synthesize.add_argument("--rigid", action="append", metavar="GROUP|START:STOP",
                             help="vertices that are not skin (eyeballs, teeth); repeatable")
+    synthesize.add_argument("--from-rig", action="store_true",
+                            help="solve the shapes from the asset's own blendshapes (its rig); "
+                                 "writes <output>.fap-table.json and <output>.rig-solve.json")
+    synthesize.add_argument("--fap-table", metavar="TABLE|preset:NAME",
+                            help="a (hand-edited) FAP table whose entries replace the solved "
+                                 "ones, or a shipped preset (preset:ict-arkit); implies "
+                                 "--from-rig")
     synthesize.set_defaults(handler=_command("synthesize"))
     for command in (evaluate, animate, preview, synthesize):
         command.add_argument("-q", "--quiet", action="store_true", help="print errors only")

@@ -158,7 +158,46 @@ def synthesize(args) -> tuple[list[str], list[str]]:
     skin = np.ones(asset.mesh.vertex_count, dtype=bool)
     if args.rigid:
         skin[select_vertices(asset.mesh, args.rigid, file=str(args.asset), field="--rigid")] = False
+    if getattr(args, "from_rig", False) or getattr(args, "fap_table", None):
+        return _synthesize_from_rig(args, asset, dict(landmarks), skin)
     shapes, warnings = make_shapes(asset.mesh.points, asset.mesh.triangles(), dict(landmarks),
                                    skin_mask=skin)
     paths = write_face(args.output, replace(asset, blendshapes=tuple(shapes)))
     return [f"made {len(shapes)} MPEG-4 shapes"] + [f"wrote {clean(p)}" for p in paths], warnings
+
+
+def rig_solve_summary(report: dict) -> str:
+    """One line: how many MPEG-4 shapes came from the rig, with corrections, or as bumps."""
+    made = [m["made"] for m in report["shapes"].values()]
+    return (f"made {len(made)} MPEG-4 shapes from the rig: {made.count('rig')} rig only, "
+            f"{made.count('rig+bump')} rig with bump corrections, {made.count('bump')} "
+            f"synthesized bumps, {made.count('table')} from the table")
+
+
+def _synthesize_from_rig(args, asset: FaceAsset, landmarks: dict, skin: np.ndarray):
+    """``synthesize --from-rig``: solve the shapes from the asset's own shapes, and write the
+    table and the per-shape report beside the output (``<stem>.fap-table.json``,
+    ``<stem>.rig-solve.json``)."""
+    from .io import write_face
+    from .io.atomic import atomic_write_files
+    from .mpeg4.rig_solve import load_fap_table, solve_from_rig, write_fap_table
+
+    if not asset.blendshapes:
+        raise ConfigError("has no blendshapes to solve from; leave out --from-rig",
+                          file=str(args.asset), field="--from-rig")
+    table = load_fap_table(args.fap_table) if args.fap_table else None
+    table_path = args.output.with_name(args.output.stem + ".fap-table.json")
+    report_path = args.output.with_name(args.output.stem + ".rig-solve.json")
+    for path in (table_path, report_path):
+        _refuse_inputs(path, [args.asset, args.landmarks] +
+                       ([Path(args.fap_table)] if args.fap_table else []), "--output")
+    with blame(clean(args.asset), "--from-rig"):
+        result = solve_from_rig(asset.mesh.points, asset.mesh.triangles(), landmarks,
+                                asset.blendshapes, skin_mask=skin, table=table)
+    paths = write_face(args.output, replace(asset, blendshapes=tuple(result.shapes)))
+    body = write_fap_table(table_path, result.table, rig_source=Path(args.asset).name)
+    atomic_write_files([(table_path, body.encode()),
+                        (report_path, (json.dumps(result.report, indent=1) + "\n").encode())])
+    lines = [rig_solve_summary(result.report)]
+    lines += [f"wrote {clean(p)}" for p in [*paths, table_path, report_path]]
+    return lines, result.warnings

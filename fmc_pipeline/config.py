@@ -60,6 +60,10 @@ class FaceSpec:
     include: tuple[str, ...] = ()
     exclude: tuple[str, ...] = ()
     synthesize: bool = False  # source only: make the MPEG-4 shapes instead of reading shapes
+    # How (source.synthesize: {from: ...}): "bumps" (synthesize: true), "rig" (solved from the
+    # source's own shapes), "auto" (rig when the source has shapes, else bumps).
+    synthesize_from: str = "bumps"
+    fap_table: Path | None = None  # hand-edited FAP table (file) or "preset:NAME" for the rig
 
 
 @dataclass(frozen=True)
@@ -492,10 +496,23 @@ class _Builder:
             include=tuple(_as_list(data.get("include", FaceSpec.include))),
             exclude=tuple(_as_list(data.get("exclude", FaceSpec.exclude))),
             synthesize=self.synthesize(data, key),
+            **self.synthesize_how(data.get("synthesize"), key),
         )
 
+    def synthesize_how(self, value, key: str) -> dict:
+        """``synthesize: {from: rig|bumps|auto, fap_table: FILE|preset:NAME}`` (the schema
+        checks the types); ``synthesize: true`` is ``{from: bumps}``."""
+        if not isinstance(value, dict):
+            return {}
+        how = {"synthesize_from": value.get("from", "auto")}
+        table = value.get("fap_table")
+        if table is not None:
+            how["fap_table"] = Path(table) if str(table).startswith("preset:") \
+                else self.input_file(table, (key, "synthesize", "fap_table"))
+        return how
+
     def synthesize(self, data: dict, key: str) -> bool:
-        if not data.get("synthesize", False):
+        if data.get("synthesize", False) in (False, None):
             return False
         if "blendshapes" in data:
             self.doc.error("synthesize makes the shapes: leave out blendshapes",

@@ -47,6 +47,7 @@ class Job:
     target_parts: dict[str, np.ndarray]
     warnings: tuple[str, ...] = ()
     renamed: dict[str, str] = field(default_factory=dict)  # source name -> output name
+    rig_solve: dict | None = None  # source.synthesize from the rig: table and per-shape measures
 
     def output_name(self, name: str) -> str:
         return self.renamed.get(name, name)
@@ -152,8 +153,9 @@ def prepare(config: Config) -> Job:
     source = load_face(config.source, "source")
     source_parts = _part_vertices(config, source, "source")
     warnings: list[str] = []
+    rig_solve: dict | None = None
     if config.source.synthesize:
-        source = _synthesized(source, source_parts, warnings)
+        source, rig_solve = _synthesized(source, source_parts, warnings)
     target = load_face(config.target, "target")
     for k, output in enumerate(config.outputs):
         if output.options.get("mode") == "layer" and target.asset.format != "usd":
@@ -166,7 +168,7 @@ def prepare(config: Config) -> Job:
         raise ConfigError(f"{config.source.path.name} has no blendshapes to clone",
                           file=str(config.path), field="source")
     return Job(source, target, names, source_parts, _part_vertices(config, target, "target"),
-               tuple(warnings), _renames(config, names))
+               tuple(warnings), _renames(config, names), rig_solve)
 
 
 def _renames(config: Config, names: list[str]) -> dict[str, str]:
@@ -183,21 +185,40 @@ def _renames(config: Config, names: list[str]) -> dict[str, str]:
 
 
 def _synthesized(face: LoadedFace, parts: dict[str, np.ndarray],
-                 warnings: list[str]) -> LoadedFace:
-    """The source with the MPEG-4 morph targets made on its skin (source.synthesize)."""
+                 warnings: list[str]) -> tuple[LoadedFace, dict | None]:
+    """The source with the MPEG-4 morph targets made on its skin (source.synthesize): bumps,
+    or solved from the source's own shapes (``from: rig``, or ``auto`` when it has shapes);
+    with the rig, also the solve's report (table and measures per shape)."""
     from .mpeg4.synthesize import synthesize
 
     mesh = face.asset.mesh
+    spec = face.spec
     skin = np.ones(mesh.vertex_count, dtype=bool)
     for indices in parts.values():
         skin[indices] = False
-    with blame(clean(face.spec.path), "source.synthesize"):
-        shapes, notes = synthesize(mesh.points, mesh.triangles(), dict(face.landmarks.points),
-                                   skin_mask=skin)
+    rig = face.asset.blendshapes
+    use_rig = spec.synthesize_from == "rig" or (spec.synthesize_from == "auto" and rig)
+    if spec.synthesize_from == "rig" and not rig:
+        raise ConfigError(f"{spec.path.name} has no blendshapes to solve the MPEG-4 shapes "
+                          f"from; use synthesize: true (bumps)", file=str(clean(spec.path)),
+                          field="source.synthesize.from")
+    report = None
+    with blame(clean(spec.path), "source.synthesize"):
+        if use_rig:
+            from .mpeg4.rig_solve import load_fap_table, solve_from_rig
+
+            table = load_fap_table(spec.fap_table) if spec.fap_table else None
+            result = solve_from_rig(mesh.points, mesh.triangles(), dict(face.landmarks.points),
+                                    rig, skin_mask=skin, table=table)
+            shapes, notes = result.shapes, result.warnings
+            report = {"rig": spec.path.name, **result.report}
+        else:
+            shapes, notes = synthesize(mesh.points, mesh.triangles(),
+                                       dict(face.landmarks.points), skin_mask=skin)
     warnings.extend(f"source: synthesize: {note}" for note in notes)
     asset = face.asset
     return LoadedFace(FaceAsset(mesh, tuple(shapes), asset.path, asset.format, asset.document,
-                                asset.metadata), face.landmarks, face.spec)
+                                asset.metadata), face.landmarks, face.spec), report
 
 
 # ------------------------------------------------------------------------------- cloning
@@ -281,6 +302,7 @@ def run(config: Config, progress: Progress | None = None) -> dict:
         "kept_target_blendshapes": [s.name for s in kept],
         "outputs": [],
         "warnings": [*job.warnings, *result.warnings],
+        **({"rig_solve": job.rig_solve} if job.rig_solve else {}),
     }
 
     def render(outputs: list[Path]) -> str:

@@ -1,6 +1,7 @@
 """The MPEG-4 sample end to end: synthesize on ICT, clone onto MediaPipe (configs/mpeg4.yaml),
 bake a FAP stream (USD and glTF), and check the baked animation evaluates to the stream."""
 
+import json
 import shutil
 from pathlib import Path
 
@@ -37,6 +38,10 @@ def test_sample_writes_fap_named_shapes_with_their_fap(mpeg4_face):
         assert by_name["expression_joy"].metadata["expression"] == 1
         # open_jaw drops the target's chin (FDP 2.1 = MediaPipe landmark 152)
         assert by_name["open_jaw"].deltas[152, 1] < -0.1
+    # ICT has a rig, so the config's `synthesize: {from: auto}` solved the shapes from it.
+    report = json.loads((mpeg4_face / "mediapipe_mpeg4.report.json").read_text())
+    jaw = report["rig_solve"]["shapes"]["open_jaw"]
+    assert jaw["made"] == "rig+bump" and max(jaw["weights"], key=jaw["weights"].get) == "jawOpen"
 
 
 def _stream() -> FapStream:

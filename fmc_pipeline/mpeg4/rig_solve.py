@@ -47,7 +47,8 @@ from .synthesize import _DIRECTIONS, expression_shape_name, synthesize, viseme_s
 
 BUMP_PREFIX = "bump:"     # table key naming a synthesized shape instead of a rig shape
 OWN_WEIGHT = 10.0         # the FAP's own point counts this much more than any other point
-MAX_SHAPES = 4            # at most this many rig shapes per MPEG-4 shape
+MAX_SHAPES = 4            # at most this many rig shapes per low-level FAP shape
+MAX_SHAPES_COMBINED = 8   # ... per viseme or expression (they move the whole face)
 MIN_GAIN = 0.02           # a shape joins only if it removes this share of the misfit
 RIG_RANGE = (0.0, 1.0)    # ARKit/FACS weights
 OWN_TOLERANCE = 0.02      # own point within 2 % of the amplitude after correction
@@ -55,6 +56,7 @@ OTHER_TOLERANCE = 0.10    # other controlled points within 10 % of it
 FALLBACK_REACH = 0.5      # the rig moves the own point less than half the amplitude: bump
 MOVING = 1e-3             # roughness counts vertices moving more than this share of the maximum
 TABLE_VERSION = 1
+EYE_TURNS = (23, 24, 25, 26)  # yaw/pitch of the eyeballs: rows that must stay 0
 
 
 # ----------------------------------------------------------------------------- measures
@@ -91,13 +93,17 @@ def roughness(deltas: np.ndarray, laplacian: scipy.sparse.csr_matrix) -> float:
 
 def sparse_bounded_fit(matrix: np.ndarray, target: np.ndarray, row_weights: np.ndarray, *,
                        bounds: tuple[float, float] = RIG_RANGE, max_shapes: int = MAX_SHAPES,
-                       min_gain: float = MIN_GAIN) -> np.ndarray:
+                       min_gain: float = MIN_GAIN,
+                       groups: Sequence[Sequence[int]] | None = None) -> np.ndarray:
     """Weights w in ``bounds`` with few non-zeros minimising ``|W (matrix w - target)|``.
 
     matrix : (R, K) float, column k = what shape k does to the R measured coordinates.
     target : (R,) float; row_weights : (R,) float >= 0.
-    Forward selection: each round adds the column whose joint bounded fit lowers the misfit
-    most, while it lowers it by at least ``min_gain`` of the misfit at w = 0.
+    groups : candidate sets of columns that may join together (default: each column alone;
+        :func:`mirror_groups` adds left/right pairs, so a symmetric target takes both sides).
+    Forward selection: each round adds the candidate whose joint bounded fit lowers the misfit
+    most, while it lowers it by at least ``min_gain`` of the misfit at w = 0 and the columns
+    stay within ``max_shapes``.
     """
     a = np.asarray(matrix, dtype=np.float64) * row_weights[:, None]
     b = np.asarray(target, dtype=np.float64) * row_weights
@@ -105,25 +111,42 @@ def sparse_bounded_fit(matrix: np.ndarray, target: np.ndarray, row_weights: np.n
     start = float(b @ b)
     if start == 0.0:
         return weights
+    candidates = [tuple(g) for g in (groups or [[k] for k in range(a.shape[1])])]
+    candidates = [g for g in candidates if any(np.any(a[:, k]) for k in g)]
     chosen: list[int] = []
     cost = start
-    while len(chosen) < min(max_shapes, a.shape[1]):
+    while True:
         best = None
-        for k in range(a.shape[1]):
-            if k in chosen or not np.any(a[:, k]):
+        for group in candidates:
+            columns = chosen + [k for k in group if k not in chosen]
+            if len(columns) == len(chosen) or len(columns) > max_shapes:
                 continue
-            columns = chosen + [k]
             fit = lsq_linear(a[:, columns], b, bounds=bounds, method="bvls")
             trial = float(np.sum((a[:, columns] @ fit.x - b) ** 2))
             if best is None or trial < best[0]:
-                best = (trial, k, fit.x)
+                best = (trial, columns, fit.x)
         if best is None or cost - best[0] < min_gain * start:
             break
-        cost, k, x = best
-        chosen.append(k)
+        cost, chosen, x = best
         weights[:] = 0.0
         weights[chosen] = x
+    weights[np.abs(weights) < 1e-6] = 0.0
     return weights
+
+
+_SIDES = (("_L", "_R"), ("Left", "Right"), ("_l", "_r"), (".L", ".R"))
+
+
+def mirror_groups(names: Sequence[str]) -> list[list[int]]:
+    """Each shape alone, and each left/right pair of the rig's names (``browDown_L`` +
+    ``browDown_R``, ``eyeBlinkLeft`` + ``eyeBlinkRight``) together."""
+    index = {name: k for k, name in enumerate(names)}
+    groups = [[k] for k in range(len(names))]
+    for name, k in index.items():
+        for left, right in _SIDES:
+            if name.endswith(left) and name[:-len(left)] + right in index:
+                groups.append([k, index[name[:-len(left)] + right]])
+    return groups
 
 
 @dataclass(frozen=True)
@@ -211,7 +234,8 @@ def _tolerated_excess(residual: np.ndarray, target: _Target) -> np.ndarray:
 
 
 def _solve_one(target: _Target, rig_matrix: np.ndarray, rig_names: list[str],
-               bump_matrix: np.ndarray, bump_names: list[str]) -> tuple[dict[str, float], str]:
+               bump_matrix: np.ndarray, bump_names: list[str],
+               groups: list[list[int]]) -> tuple[dict[str, float], str]:
     """Table entry and how it was made ("rig", "rig+bump", "bump") for one target."""
     scale = target.scale
     if not scale > 0:
@@ -219,19 +243,26 @@ def _solve_one(target: _Target, rig_matrix: np.ndarray, rig_names: list[str],
     row_weights = np.ones(len(target.motion))
     if target.own is not None:
         row_weights[target.own] = OWN_WEIGHT
-    weights = sparse_bounded_fit(rig_matrix / scale, target.motion / scale, row_weights)
+    weights = sparse_bounded_fit(rig_matrix / scale, target.motion / scale, row_weights,
+                                 groups=groups, max_shapes=MAX_SHAPES if target.own is not None
+                                 else MAX_SHAPES_COMBINED)
     got = rig_matrix @ weights
     if target.own is not None and got[target.own] / scale < FALLBACK_REACH:
         return {BUMP_PREFIX + target.name: 1.0}, "bump"
-    entry = {rig_names[k]: float(weights[k]) for k in np.flatnonzero(weights)}
+    entry = {rig_names[k]: float(weights[k]) for k in np.flatnonzero(weights > 1e-4)}
     excess = _tolerated_excess(target.motion - got, target)
     if not np.any(excess):
         return entry, "rig"
-    # The bumps' FAP coordinates are nearly the identity (each moves its own point; the jaw
-    # carries its riders), so this least squares is well posed; weighted like the fit.
-    correction = np.linalg.lstsq(row_weights[:, None] * bump_matrix / scale,
-                                 row_weights * excess / scale, rcond=1e-9)[0]
-    for k in np.flatnonzero(np.abs(correction) > 1e-4):
+    # Least squares over every bump (their FAP coordinates are nearly the identity: each moves
+    # its own point, the jaw carries its riders), weighted like the fit; then again over the
+    # bumps that matter (|c| > 1e-3), so the table lists only those.
+    columns = row_weights[:, None] * bump_matrix / scale
+    wanted = row_weights * excess / scale
+    correction = np.linalg.lstsq(columns, wanted, rcond=1e-9)[0]
+    keep = np.flatnonzero(np.abs(correction) > 1e-3)
+    correction[:] = 0.0
+    correction[keep] = np.linalg.lstsq(columns[:, keep], wanted, rcond=1e-9)[0]
+    for k in keep:
         entry[BUMP_PREFIX + bump_names[k]] = float(correction[k])
     return entry, "rig+bump"
 
@@ -253,15 +284,18 @@ def solve_from_rig(points, triangles, landmarks: Mapping[str, int], rig: Sequenc
     rig = [s for s in rig if s.deltas.shape == (n, 3)]
     fapu, _ = compute_fapu({k: points[v] for k, v in landmarks.items()})
     low = {s.metadata["fap"]: s for s in bumps if "fap" in s.metadata}
-    coordinates = fap_coordinates(landmarks, low)
+    # The eyeball rotations (23-26) are transforms, never shapes: their rows (the pupils'
+    # motion) target 0, so a lid FAP does not borrow a rig's eye-look shape and turn the eye.
+    coordinates = fap_coordinates(landmarks, [*low, *(n for n in EYE_TURNS
+                                                      if FAPS[n].feature_points[0] in landmarks)])
     targets = _targets(bumps, coordinates, fapu)
     rig_names = [s.name for s in rig]
     rig_matrix = np.stack([coordinates.read(s.deltas) for s in rig], axis=1) if rig else \
         np.zeros((len(coordinates.numbers), 0))
-    bump_names = [low[k].name for k in coordinates.numbers]
-    bump_matrix = np.stack([coordinates.read(low[k].deltas) for k in coordinates.numbers],
-                           axis=1)
+    bump_names = [low[k].name for k in sorted(low)]
+    bump_matrix = np.stack([coordinates.read(low[k].deltas) for k in sorted(low)], axis=1)
 
+    groups = mirror_groups(rig_names)
     given = dict(table or {})
     solved: dict[str, dict[str, float]] = {}
     made: dict[str, str] = {}
@@ -273,7 +307,7 @@ def solve_from_rig(points, triangles, landmarks: Mapping[str, int], rig: Sequenc
             solved[shape.name], made[shape.name] = {BUMP_PREFIX + shape.name: 1.0}, "bump"
         else:
             solved[shape.name], made[shape.name] = _solve_one(
-                targets[shape.name], rig_matrix, rig_names, bump_matrix, bump_names)
+                targets[shape.name], rig_matrix, rig_names, bump_matrix, bump_names, groups)
     shapes = apply_table(solved, bumps, rig)
     shapes = [BlendShape(s.name, s.deltas, {**s.metadata, "made": made[s.name]}) for s in shapes]
     fallbacks = [name for name, how in made.items() if how == "bump" and rig]
@@ -387,3 +421,42 @@ def parse_fap_table(data, source: str) -> dict[str, dict[str, float]]:
             clean[key] = float(value)
         out[name] = clean
     return out
+
+
+PRESET_PREFIX = "preset:"
+PRESETS = {"ict-arkit": "ict-arkit.fap-table.json"}  # name -> file in mpeg4/presets/
+_TABLE_LIMIT = 4 << 20  # bytes: a table of 76 shapes is about 10 kB
+
+
+def load_fap_table(spec: str | Path) -> dict[str, dict[str, float]]:
+    """A table from a .json/.yaml/.yml file, or a preset shipped with the package
+    (``preset:ict-arkit``: solved on ICT FaceKit's 53 ARKit-named shapes)."""
+    text_spec = str(spec)
+    if text_spec.startswith(PRESET_PREFIX):
+        from importlib.resources import files
+
+        name = text_spec[len(PRESET_PREFIX):]
+        if name not in PRESETS:
+            raise ConfigError(f"no preset {name!r} (presets: {', '.join(sorted(PRESETS))})",
+                              file=text_spec, field="fap_table")
+        resource = files(__package__).joinpath("presets", PRESETS[name])
+        return parse_fap_table(json.loads(resource.read_text(encoding="utf-8")), text_spec)
+    path = Path(spec)
+    try:
+        size = path.stat().st_size
+        if size > _TABLE_LIMIT:
+            raise ConfigError(f"is {size} bytes; a FAP table is at most {_TABLE_LIMIT}",
+                              file=str(path), field="fap_table")
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as error:
+        raise ConfigError(f"cannot read the FAP table: {error}", file=str(path),
+                          field="fap_table") from None
+    import yaml
+
+    try:
+        data = yaml.safe_load(text) if path.suffix.lower() in (".yaml", ".yml") \
+            else json.loads(text)
+    except (ValueError, yaml.YAMLError) as error:
+        raise ConfigError(f"not a JSON/YAML FAP table: {str(error).splitlines()[0]}",
+                          file=str(path), field="fap_table") from None
+    return parse_fap_table(data, str(path))

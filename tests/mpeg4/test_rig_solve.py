@@ -12,6 +12,8 @@ import numpy as np
 import pytest
 import scipy.sparse
 
+from fmc_pipeline.cli import main
+from fmc_pipeline.config import load_config
 from fmc_pipeline.errors import AssetError, ConfigError
 from fmc_pipeline.io import read_face
 from fmc_pipeline.model import BlendShape
@@ -19,6 +21,7 @@ from fmc_pipeline.mpeg4.rig_solve import (
     BUMP_PREFIX,
     apply_table,
     graph_laplacian,
+    load_fap_table,
     parse_fap_table,
     roughness,
     solve_from_rig,
@@ -125,10 +128,10 @@ def test_ict_faps_meet_the_standard(solved):
     assert max(solved.table["open_jaw"], key=solved.table["open_jaw"].get) == "jawOpen"
     assert max(solved.table["close_t_l_eyelid"],
                key=solved.table["close_t_l_eyelid"].get) == "eyeBlink_L"
-    for entry in solved.table.values():
+    for name, entry in solved.table.items():
         rig_weights = [w for k, w in entry.items() if not k.startswith(BUMP_PREFIX)]
         assert all(0.0 <= w <= 1.0 for w in rig_weights)
-        assert len(rig_weights) <= 4
+        assert len(rig_weights) <= (4 if name in low else 8), name
 
 
 def test_ict_visemes_and_expressions_are_as_smooth_as_the_rig(solved):
@@ -184,3 +187,80 @@ def test_a_table_naming_a_missing_shape_is_refused(ict):
     bumps, _ = synthesize(asset.mesh.points, asset.mesh.triangles(), landmarks, skin_mask=skin)
     with pytest.raises(AssetError, match="open_jaw: no rig shape 'jawDrop'"):
         apply_table({"open_jaw": {"jawDrop": 1.0}}, bumps, asset.blendshapes)
+
+
+def test_the_shipped_preset_is_the_ict_solve(solved):
+    preset = load_fap_table("preset:ict-arkit")
+    assert preset.keys() == solved.table.keys()
+    for name, entry in solved.table.items():
+        assert preset[name].keys() == entry.keys(), name
+        for key, weight in entry.items():
+            assert preset[name][key] == pytest.approx(weight, abs=1e-4), (name, key)
+    with pytest.raises(ConfigError, match="no preset 'arkit52'"):
+        load_fap_table("preset:arkit52")
+
+
+# ----------------------------------------------------------------------------- commands
+
+
+def test_synthesize_command_from_a_table(tmp_path, capsys):
+    """``synthesize --fap-table preset:ict-arkit``: the shapes the table defines, the table and
+    the report beside the output."""
+    out = tmp_path / "ict_rig.glb"
+    assert main(["synthesize", str(SAMPLE / "ict_face.glb"), "--landmarks",
+                 str(SAMPLE / "ict_face.landmarks.json"), "--rigid", "9409:12549",
+                 "--fap-table", "preset:ict-arkit", "-o", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "made 68 MPEG-4 shapes from the rig: 0 rig only, 0 rig with bump corrections, " \
+           "0 synthesized bumps, 68 from the table" in printed
+    table = load_fap_table(tmp_path / "ict_rig.fap-table.json")
+    assert table == load_fap_table("preset:ict-arkit")
+    report = json.loads((tmp_path / "ict_rig.rig-solve.json").read_text())
+    assert report["shapes"]["open_jaw"]["point_error_pct"] <= 5.0
+    asset = read_face(out)
+    source = read_face(SAMPLE / "ict_face.glb")
+    jaw = next(s for s in asset.blendshapes if s.name == "open_jaw")
+    assert jaw.metadata["fap"] == 3 and jaw.metadata["made"] == "table"
+    rig_jaw = next(s for s in source.blendshapes if s.name == "jawOpen").deltas
+    assert np.corrcoef(jaw.deltas.ravel(), rig_jaw.ravel())[0, 1] > 0.99
+
+
+def test_from_rig_needs_a_rig(tmp_path, capsys):
+    out = tmp_path / "mp.glb"
+    assert main(["synthesize", str(SAMPLE / "mediapipe_face.obj"), "--landmarks",
+                 str(SAMPLE / "mediapipe_face.landmarks.json"), "--from-rig", "-o",
+                 str(out)]) == 2
+    assert "--from-rig: has no blendshapes to solve from" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def _config(tmp_path, synthesize: str, source: str = "ict_face.glb",
+            landmarks: str = "ict_face.landmarks.json") -> Path:
+    config = tmp_path / "c.yaml"
+    config.write_text(f"""version: 1
+source:
+  path: {SAMPLE / source}
+  landmarks: {SAMPLE / landmarks}
+  synthesize: {synthesize}
+target:
+  path: {SAMPLE / 'mediapipe_face.usda'}
+outputs: [{{path: out.glb}}]
+""")
+    return config
+
+
+def test_config_synthesize_from(tmp_path):
+    assert load_config(_config(tmp_path, "true")).source.synthesize_from == "bumps"
+    spec = load_config(_config(tmp_path, "{from: rig, fap_table: 'preset:ict-arkit'}")).source
+    assert spec.synthesize and spec.synthesize_from == "rig"
+    assert spec.fap_table == Path("preset:ict-arkit")
+    assert load_config(_config(tmp_path, "{}")).source.synthesize_from == "auto"
+
+
+def test_config_from_rig_without_a_rig_is_refused(tmp_path, capsys):
+    config = _config(tmp_path, "{from: rig}", "mediapipe_face.obj",
+                     "mediapipe_face.landmarks.json")
+    assert main(["validate", str(config)]) == 2
+    assert "has no blendshapes to solve the MPEG-4 shapes from" in capsys.readouterr().err
+    assert main(["validate", str(_config(tmp_path, "{from: skin}"))]) == 2
+    assert "source.synthesize" in capsys.readouterr().err
