@@ -483,6 +483,20 @@ def _clip_name(stream: FapStream) -> str:
     return tail or "fap"
 
 
+def _check_finite_animation(weights: np.ndarray, times: np.ndarray, rotations: dict) -> None:
+    """Finite but huge FAP values (1e300) overflow on the way to weights and angles: an
+    error, never an inf baked into a file."""
+    for what, values in (("weights", weights), ("times", times),
+                         *((f"{part} rotation", r) for part, r in rotations.items())):
+        values = np.asarray(values, dtype=np.float64)
+        # files store float32: beyond its range is inf there
+        bad = ~(np.abs(values) <= np.finfo(np.float32).max)
+        if values.size and bad.any():
+            row = int(np.flatnonzero(bad.reshape(len(values), -1).any(axis=1))[0])
+            raise AssetError(f"frame {row}: the stream's values give non-finite {what} (FAP "
+                             f"values far out of range?)", field="frames")
+
+
 def build_animation(asset: FaceAsset, stream: FapStream, *, landmarks=None,
                     eyes: Mapping[str, str | Sequence[str]] | None = None,
                     pivots: Mapping[str, Sequence[float]] | None = None,
@@ -568,6 +582,7 @@ def build_animation(asset: FaceAsset, stream: FapStream, *, landmarks=None,
         if line:
             warnings.append(line)
 
+    _check_finite_animation(weights, stream.times(), rotations)
     animation = Animation(
         fps=stream.fps, times=stream.times(), frames=stream.indices(),
         shape_names=tuple(s.name for s in asset.blendshapes), weights=weights,

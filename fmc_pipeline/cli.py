@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import threading
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -191,7 +192,54 @@ def build_parser() -> argparse.ArgumentParser:
         command.set_defaults(handler=handler)
     _add_more_commands(commands)
     _add_landmark_commands(commands)
+    _add_safety_flags(commands)
     return parser
+
+
+def _add_safety_flags(commands) -> None:
+    """The trust boundary's and the budgets' flags, and --debug, on every command."""
+    for command in commands.choices.values():
+        command.add_argument("--allow-root", action="append", type=Path, metavar="FOLDER",
+                             help="files an asset names may also live under FOLDER (repeatable)")
+        command.add_argument("--limit", action="append", metavar="NAME=VALUE",
+                             help="raise or lower one input budget (README, Security)")
+        command.add_argument("--debug", action="store_true",
+                             help="show the traceback of an unexpected error")
+
+
+class Stopped(KeyboardInterrupt):
+    """SIGTERM (what a farm sends first), raised where the program is, so staging is cleaned."""
+
+    signal_name = "SIGTERM"
+
+
+def _on_sigterm(signum, frame):
+    raise Stopped()
+
+
+def _one_line(text: str) -> str:
+    """Control characters (newlines, ESC/OSC sequences, NUL) escaped: one line, inert."""
+    return "".join(c if c.isprintable() or c == " " else repr(c)[1:-1] for c in str(text))
+
+
+def _error(text: str) -> None:
+    sys.stderr.write(f"error: {_one_line(text)}\n")
+
+
+def _stopped(interrupt: KeyboardInterrupt) -> int:
+    name = getattr(interrupt, "signal_name", "interrupted")
+    committed = getattr(interrupt, "committed", None)
+    written = getattr(interrupt, "written", [])
+    if committed:  # a stop during the renames waits for them: every output is from this run
+        done = f"the commit had begun and was finished: {len(committed)} file(s) in place"
+    elif written:
+        done = (f"{len(written)} file(s) already replaced: {', '.join(map(str, written))}; the "
+                f"rest are unchanged")
+    else:
+        done = "no output file was written or changed"
+    head = "interrupted" if name == "interrupted" else f"stopped by {name}"
+    _error(f"{head}; staging removed; {done}")
+    return 143 if name == "SIGTERM" else 130
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -199,23 +247,46 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = build_parser().parse_args(argv)
     except SystemExit as done:  # --help, --version, or a usage error (argparse printed it)
         return done.code if isinstance(done.code, int) else 2
+    import signal
+
+    from . import budgets
+    from .io import trust
+
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
-        return args.handler(args)
+        with budgets.using(budgets.parse_limits(getattr(args, "limit", None))), \
+                trust.allowed_roots(getattr(args, "allow_root", None) or []):
+            return args.handler(args)
     except FmcError as error:
         hint = f" (hint: {error.hint})" if error.hint else ""
-        sys.stderr.write(f"error: {error}{hint}\n")
+        _error(f"{error}{hint}")
         return error.exit_code
     except OSError as error:  # a writer the staging did not wrap: still one line, exit 1
+        if getattr(args, "debug", False):
+            raise
         where = f"{error.filename}: " if error.filename else ""
-        sys.stderr.write(f"error: {where}cannot write: {error.strerror or error}\n")
+        _error(f"{where}cannot write: {error.strerror or error}")
         return 1
     except KeyboardInterrupt as interrupt:
         # The pipeline renames staged files into place last; it lists any it already replaced.
-        written = getattr(interrupt, "written", [])
-        done = (f"{len(written)} file(s) already replaced: {', '.join(map(str, written))}; the "
-                f"rest are unchanged" if written else "no output file was written or changed")
-        sys.stderr.write(f"error: interrupted; {done}\n")
-        return 130
+        return _stopped(interrupt)
+    except (RecursionError, MemoryError) as error:
+        if getattr(args, "debug", False):
+            raise
+        _error(f"the input is too large or too deeply nested for this machine "
+               f"({type(error).__name__}); see the budgets (--limit) in the README")
+        return 2
+    except Exception as error:  # a bug: one line unless --debug asks for the traceback
+        if getattr(args, "debug", False):
+            raise
+        _error(f"internal error: {type(error).__name__}: {error} (a bug: run again with --debug "
+               f"and report the traceback)")
+        return 1
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

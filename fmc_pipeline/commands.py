@@ -17,13 +17,16 @@ from .io import ReadOptions, read_face
 from .io.atomic import atomic_write_text, same_file
 from .landmarks import load_landmarks, validate_landmarks
 from .model import FaceAsset, select_vertices
-from .outputs import clean, config_inputs
+from .outputs import clean, config_inputs, input_set, planned_files, write_checked
 
 
 def _refuse_inputs(output: Path, inputs: list[Path], flag: str) -> None:
-    for item in inputs:
-        if item is not None and same_file(output, item):
-            raise ConfigError(f"would overwrite the input {item}", file=str(output), field=flag)
+    """Early, before any reading: the output and what its writer adds (a .gltf's .bin)."""
+    for planned in planned_files(Path(output), []):
+        for item in inputs:
+            if item is not None and same_file(planned, item):
+                raise ConfigError(f"would overwrite the input {item}", file=str(output),
+                                  field=flag)
 
 
 def _png(path: Path, flag: str) -> None:
@@ -91,22 +94,30 @@ def animate(args) -> tuple[list[str], list[str]]:
     from .animate import build_animation
     from .mpeg4.fapstream import read_fap
 
-    _refuse_inputs(args.output, [args.asset, args.stream, args.landmarks], "--output")
+    inputs = input_set([args.asset, args.stream, args.landmarks])
+    _refuse_inputs(args.output, inputs, "--output")
+    suffix = args.output.suffix.lower()
+    if suffix not in (".glb", ".gltf", ".usd", ".usda", ".usdc"):
+        raise ConfigError("animations are written as .glb, .gltf, .usd, .usda or .usdc",
+                          file=str(args.output), field="--output")
     asset = _asset_with_landmarks(args.asset, args.landmarks)
     stream = read_fap(args.stream)
     animation, warnings = build_animation(asset, stream)
-    suffix = args.output.suffix.lower()
-    if suffix in (".glb", ".gltf"):
-        from .io.gltf_animation import write_animated_gltf
+    more: list[str] = []
 
-        paths, more = write_animated_gltf(args.output, asset, animation)
-    elif suffix in (".usd", ".usda", ".usdc"):
-        from .io.usd import write_animated_usd
+    def write(staged: Path) -> list[Path]:
+        if suffix in (".glb", ".gltf"):
+            from .io.gltf_animation import write_animated_gltf
 
-        paths, more = write_animated_usd(args.output, asset, animation)
-    else:
-        raise ConfigError("animations are written as .glb, .gltf, .usd, .usda or .usdc",
-                          file=str(args.output), field="--output")
+            files, notes = write_animated_gltf(staged, asset, animation)
+        else:
+            from .io.usd import write_animated_usd
+
+            files, notes = write_animated_usd(staged, asset, animation)
+        more.extend(notes)
+        return files
+
+    paths = write_checked(args.output, "--output", inputs, write)
     baked = (f"baked {animation.n_frames} frames at {animation.fps:g} fps onto "
              f"{len(animation.shape_names)} shapes")
     lines = [baked] + [f"wrote {clean(p)}" for p in paths]
@@ -118,7 +129,7 @@ def preview(args) -> list[str]:
     from . import preview as render
 
     _png(args.output, "--output")
-    _refuse_inputs(args.output, [*args.assets, args.stream], "--output")
+    _refuse_inputs(args.output, input_set([*args.assets, args.stream]), "--output")
     assets = [read_face(path) for path in args.assets]
     if args.stream is not None:
         from .animate import build_animation, frame_deltas
@@ -148,7 +159,7 @@ def synthesize(args) -> tuple[list[str], list[str]]:
     from .io import write_face
     from .mpeg4.synthesize import synthesize as make_shapes
 
-    inputs = [args.asset] + ([args.landmarks] if args.landmarks else [])
+    inputs = input_set([args.asset, args.landmarks])
     _refuse_inputs(args.output, inputs, "--output")
     asset = _asset_with_landmarks(args.asset, args.landmarks)
     landmarks = asset.metadata.get("landmarks")
@@ -162,7 +173,8 @@ def synthesize(args) -> tuple[list[str], list[str]]:
         return _synthesize_from_rig(args, asset, dict(landmarks), skin)
     shapes, warnings = make_shapes(asset.mesh.points, asset.mesh.triangles(), dict(landmarks),
                                    skin_mask=skin)
-    paths = write_face(args.output, replace(asset, blendshapes=tuple(shapes)))
+    paths = write_checked(args.output, "--output", inputs, lambda staged: write_face(
+        staged, replace(asset, blendshapes=tuple(shapes)), {"final_path": str(args.output)}))
     return [f"made {len(shapes)} MPEG-4 shapes"] + [f"wrote {clean(p)}" for p in paths], warnings
 
 

@@ -32,7 +32,9 @@ from typing import Any, NoReturn
 import jsonschema
 import yaml
 
+from . import budgets
 from .errors import ConfigError
+from .io import trust
 
 SCHEMA_RESOURCE = "config.v1.schema.json"
 CONFIG_VERSION = 1
@@ -155,6 +157,7 @@ class Config:
     outputs: tuple[OutputSpec, ...]
     report: Path
     names: NameOptions = field(default_factory=NameOptions)
+    asset_roots: tuple[Path, ...] = ()  # besides each asset's folder (io/trust.py)
 
 
 # --------------------------------------------------------------------------------------------
@@ -234,7 +237,40 @@ _Loader.add_implicit_resolver(
 
 def _construct_decimal_int(loader: yaml.SafeLoader, node: yaml.ScalarNode) -> int:
     # PyYAML's int constructor reads a leading 0 as octal; YAML 1.2 decimal ints do not.
-    return int(loader.construct_scalar(node), 10)
+    text = loader.construct_scalar(node)
+    digits = len(text.lstrip("+-"))
+    if digits > budgets.current().digits:
+        raise yaml.constructor.ConstructorError(
+            None, None, f"an integer of {digits} digits exceeds the digits limit of "
+                        f"{budgets.current().digits}", node.start_mark)
+    return int(text, 10)
+
+
+def _node_problem(node: yaml.Node) -> str | None:
+    """Before anything walks the node graph: its size with every alias expanded (a 1 KB alias
+    bomb expands to billions of nodes) and its depth, both under the budgets; iterative, and
+    each shared node is sized once."""
+    limits = budgets.current()
+    sizes: dict[int, int] = {}
+    stack: list[tuple[yaml.Node, int, bool]] = [(node, 1, False)]
+    while stack:
+        item, depth, children_done = stack.pop()
+        if depth > limits.nesting:
+            return f"nested deeper than the nesting limit of {limits.nesting}"
+        children = ([v for pair in item.value for v in pair]
+                    if isinstance(item, yaml.MappingNode) else
+                    list(item.value) if isinstance(item, yaml.SequenceNode) else [])
+        if children_done:
+            sizes[id(item)] = 1 + sum(sizes.get(id(c), 1) for c in children)
+            if sizes[id(item)] > limits.yaml_nodes:
+                return (f"expands to more than the yaml_nodes limit of {limits.yaml_nodes} "
+                        f"nodes (aliases repeat what they name)")
+            continue
+        if id(item) in sizes:
+            continue
+        stack.append((item, depth, True))
+        stack.extend((c, depth + 1, False) for c in children if id(c) not in sizes)
+    return None
 
 
 _Loader.add_constructor("tag:yaml.org,2002:int", _construct_decimal_int)
@@ -258,6 +294,9 @@ class _Document:
         loader = _Loader(text)
         try:
             node = loader.get_single_node()
+            problem = None if node is None else _node_problem(node)
+            if problem:
+                _raise(problem, file=file, line=node.start_mark.line + 1)
             if node is not None:
                 _check_keys(node, file)
             data = None if node is None else loader.construct_document(node)
@@ -276,6 +315,9 @@ class _Document:
                    line=line)
         except yaml.YAMLError as exc:
             _raise(f"invalid YAML: {exc}", file=file)
+        except RecursionError:  # the composer recurses per level, before any check can run
+            _raise(f"nested deeper than the nesting limit of {budgets.current().nesting}",
+                   file=file)
         finally:
             loader.dispose()
         value_lines: dict[_KeyPath, int] = {}
@@ -350,6 +392,9 @@ def _record_lines(node: yaml.Node, path: _KeyPath, value_lines: dict, key_lines:
 
 def _read_text(config_path: Path, file: str) -> str:
     try:
+        trust.check_input(config_path, error=ConfigError)
+        budgets.check("config_kb", round(config_path.stat().st_size / 1024, 1), file=file,
+                      field=None, error=ConfigError, unit=" KB")
         return config_path.read_text(encoding="utf-8-sig")
     except FileNotFoundError:
         _raise("config file not found", file=file)
@@ -469,6 +514,8 @@ class _Builder:
         self.inputs: list[_Input] = [_Input(config_path, ())]
 
     def resolve(self, value: str, key: _KeyPath) -> Path:
+        if "\0" in value:
+            self.doc.error("a path cannot hold a NUL character", key)
         try:
             path = Path(value).expanduser()
         except RuntimeError as exc:  # ~unknownuser
@@ -662,8 +709,11 @@ def _build(doc: _Document, config_path: Path) -> Config:
     cloning = builder.cloning(data.get("cloning", {}))
     outputs = builder.outputs(data["outputs"])
     report = builder.report(data.get("report"), outputs)
+    roots = tuple(builder.resolve(r, ("asset_roots", i))
+                  for i, r in enumerate(data.get("asset_roots", [])))
     return Config(path=config_path, source=source, target=target, parts=parts, cloning=cloning,
-                  outputs=outputs, report=report, names=builder.names(data.get("names", {})))
+                  outputs=outputs, report=report, names=builder.names(data.get("names", {})),
+                  asset_roots=roots)
 
 
 # --------------------------------------------------------------------------------------------

@@ -11,8 +11,12 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import json
 import os
+import secrets
 import shutil
+import signal
+import socket
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
@@ -39,6 +43,82 @@ def config_inputs(config: Config) -> list[Path]:
         files += [face.path, *([face.landmarks] if face.landmarks else []),
                   *(face.blendshapes or {}).values(), *side_files(face.path)]
     return [clean(p) for p in files]
+
+
+def input_set(paths: list[Path | None]) -> list[Path]:
+    """``paths`` and everything they read besides themselves (a .gltf's .bin, a USD layer's
+    sublayers and references, an OBJ's .mtl): what no output may replace."""
+    out: list[Path] = []
+    for path in paths:
+        if path is not None:
+            out += [clean(path), *(clean(p) for p in side_files(path))]
+    return out
+
+
+def write_checked(destination: Path, field: str, inputs: list[Path],
+                  write: Callable[[Path], list[Path]]) -> list[Path]:
+    """A command's output: ``write(staged_path)`` writes it (and whatever its writer adds beside
+    it) into a hidden folder beside ``destination``; every file is checked against ``inputs``
+    before anything is renamed into place. Returns the final paths."""
+    destination = clean(destination)
+    staging = _Staging()
+    try:
+        folder = staging._folder(destination, field)
+        files = write(folder / destination.name)
+        staging.moves += [(f, destination.parent / f.name, field) for f in files]
+        for _, final, _ in staging.moves:
+            for item in inputs:
+                if same_file(final, item):
+                    raise ConfigError(f"writing {final.name} would overwrite the input {item}",
+                                      file=str(destination), field=field)
+            if final.is_dir():
+                raise OutputError(f"a folder is in the way of {final}", file=str(destination),
+                                  field=field)
+        staging.commit()
+    except OSError as error:
+        raise OutputError(f"cannot write {staging.current[0]}: {error.strerror or error}",
+                          file=str(destination), field=field) from None
+    finally:
+        staging.clean_up()
+    return staging.destinations()
+
+
+def planned_files(path: Path, shape_names: list[str]) -> list[Path]:
+    """The files a writer will make for ``path`` (an OBJ's one per shape, a .gltf's .bin)."""
+    suffix = path.suffix.lower()
+    if suffix == ".obj":
+        from .io.obj import shape_file_path
+
+        return [path, *(shape_file_path(path, name) for name in shape_names)]
+    if suffix == ".gltf":
+        return [path, path.with_name(f"{path.stem}.bin")]
+    return [path]
+
+
+def check_planned(config: Config, shape_names: list[str]) -> None:
+    """What validate can decide before the clone, exactly as run would refuse it: file names
+    the writers will make that collide (also case-insensitively), are too long for a file
+    system, or land on an input."""
+    inputs = config_inputs(config)
+    seen: dict[str, str] = {}
+    for k, output in enumerate(config.outputs):
+        field = f"outputs[{k}].path"
+        for planned in planned_files(clean(output.path), shape_names):
+            length = len(os.fsencode(planned.name))
+            if length > 255:
+                raise ConfigError(f"the output file name {planned.name[:40]}... is {length} "
+                                  f"bytes; file systems allow 255 (shorten the shape name)",
+                                  file=str(config.path), field=field)
+            key = str(planned).lower()  # case-insensitive file systems would merge these
+            if key in seen:
+                raise ConfigError(f"{planned} would be written twice (also by "
+                                  f"{seen[key]}); rename one of the blendshapes",
+                                  file=str(config.path), field=field)
+            seen[key] = field
+            for item in inputs:
+                if same_file(planned, item):
+                    raise ConfigError(f"writing {planned.name} would overwrite the input {item}",
+                                      file=str(config.path), field=field)
 
 
 def _check_destinations(config: Config, destinations: list[tuple[Path, str]]) -> None:
@@ -112,11 +192,34 @@ class _Staging:
     def destinations(self) -> list[Path]:
         return [destination for _, destination, _ in self.moves]
 
-    def commit(self) -> None:
-        for staged, destination, field in self.moves:
-            self.current = (destination, field)
-            os.replace(staged, destination)
-        self._committed = True
+    def commit(self, journal_folder: Path | None = None) -> None:
+        """Rename every staged file into place. A journal listing the renames is written first
+        (when ``journal_folder`` is given) so that the next run finishes a commit a SIGKILL cut
+        short; a SIGINT/SIGTERM arriving mid-commit is held until the renames are done, so no
+        stop can leave outputs of two runs side by side."""
+        journal = _write_journal(journal_folder, self.moves) if journal_folder else None
+        interrupted: BaseException | None = None
+        stops = {signal.SIGINT, signal.SIGTERM}
+        masked = signal.pthread_sigmask(signal.SIG_BLOCK, stops)  # delivered when unmasked
+        try:
+            for staged, destination, field in self.moves:
+                self.current = (destination, field)
+                while staged.exists():
+                    try:
+                        os.replace(staged, destination)
+                    except KeyboardInterrupt as stop:  # finish first, stop after
+                        interrupted = interrupted or stop
+            self._committed = True
+        finally:
+            try:
+                signal.pthread_sigmask(signal.SIG_SETMASK, masked)
+            except KeyboardInterrupt as stop:  # the held signal, now delivered
+                interrupted = interrupted or stop
+        if journal is not None:
+            journal.unlink(missing_ok=True)
+        if interrupted is not None:
+            interrupted.committed = self.destinations()
+            raise interrupted
 
     def replaced(self) -> list[Path]:
         return [destination for staged, destination, _ in self.moves if not staged.exists()]
@@ -130,17 +233,67 @@ class _Staging:
                     folder.rmdir()
 
 
+_JOURNAL = ".fmc-commit-"
+
+
+def _write_journal(folder: Path, moves: list[tuple[Path, Path, str]]) -> Path:
+    """``folder/.fmc-commit-<pid>-<token>.json``: the renames about to happen (fsynced)."""
+    body = {"pid": os.getpid(), "host": socket.gethostname(),
+            "moves": [[str(staged), str(destination)] for staged, destination, _ in moves]}
+    path = folder / f"{_JOURNAL}{os.getpid()}-{secrets.token_hex(4)}.json"
+    atomic_write_text(path, json.dumps(body))
+    return path
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def roll_forward(folder: Path) -> list[Path]:
+    """Finish the commits that a killed run left journalled in ``folder``: every staged file
+    still there is renamed into place (all were complete before the journal was written), then
+    the staging folders and the journal go. Journals of live processes on this host are left
+    alone. Returns the files put in place."""
+    done: list[Path] = []
+    for journal in sorted(folder.glob(f"{_JOURNAL}*.json")):
+        try:
+            body = json.loads(journal.read_text(encoding="utf-8"))
+            moves = [(Path(a), Path(b)) for a, b in body["moves"]]
+            if body.get("host") == socket.gethostname() and _alive(int(body["pid"])):
+                continue
+        except (OSError, ValueError, KeyError, TypeError):
+            continue  # not ours to judge: left as it is
+        for staged, destination in moves:
+            if staged.is_file() and staged.parent.name.startswith(".fmc-staging-"):
+                os.replace(staged, destination)
+                done.append(destination)
+        for staged, _ in moves:
+            if staged.parent.name.startswith(".fmc-staging-"):
+                shutil.rmtree(staged.parent, ignore_errors=True)
+        journal.unlink(missing_ok=True)
+    return done
+
+
 def write_all(config: Config, asset: FaceAsset,
               render_report: Callable[[list[Path]], str]) -> None:
     """Stage every output, then the report (which lists the outputs' final paths), check where
-    they land, and rename them all into place."""
+    they land, and rename them all into place (journalled beside the report)."""
     staging = _Staging()
+    report_folder = clean(config.report).parent
+    if report_folder.is_dir():
+        roll_forward(report_folder)
     try:
         for k, output in enumerate(config.outputs):
             staging.face(clean(output.path), asset, output.options, f"outputs[{k}].path")
         staging.text(clean(config.report), render_report(staging.destinations()), "report")
         _check_destinations(config, [(d, field) for _, d, field in staging.moves])
-        staging.commit()
+        staging.commit(report_folder)
     except OSError as error:
         destination, field = staging.current
         raise OutputError(f"cannot write {destination}: {error.strerror or error}",

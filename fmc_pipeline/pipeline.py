@@ -6,6 +6,7 @@ all or nothing (:mod:`fmc_pipeline.outputs`).
 
 from __future__ import annotations
 
+import functools
 import json
 import time
 from collections.abc import Callable
@@ -19,12 +20,12 @@ from .cloning.clone import CloneResult, CloneSettings, Face, PartPair, clone
 from .config import Config, FaceSpec, selected_shape_names
 from .errors import AssetError, ConfigError, FmcError, blame, located
 from .geometry import face_normals
-from .io import ReadOptions, adapter_for, read_face
+from .io import ReadOptions, adapter_for, read_face, trust
 from .landmarks import REQUIRED_FDPS, fitting_fdps, load_landmarks, validate_landmarks
 from .model import BlendShape, FaceAsset, Landmarks, select_vertices
 from .mpeg4.fapu import compute_fapu
 from .names import renames
-from .outputs import clean, write_all
+from .outputs import check_planned, clean, write_all
 
 Progress = Callable[[str, int, int], None]
 
@@ -147,6 +148,16 @@ def check_outputs(config: Config) -> None:
                           field="report")
 
 
+def _within_asset_roots(function):
+    """Files the config's assets name may also live under its ``asset_roots`` (io/trust.py)."""
+    @functools.wraps(function)
+    def wrapper(config: Config, *args, **kwargs):
+        with trust.allowed_roots(config.asset_roots):
+            return function(config, *args, **kwargs)
+    return wrapper
+
+
+@_within_asset_roots
 def prepare(config: Config) -> Job:
     """Every check that needs no fitting: outputs first, then both faces and the parts."""
     check_outputs(config)
@@ -167,8 +178,11 @@ def prepare(config: Config) -> Job:
     if not names:
         raise ConfigError(f"{config.source.path.name} has no blendshapes to clone",
                           file=str(config.path), field="source")
+    output_names = _renames(config, names)
+    check_planned(config, list(dict.fromkeys([*(s.name for s in target.asset.blendshapes),
+                                              *(output_names.get(n, n) for n in names)])))
     return Job(source, target, names, source_parts, _part_vertices(config, target, "target"),
-               tuple(warnings), _renames(config, names), rig_solve)
+               tuple(warnings), output_names, rig_solve)
 
 
 def _renames(config: Config, names: list[str]) -> dict[str, str]:
@@ -263,6 +277,7 @@ def clone_job(config: Config, job: Job, progress: Progress | None = None) -> Clo
             [PartPair(p.name, p.motion, p.role) for p in config.parts if p.target], progress)
 
 
+@_within_asset_roots
 def run(config: Config, progress: Progress | None = None) -> dict:
     """Run the whole job; returns the report (also written to config.report)."""
     started = time.perf_counter()

@@ -351,11 +351,12 @@ def test_interrupt_before_writing_says_nothing_was_written(workspace, capsys, mo
     config = workspace.small_config()
     before = workspace.files()
     assert main(["run", config]) == 130
-    assert one_error_line(capsys) == "error: interrupted; no output file was written or changed"
+    assert one_error_line(capsys) == ("error: interrupted; staging removed; no output file was "
+                                      "written or changed")
     assert workspace.files() == before
 
 
-def test_interrupt_while_replacing_says_what_was_replaced(workspace, capsys, monkeypatch):
+def test_interrupt_while_replacing_finishes_the_commit(workspace, capsys, monkeypatch):
     real_replace = os.replace
 
     def replace(src, dst):  # the second rename out of a staging folder is interrupted
@@ -369,10 +370,11 @@ def test_interrupt_while_replacing_says_what_was_replaced(workspace, capsys, mon
     config = workspace.small_config()
     assert main(["run", config]) == 130
     glb = workspace.path("out/face.glb")
-    assert one_error_line(capsys) == (f"error: interrupted; 1 file(s) already replaced: {glb}; "
-                                      f"the rest are unchanged")
-    assert glb.is_file() and not workspace.path("out/face.report.json").exists()
-    assert workspace.files() == {"config.yaml", "out", "out/face.glb"}
+    # the stop waits for the commit: never the new output beside the old report
+    assert one_error_line(capsys) == ("error: interrupted; staging removed; the commit had begun "
+                                      "and was finished: 2 file(s) in place")
+    assert glb.is_file() and workspace.path("out/face.report.json").is_file()
+    assert workspace.files() == {"config.yaml", "out", "out/face.glb", "out/face.report.json"}
 
 
 # ---------------------------------------------------------------------- the console script

@@ -811,7 +811,8 @@ def test_every_cloning_option_is_in_the_schema_and_back():
 
 def test_config_fields():
     assert [f.name for f in dataclasses.fields(Config)] == \
-        ["path", "source", "target", "parts", "cloning", "outputs", "report", "names"]
+        ["path", "source", "target", "parts", "cloning", "outputs", "report", "names",
+         "asset_roots"]
 
 
 # ------------------------------------------------------------------------------------------

@@ -16,7 +16,7 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-from ..errors import AssetError, OutputError
+from ..errors import AssetError, FmcError, OutputError
 from ..model import FaceAsset
 
 
@@ -105,8 +105,11 @@ def read_face(path: str | Path, options: ReadOptions | None = None) -> FaceAsset
     adapter = adapter_for(path)
     if adapter.read is None:
         raise AssetError(f"the {adapter.name} adapter cannot read", file=str(path))
-    if not path.is_file():
+    if not path.exists():
         raise AssetError("file not found", file=str(path))
+    from .trust import check_input
+
+    check_input(path)  # a FIFO would block, a device never end
     return adapter.read(path, options or ReadOptions())
 
 
@@ -137,7 +140,11 @@ def side_files(path: str | Path) -> list[Path]:
             with path.open(encoding="utf-8", errors="replace") as lines:
                 found = [name for line in lines if line.startswith("mtllib")
                          for name in line.split()[1:]]
-    except (OSError, ValueError, AttributeError):
+        elif suffix in (".usd", ".usda", ".usdc", ".usdz") and path.is_file():
+            from .usd_read import dependencies  # sublayers, references, payloads, asset paths
+
+            return dependencies(path)[1:]
+    except (OSError, ValueError, AttributeError, FmcError):
         return []
     return [path.parent / name for name in found]
 

@@ -69,11 +69,11 @@ from pygltflib import (
     Sparse,
 )
 
-from .. import __version__
+from .. import __version__, budgets
 from ..errors import AssetError, OutputError
 from ..geometry import vertex_normals
 from ..model import BlendShape, FaceAsset, Mesh
-from . import Adapter, ReadOptions, register
+from . import Adapter, ReadOptions, register, trust
 from .atomic import atomic_write_bytes, atomic_write_files
 
 _DTYPES = {5120: "<i1", 5121: "<u1", 5122: "<i2", 5123: "<u2", 5124: "<i4", 5125: "<u4",
@@ -321,10 +321,7 @@ def _attribute(attributes, key: str):
 
 def _load(path: Path) -> tuple[GLTF2, dict[str, Any], tuple[bytes, ...]]:
     file = str(path)
-    try:
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise AssetError(f"cannot read: {exc.strerror}", file=file) from exc
+    raw = trust.read_bytes(path)
     if raw[:4] == b"glTF" or path.suffix.lower() == ".glb":
         text = _glb_json(raw, file)
     else:
@@ -346,6 +343,9 @@ def _load(path: Path) -> tuple[GLTF2, dict[str, Any], tuple[bytes, ...]]:
         raise AssetError(f"not a glTF 2.0 document ({type(exc).__name__}: {exc})", file=file,
                          field=_unparsable(document)) from exc
     _check_extensions(gltf, file)
+    for i, image in enumerate(gltf.images or []):  # read when written: refused now, as input
+        if isinstance(image.uri, str) and not image.uri.startswith("data:"):
+            trust.named_file(image.uri, path, f"images[{i}].uri")
     return gltf, document, _buffers(gltf, blob, path)
 
 
@@ -409,11 +409,7 @@ def _glb_json(raw: bytes, file: str) -> str:
 
 
 def _check_json(text: str, file: str) -> dict[str, Any]:
-    try:
-        document = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise AssetError(f"invalid JSON: {exc.msg}", file=file,
-                         field=f"line {exc.lineno} column {exc.colno}") from exc
+    document = budgets.load_json(text, file=file)
     if not isinstance(document, dict):
         raise AssetError("the JSON top level must be an object", file=file, field="(root)")
     asset = document.get("asset")
@@ -477,15 +473,7 @@ def _data_uri(uri: str, file: str, field: str) -> bytes:
 
 
 def _read_relative(uri: str, document: Path, field: str, error: type) -> bytes:
-    if urllib.parse.urlsplit(uri).scheme:
-        raise error(f"only relative file URIs and data URIs are supported, got '{uri[:60]}'",
-                    file=str(document), field=field)
-    target = document.parent / urllib.parse.unquote(uri)
-    try:
-        return target.read_bytes()
-    except OSError as exc:
-        raise error(f"cannot read '{target}': {exc.strerror}", file=str(document),
-                    field=field) from exc
+    return trust.read_named(uri, document, field, error=error)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -665,16 +653,25 @@ def _target_count(mesh) -> int:
     return max((len(p.targets or []) for p in mesh.primitives or []), default=0)
 
 
-def _target_names(mesh) -> list[str]:
-    """Names from mesh.extras.targetNames; ``target_<i>`` where missing, ``_<i>`` for repeats."""
+def _target_names(mesh, index: int = 0, file: str | None = None) -> list[str]:
+    """Names from mesh.extras.targetNames; ``target_<i>`` where missing (``_<i>`` added when that
+    is taken). A name given twice is refused."""
     extras = mesh.extras if isinstance(mesh.extras, dict) else {}
     given = extras.get("targetNames")
     given = given if isinstance(given, list) else []
     names: list[str] = []
+    explicit = {}
     for i in range(_target_count(mesh)):
         name = given[i] if i < len(given) and isinstance(given[i], str) and given[i] else None
+        if name is not None:
+            if name in explicit:
+                # renaming one of them would move a name onto other data
+                raise AssetError(f"{trust._quoted(name)} is also targetNames[{explicit[name]}]; "
+                                 f"shape names must be unique", file=file,
+                                 field=f"meshes[{index}].extras.targetNames[{i}]")
+            explicit[name] = i
         name = name or f"target_{i}"
-        while name in names:
+        while name in names or (name in explicit and explicit[name] != i):
             name = f"{name}_{i}"
         names.append(name)
     return names
@@ -780,9 +777,11 @@ def _read(dec: _Decoder, document: dict[str, Any], path: Path, options: ReadOpti
     gltf = dec.gltf
     points, triangles, spans, groups = [], [], [], {}
     shapes, start = _ShapeCollector(), 0
-    for node, m, world, joints in _instances(dec, _selected_meshes(dec, options.mesh)):
+    instances = _instances(dec, _selected_meshes(dec, options.mesh))
+    _check_declared(dec, instances, str(path))
+    for node, m, world, joints in instances:
         mesh, name = gltf.meshes[m], _mesh_name(gltf.meshes[m], m)
-        names = _target_names(mesh)
+        names = _target_names(mesh, m, str(path))
         shapes.describe(names, mesh, _node_json(document, node).get("weights"))
         for p, prim in enumerate(mesh.primitives or []):
             where = f"meshes[{m}].primitives[{p}]"
@@ -809,6 +808,31 @@ def _read(dec: _Decoder, document: dict[str, Any], path: Path, options: ReadOpti
     return FaceAsset(face, tuple(shapes.shapes(face.vertex_count)), path=str(path),
                      format="gltf", document=handle,
                      metadata={"default_weights": shapes.weights, "units": dict(GLTF_UNITS)})
+
+
+def _check_declared(dec: _Decoder, instances, file: str) -> None:
+    """Budgets from the declared counts, before any accessor is decoded: targets reusing a few
+    accessors can declare gigabytes of deltas in a file of kilobytes."""
+    vertices = 0
+    shape_names: set[str] = set()
+    values = 0
+    for _, m, *_ in instances:
+        mesh = dec.gltf.meshes[m]
+        targets = _target_count(mesh)
+        shape_names.update(_target_names(mesh, m, file))
+        for prim in mesh.primitives or []:
+            index = _attribute(prim.attributes, "POSITION")
+            accessors = dec.gltf.accessors or []
+            if isinstance(index, int) and not isinstance(index, bool) and \
+                    0 <= index < len(accessors) and isinstance(accessors[index].count, int):
+                count = accessors[index].count
+                vertices += count
+                values += count * targets
+    budgets.check("vertices", vertices, file=file, field="meshes")
+    budgets.check("shapes", len(shape_names), file=file, field="meshes")
+    # parts per instance, then dense per shape: twice the declared values
+    budgets.check("shape_memory_mb", round((values + len(shape_names) * vertices) * 24 / 2**20, 1),
+                  file=file, field="meshes", unit=" MB")
 
 
 def _face_mesh(points, triangles, groups, spans, gltf, path) -> Mesh:
@@ -1214,9 +1238,14 @@ def _rewrite(doc: GltfDocument, asset: FaceAsset, metadata, path: Path) -> GltfB
     relaid = {m: (_rewrite_mesh(dec, stage, gltf, m, spans, asset, metadata, path), names)
               for m, spans in _first_instances(doc).items()}
     _relay_animations(dec, stage, gltf, relaid, path)
+    renumber_safe = all(name.startswith(_RENUMBER_SAFE) for name in gltf.extensionsUsed or [])
+    if renumber_safe:
+        _drop_unused_images(gltf)
     _embed_images(gltf, stage, doc.source, path)
-    if all(name.startswith(_RENUMBER_SAFE) for name in gltf.extensionsUsed or []):
-        _drop_orphans(gltf, before)
+    if renumber_safe:
+        # everything nobody references goes, not only what the rewrite orphaned: bytes the
+        # output does not use must not ride along (a view onto another file, say)
+        _drop_orphans(gltf, (set(range(len(gltf.accessors))), set(range(len(gltf.bufferViews)))))
     for accessor in gltf.accessors:  # pygltflib fills in byteOffset 0, invalid without a view
         if accessor.bufferView is None:
             accessor.byteOffset = None
@@ -1281,6 +1310,27 @@ def _drop_orphans(gltf: GLTF2, before: tuple[set[int], set[int]]) -> None:
     used = {h[k] for h, k in _view_slots(gltf)}
     keep = [i for i in range(len(gltf.bufferViews)) if i in used or i not in before[1]]
     _renumber(gltf, "bufferViews", keep, _view_slots(gltf))
+
+
+def _image_slots(gltf: GLTF2) -> list[tuple[Any, str]]:
+    """(holder, key) of every image index: texture sources, and the texture extensions'."""
+    slots: list[tuple[Any, str]] = []
+    for texture in gltf.textures or []:
+        if isinstance(texture.source, int):
+            slots.append((texture.__dict__, "source"))
+        for extension in (texture.extensions or {}).values():
+            if isinstance(extension, dict) and isinstance(extension.get("source"), int):
+                slots.append((extension, "source"))
+    return slots
+
+
+def _drop_unused_images(gltf: GLTF2) -> None:
+    """Images no texture uses are not read, embedded or carried into the output."""
+    if not gltf.images:
+        return
+    slots = _image_slots(gltf)
+    used = {holder[key] for holder, key in slots}
+    _renumber(gltf, "images", [i for i in range(len(gltf.images)) if i in used], slots)
 
 
 def _renumber(gltf: GLTF2, kind: str, keep: list[int], slots) -> None:

@@ -25,7 +25,7 @@ import numpy as np
 
 from ..errors import AssetError, OutputError
 from ..model import BlendShape, FaceAsset, Mesh
-from . import Adapter, ReadOptions, register
+from . import Adapter, ReadOptions, register, trust
 from .atomic import atomic_write_files
 
 # surrogateescape: names in legacy 8-bit encodings survive a read/write round trip byte for byte.
@@ -122,12 +122,7 @@ def read_obj(path: Path, options: ReadOptions) -> FaceAsset:
 
 
 def _read_text(path: Path) -> str:
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        raise AssetError("file not found", file=str(path)) from None
-    except OSError as exc:
-        raise AssetError(f"cannot read: {exc.strerror or exc}", file=str(path)) from None
+    data = trust.read_bytes(path)
     text = data.decode(*_ENCODING)
     return text[1:] if text.startswith("\ufeff") else text
 

@@ -14,11 +14,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from pxr import Sdf, Tf, Usd, UsdGeom, UsdSkel, Vt
+from pxr import Sdf, Tf, Usd, UsdGeom, UsdSkel, UsdUtils, Vt
 
 from ..errors import AssetError
 from ..model import BlendShape, FaceAsset, Mesh
-from . import ReadOptions
+from . import ReadOptions, trust
 
 LANDMARK_FDPS_ATTR = "fmc:landmarks:fdps"
 LANDMARK_INDICES_ATTR = "fmc:landmarks:indices"
@@ -110,10 +110,61 @@ def _usd_message(exc: BaseException) -> str:
     return message[:500]
 
 
+def _package_file(reference: str) -> str:
+    """``pkg.usdz[inner.usda]`` names a file inside a package: the package is what is read."""
+    return reference.split("[", 1)[0] if reference.endswith("]") else reference
+
+
+def dependencies(path: str | os.PathLike[str]) -> list[Path]:
+    """Every file the stage at ``path`` reads (its layers, then asset paths such as textures),
+    each checked by the trust boundary before it is opened: a sublayer, reference or payload
+    must resolve inside the root layer's folder or an allowed root, and so must every asset path
+    (a .usdz packager would otherwise pack whatever file a layer names)."""
+    root = Path(path).absolute()
+    file = str(path)
+    trust.check_input(root)
+    layers: dict[Path, None] = {root.parent.resolve() / root.name: None}
+    queue = [root]
+    while queue:
+        current = queue.pop()
+        try:
+            layer = Sdf.Layer.FindOrOpen(str(current))
+        except Tf.ErrorException as exc:
+            raise AssetError(f"cannot open as USD: {_usd_message(exc)}", file=file) from None
+        if layer is None:
+            where = "" if current == root else f" {current}"
+            raise AssetError(f"cannot open{where} as USD", file=file)
+        if not layer.dirty and not layer.anonymous:
+            layer.Reload()  # Sdf shares open layers by path; the file may have changed
+        for reference in sorted(layer.GetCompositionAssetDependencies()):
+            if not reference:
+                continue
+            named = trust.named_file(_package_file(reference), current,
+                                     f"{current.name}: sublayer/reference/payload",
+                                     uri=False, root_asset=root)
+            if named not in layers:
+                layers[named] = None
+                queue.append(named)
+    try:
+        _, assets, _ = UsdUtils.ComputeAllDependencies(Sdf.AssetPath(str(root)))
+    except Tf.ErrorException as exc:
+        raise AssetError(f"cannot open as USD: {_usd_message(exc)}", file=file) from None
+    found = [*layers]
+    for asset in assets:
+        asset = Sdf.AssetPath(asset).path if not isinstance(asset, str) else asset
+        named = trust.named_file(_package_file(asset), root, "asset path", uri=False,
+                                 must_exist=False)
+        if named not in layers:
+            found.append(named)
+    return found
+
+
 def open_stage(path: str | os.PathLike[str]) -> Usd.Stage:
     """Open ``path`` fresh: layers of it that this process has open already are reloaded from
-    disk first (Sdf shares open layers by path, and a file may have been replaced since)."""
+    disk first (Sdf shares open layers by path, and a file may have been replaced since). Every
+    file it names passes the trust boundary first (:func:`dependencies`)."""
     file = str(path)
+    dependencies(path)
     loaded = {layer.identifier for layer in Sdf.Layer.GetLoadedLayers()}
     try:
         stage = Usd.Stage.Open(file, Usd.Stage.LoadAll)

@@ -19,7 +19,9 @@ from pathlib import Path
 
 import jsonschema
 
+from .. import budgets
 from ..errors import LandmarkError, OutputError
+from ..io import trust
 from ..io.atomic import atomic_write_text
 from ..model import Landmarks
 from ..mpeg4.fdps import FDPS, FMC_CANDIDATES, FMC_EXCLUDED, GROUP_SIZES, standard_order
@@ -67,6 +69,7 @@ def load_landmarks(path: str | os.PathLike) -> Landmarks:
     """Read and check a landmarks file; indices are checked against a mesh by validate_landmarks."""
     source = str(path)
     try:
+        trust.check_input(path, error=LandmarkError)
         text = Path(path).read_text("utf-8")
     except FileNotFoundError:
         raise LandmarkError("landmarks file not found", file=source) from None
@@ -93,10 +96,12 @@ def _parse_json(text: str, source: str):
         raise LandmarkError(f"{name} is not valid JSON", file=source)
 
     try:
-        return json.loads(text, object_pairs_hook=no_duplicates, parse_constant=no_constant)
-    except json.JSONDecodeError as exc:
-        raise LandmarkError(f"not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}",
-                            file=source) from None
+        return budgets.load_json(text, file=source, field=None, error=LandmarkError,
+                                 object_pairs_hook=no_duplicates, parse_constant=no_constant)
+    except LandmarkError as exc:
+        if exc.bare_message.startswith("invalid JSON: "):  # the message this file always gave
+            raise LandmarkError("not valid JSON: " + exc.bare_message[14:], file=source) from None
+        raise
 
 
 def _check_document(document, source: str) -> None:

@@ -50,7 +50,9 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .. import budgets
 from ..errors import AssetError, OutputError
+from ..io import trust
 from ..io.atomic import atomic_write_text
 from .faps import FAPS
 
@@ -273,6 +275,7 @@ _NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?")
 _UINT = re.compile(r"\+?\d+")
 _HEADER = re.compile(r"(\S+)(?:\s+(.*?))?\s+(\S+)\s+(\S+)")
 _VERSION = re.compile(r"\d+(?:\.\d+)?")
+_FPS_RANGE = (0.001, 100_000.0)  # a frame a quarter hour apart .. far beyond any capture
 
 
 def _fail(source: str, line: int, message: str):
@@ -307,6 +310,10 @@ def _parse_header(source: str, number: int, line: str) -> tuple[str, str, float,
             math.isfinite(float(fps_token)) and float(fps_token) > 0):
         _fail(source, number, f"header fps {fps_token!r} is not a positive number "
                               f"(the header is 'version name fps nframes')")
+    if not _FPS_RANGE[0] <= float(fps_token) <= _FPS_RANGE[1]:
+        # 1e-300 fps puts frames at 1e300 s and beyond: times overflow to inf
+        _fail(source, number, f"header fps {fps_token!r} is outside {_FPS_RANGE[0]:g}.."
+                              f"{_FPS_RANGE[1]:g}")
     if not _UINT.fullmatch(count_token):
         _fail(source, number, f"header frame count {count_token!r} is not a non-negative "
                               f"integer (the header is 'version name fps nframes')")
@@ -391,6 +398,10 @@ def parse_fap(text: str, source: str = "<string>") -> FapStream:
                          "nframes')")
     header_line = first[0]
     version, name, fps, declared = _parse_header(source, *first)
+    frame_budget = budgets.current().frames
+    if declared > frame_budget:
+        _fail(source, header_line, f"header declares {declared} frames, more than the frames "
+                                   f"limit of {frame_budget} (raise it with --limit frames=N)")
     raw: list[tuple[int, FapFrame]] = []
     previous: int | None = None
     for mask_number, mask_line in lines:
@@ -400,6 +411,11 @@ def parse_fap(text: str, source: str = "<string>") -> FapStream:
             _fail(source, mask_number, "mask line without a value line after it (file truncated?)")
         value_number, value_line = value
         frame_no, frame = _parse_values(source, value_number, value_line, present)
+        if frame_no - (raw[0][0] if raw else frame_no) >= frame_budget:
+            # filled() would make every skipped frame: a jump to 10^8 is 10^8 frames
+            _fail(source, value_number, f"frame number {frame_no} spans more than the frames "
+                                        f"limit of {frame_budget} frames (raise it with --limit "
+                                        f"frames=N)")
         if previous is not None and frame_no <= previous:
             _fail(source, value_number, f"frame number {frame_no} after {previous}: frame numbers "
                                         f"must increase")
@@ -420,9 +436,9 @@ def read_fap(path: str | os.PathLike) -> FapStream:
     """Read a ``.fap`` file (see the module docstring for what is accepted)."""
     path = Path(path)
     try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise AssetError(f"cannot read FAP file: {exc.strerror or exc}", file=str(path)) from exc
+        data = trust.read_bytes(path)
+    except AssetError as exc:
+        raise AssetError(f"cannot read FAP file: {exc.bare_message}", file=str(path)) from None
     if b"\0" in data:
         line = data[:data.index(b"\0")].count(b"\n") + 1
         _fail(str(path), line, "binary data (NUL byte): not an ASCII FAP file")

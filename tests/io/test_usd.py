@@ -18,6 +18,7 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, UsdValidation, Vt
 
 from fmc_pipeline.errors import AssetError, OutputError
 from fmc_pipeline.io import ReadOptions, read_face, write_face
+from fmc_pipeline.io.trust import allowed_roots
 from fmc_pipeline.io.usd_read import (
     LANDMARK_FDPS_ATTR,
     LANDMARK_INDICES_ATTR,
@@ -723,7 +724,10 @@ def test_layer_mode_adds_only_blendshape_opinions_over_the_target(usd_target, me
     neutral = np.array(UsdGeom.Mesh(stage.GetPrimAtPath(mesh_path)).GetPointsAttr().Get(),
                        dtype=np.float64)
     assert_written_shapes_evaluate(stage, mesh_path, neutral, [replaced, new])
-    back = read_face(out)
+    with pytest.raises(AssetError, match="outside the asset's folder"):
+        read_face(out)  # the target lives in a sibling folder: the trust boundary says so
+    with allowed_roots([target_path.parent]):
+        back = read_face(out)
     assert [s.name for s in back.blendshapes] == ["jawOpen", "smile"]
     assert back.metadata["landmarks"] == mediapipe.metadata["landmarks"]
 
@@ -1006,7 +1010,8 @@ def test_layer_output_through_the_pipeline_composes_over_the_target(round_trips,
     assert list(layer.subLayerPaths) == ["../in/mediapipe_face.usda"]
     stage = _stage(work / "out/face.shapes.usda")
     assert validation_errors(stage) == []
-    composed = read_face(work / "out/face.shapes.usda")
+    with allowed_roots([work / "in"]):
+        composed = read_face(work / "out/face.shapes.usda")
     assert composed.mesh.vertex_count == target.mesh.vertex_count
     assert {s.name for s in composed.blendshapes} >= {"jawOpen", "mouthSmile_L"}
 
