@@ -127,11 +127,21 @@ def _distinct_vertices(face: Face, fdps: Sequence[str]) -> None:
         seen[vertex] = fdp
 
 
+# Side labels: only a vertex clearly nearer one side takes it (regions.side_labels). Measured on
+# ICT onto its 200 % / 50 % remesh (docs/decisions/005): labelled from the walks alone, 64 / 18
+# target vertices (most at the mouth corners) carried a label that forbade the source triangle
+# they lie on; seeded from the hole too, 45 / 14; with near-ties (0.9) left unlabelled, 6 / 4,
+# and the worst vertex error fell from 3.9 to 2.5 % / 3.2 to 0.6 % of the diagonal.
+_SIDE_TIE = 0.9
+
+
 def _labels(graph: MeshGraph, openings: dict[str, Opening], fapu: Fapu) -> list[np.ndarray]:
     """Upper/lower side of each opening, within half the mouth-nose separation of the lips and
-    one iris diameter of the lids: far enough to cover lips and lids, not the nose or brows."""
+    one iris diameter of the lids: far enough to cover lips and lids, not the nose or brows.
+    The hole inside an opening seeds its sides too (regions.hole_arcs)."""
     bands = {"mouth": 0.5 * fapu.mns0, "eye_left": fapu.irisd0, "eye_right": fapu.irisd0}
-    return [side_labels(graph, openings[name], bands[name]) for name in openings]
+    return [side_labels(graph, openings[name], bands[name], use_hole=True,
+                        tie=_SIDE_TIE) for name in openings]
 
 
 def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],

@@ -83,3 +83,46 @@ def test_unreachable_goal_is_an_error():
     graph = MeshGraph(points, np.array([[0, 1, 2], [3, 4, 5]]))
     with pytest.raises(CloningError, match="not connected"):
         graph.shortest_path(0, 4)
+
+
+def test_lip_and_lid_sides_follow_the_surface_a_vertex_lies_on():
+    """On a remesh of ICT (every vertex on the source surface, at a known triangle), a target
+    vertex's side must never forbid the source triangle it lies on. Labelled from the contour
+    walks alone, 7 of the stored 2k remesh's vertices did (most at the mouth corners, where the
+    walks run in front of the hole and both are about as far); seeded from the hole's upper and
+    lower arcs, with near-ties left unlabelled, at most 1."""
+    from benchmarks.cases import SKIN, ict, stored_remesh
+
+    from fmc_pipeline.cloning.regions import hole_arcs
+    from fmc_pipeline.mpeg4.fapu import compute_fapu
+
+    data, small = ict(), stored_remesh()
+    remeshed = small.remeshed
+    source = MeshGraph(data.points[:SKIN], data.skin_triangles)
+    target = MeshGraph(remeshed.points, remeshed.triangles)
+    source_openings = find_openings(source, data.landmarks, [], "source")
+    target_openings = find_openings(target, small.landmarks, [], "target")
+    fapu, _ = compute_fapu({k: data.points[v] for k, v in data.landmarks.items()})
+    bands = {"mouth": 0.5 * fapu.mns0, "eye_left": fapu.irisd0, "eye_right": fapu.irisd0}
+
+    def forbidding(**options):
+        count = 0
+        for name, band in bands.items():
+            source_labels = side_labels(source, source_openings[name], band, **options)
+            target_labels = side_labels(target, target_openings[name], band, **options)
+            for side in (UPPER, LOWER):
+                forbidden = forbidden_triangles(data.skin_triangles, source_labels, side)
+                count += int(((target_labels == side) & forbidden[remeshed.host]).sum())
+        return count
+
+    # ICT's feature points sit off the holes' edges: each hole splits into an upper arc above a
+    # lower one, and the arcs take the side of their half
+    for name, band in bands.items():
+        upper, lower, split = hole_arcs(source, source_openings[name], band)
+        assert len(upper) > 5 and len(lower) > 5 and len(split) == 2
+        assert data.points[upper, 1].min() > data.points[lower, 1].max() - 0.5
+        labels = side_labels(source, source_openings[name], band, use_hole=True)
+        assert (labels[upper] == UPPER).all() and (labels[lower] == LOWER).all()
+    walks_only = forbidding()
+    assert walks_only >= 5
+    assert forbidding(use_hole=True, tie=0.9) <= 1 < walks_only
