@@ -1,6 +1,8 @@
-"""Decision 004's table, each fit knob alone and together: ``python -m benchmarks.ablation``
+"""Decision tables, each knob alone and together: ``python -m benchmarks.ablation``
 
-Every variant is the default ``CloneSettings()`` with a few fields changed; each cell is the
+``--table fit`` (default): decision 004's fit knobs. ``--table transport``: decisions 005/006, the
+registration stage and ``cloning.transport`` on every kind of case (``--cases``: the split; the
+defaults were chosen on CHOOSE_CASES and are reported on the others). Every variant is the default ``CloneSettings()`` with a few fields changed; each cell is the
 overall motion error (%) on one benchmark case, with the sliding rounds run in brackets. Errors
 are deterministic, so one run of each is enough. Prints a Markdown table and writes
 ``benchmarks/results/ablation-latest.json``.
@@ -37,10 +39,29 @@ VARIANTS: tuple[tuple[str, dict], ...] = (
 )
 
 
-def run(case_names, progress=print) -> dict:
+# Decisions 005/006: chosen on these cases, reported on REPORT_CASES (the split).
+CHOOSE_CASES = ("people_1001", "people_1002", "warp_remesh_70", "remesh_50")
+REPORT_CASES = ("people_1004", "people_1005", "warp2_remesh_70", "remesh_200", "warp", "self_ict",
+                "people_1004_ring1", "people_1004_ring2", "warp_remesh_70_ring1",
+                "warp_remesh_70_ring2")
+
+TRANSPORT_VARIANTS: tuple[tuple[str, dict], ...] = (
+    ("morph (the paper), no registration", {"transport": "morph"}),
+    ("rotation, no registration", {"transport": "rotation"}),
+    ("morph, no sliding", {"transport": "morph", "slide_rounds": 0}),
+    ("rotation, no sliding", {"transport": "rotation", "slide_rounds": 0}),
+    ("morph + registration", {"transport": "morph", "register": True}),
+    ("registered + registration", {"transport": "registered", "register": True}),
+    ("rotation + registration", {"transport": "rotation", "register": True}),
+)
+TABLES = {"fit": (VARIANTS, DEFAULT_CASES), "transport": (TRANSPORT_VARIANTS,
+                                                          CHOOSE_CASES + REPORT_CASES)}
+
+
+def run(case_names, progress=print, variants=VARIANTS) -> dict:
     cases = {name: CASES[name]() for name in case_names}
     rows = []
-    for label, changes in VARIANTS:
+    for label, changes in variants:
         settings = dataclasses.replace(CloneSettings(), **changes)
         cells = {}
         for name, case in cases.items():
@@ -48,10 +69,15 @@ def run(case_names, progress=print) -> dict:
             result = clone(case.source, case.target, case.shapes, case.fit_fdps, settings,
                            parts=case.parts)
             metrics, _ = _score(case, result.deltas)
+            regions = metrics["overall"]["regions"]
             cells[name] = {"motion": metrics["overall"]["motion"],
+                           "max_error": metrics["overall"]["max_error"],
+                           "lips": regions.get("lips", {}).get("motion"),
+                           "eyelids": regions.get("eyelids", {}).get("motion"),
                            "slide_rounds": result.report["slide_rounds"],
                            "seconds": time.perf_counter() - started}
-        progress(f"ran {label}", file=sys.stderr)
+        progress(f"ran {label}: " + ", ".join(f"{n} {c['motion']:.2f}" for n, c in cells.items()),
+                 file=sys.stderr, flush=True)
         rows.append({"variant": label, "settings": changes, "cases": cells})
     return {"command": "python -m benchmarks.ablation", "cases": list(case_names), "rows": rows}
 
@@ -69,13 +95,17 @@ def markdown(record: dict) -> str:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.ablation",
                                      description=__doc__.split("\n\n")[0])
-    parser.add_argument("--cases", nargs="+", choices=list(CASES), default=list(DEFAULT_CASES))
+    parser.add_argument("--table", choices=list(TABLES), default="fit")
+    parser.add_argument("--cases", nargs="+", choices=list(CASES))
     parser.add_argument("--out", type=Path, default=RESULTS, help="results folder")
     args = parser.parse_args(argv)
-    record = run(args.cases)
+    variants, default_cases = TABLES[args.table]
+    record = run(args.cases or list(default_cases), variants=variants)
+    record["table"] = args.table
     print(markdown(record))
     args.out.mkdir(parents=True, exist_ok=True)
-    path = args.out / "ablation-latest.json"
+    path = args.out / ("ablation-latest.json" if args.table == "fit"
+                       else f"ablation-{args.table}-latest.json")
     path.write_text(json.dumps(record, indent=1) + "\n")
     print(f"wrote {path}", file=sys.stderr)
     return 0

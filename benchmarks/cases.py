@@ -12,7 +12,20 @@ remesh_200_detail  the same target with 0.5 mm bumps along the normal (detail fi
 warp               ICT onto a known smooth non-rigid warp of itself (same mesh)
 paper_size         ICT remeshed to ~1,500 skin vertices (source) onto ICT remeshed to ~1,100
                    and warped (target): meshes the size of the paper's Table 1 (367-2,197)
+people_1001..1006  ICT onto another person's face (ICT FaceKit's identities, MIT) remeshed to
+                   ~55 % of the skin vertices
+warp_remesh_70     ICT onto its surface remeshed to ~70 % under a smooth warp
+warp2_remesh_70    the same with another smooth warp (a second warp for the split)
+*_ring1, *_ring2   people_1004 / warp_remesh_70 / remesh_50 with every target feature point
+                   moved to a vertex one / two edge rings away (seeded): placement noise
 =================  =========================================================================
+
+People: ``../shared/data/ict-facekit/ICT-FaceKit_identities-6.tar.xz`` holds six neutral heads in
+ICT's topology; ICT's expressions do not depend on identity, so person k's shape j is
+identity_k + (expr_j - generic_neutral), i.e. the sample's deltas on the person's surface. The
+person's face region (ICT's vertices 0..9408) and eyeballs are extracted once into
+``benchmarks/results/cache/`` (git-ignored), then remeshed like the other cases: the reference is
+the sample's deltas read where each new vertex lies on the person's surface.
 
 Reference shapes:
 * self-clones: the source shapes themselves;
@@ -366,6 +379,130 @@ def case_small_remesh(small: RemeshedIct, names=None) -> Case:
                 "skin", source, target, shapes, reference, data.fdps)
 
 
+SHARED = ROOT.parent / "shared" / "data"
+IDENTITIES = SHARED / "ict-facekit" / "ICT-FaceKit_identities-6.tar.xz"
+CACHE = Path(__file__).resolve().parent / "results" / "cache"
+ICT_EYES = (21451, 24591)  # eyeball vertices of ICT's full head (tools/make_sample.py)
+
+
+def _obj_points(text: str) -> np.ndarray:
+    rows = [line.split()[1:4] for line in text.splitlines() if line.startswith("v ")]
+    return np.array(rows, dtype=np.float64)
+
+
+@lru_cache(maxsize=None)
+def identity_points(identity: int) -> np.ndarray:
+    """(12,549, 3) person ``identity``'s face region and eyeballs, in the sample's vertex order
+    (cached as .npy: the archive is read once)."""
+    cached = CACHE / f"identity_{identity}.npy"
+    if cached.exists():
+        return np.load(cached)
+    import tarfile
+
+    with tarfile.open(IDENTITIES) as archive:
+        text = archive.extractfile(f"identity_{identity}.obj").read().decode()
+    head = _obj_points(text)
+    points = np.vstack([head[:SKIN], head[ICT_EYES[0]:ICT_EYES[1]]])
+    if len(points) != len(ict().points):
+        raise ValueError(f"identity_{identity}.obj: {len(head)} vertices, not ICT's topology")
+    CACHE.mkdir(parents=True, exist_ok=True)
+    np.save(cached, points)
+    return points
+
+
+@lru_cache(maxsize=None)
+def remeshed_identity(identity: int, vertex_count: int, seed: int) -> RemeshedIct:
+    """Person ``identity``'s skin remeshed; landmarks and reference shapes as for ICT's own."""
+    data = ict()
+    points = identity_points(identity)
+    new = remesh(points[:SKIN], data.skin_triangles, vertex_count, seed=seed)
+    landmarks = surface_landmarks(new, points, data.skin_triangles, data.landmarks, SKIN)
+    shapes = tuple((name, new.sample(data.skin_triangles, deltas[:SKIN]))
+                   for name, deltas in data.shapes)
+    return RemeshedIct(new, landmarks, shapes)
+
+
+def _remeshed_case(name: str, description: str, remeshed: RemeshedIct, eyes: np.ndarray,
+                   names, warp=None) -> Case:
+    """ICT onto a remeshed skin (plus the given eyeballs, rigid), optionally under ``warp``."""
+    data = ict()
+    new = remeshed.remeshed
+    skin = new.points if warp is None else warp(new.points)
+    eyes = eyes if warp is None else warp(eyes)
+    offset = len(new.points)
+    landmarks = dict(remeshed.landmarks)
+    landmarks.update({f: v - SKIN + offset for f, v in data.landmarks.items() if v >= SKIN})
+    target = Face(np.vstack([skin, eyes]), np.vstack([new.triangles, data.eye_triangles - SKIN
+                                                      + offset]),
+                  landmarks, eye_parts(offset), name)
+    shapes = _pick(data.shapes, names)
+    wanted = dict(shapes)
+    zeros = np.zeros((len(eyes), 3))
+    reference = {}
+    for shape, sampled in remeshed.shapes:
+        if shape in wanted:
+            moved = sampled if warp is None else warp(new.points + sampled) - skin
+            reference[shape] = np.vstack([moved, zeros])
+    return Case(name, description, ict_face(label="source"), target, shapes, reference,
+                data.fdps, [PartPair("eye_a"), PartPair("eye_b")])
+
+
+PEOPLE_SHARE = 0.55
+
+
+def case_people(identity: int, names=None) -> Case:
+    remeshed = remeshed_identity(identity, int(PEOPLE_SHARE * SKIN), identity % 97)
+    return _remeshed_case(f"people_{identity}", f"ICT onto person {identity} (ICT FaceKit "
+                          f"identity) remeshed to {len(remeshed.remeshed.points):,} skin "
+                          "vertices + eyeballs", remeshed, identity_points(identity)[SKIN:],
+                          names)
+
+
+def second_warp(points: np.ndarray) -> np.ndarray:
+    """Another smooth non-rigid map (cm), bending the face the other way round."""
+    x, y, z = points.T
+    return np.stack([0.93 * x - 0.35 * np.sin(y / 7) + 0.03 * z,
+                     1.08 * y + 0.3 * np.cos(x / 6), 0.97 * z + 0.45 * np.sin(x / 8) * np.cos(y / 6)],
+                    axis=1)
+
+
+def case_warp_remesh(name: str, warp, seed: int, names=None) -> Case:
+    remeshed = remeshed_ict(int(0.7 * SKIN), seed)
+    return _remeshed_case(name, f"ICT onto its surface remeshed to "
+                          f"{len(remeshed.remeshed.points):,} skin vertices (70 %) under a smooth "
+                          "warp + eyeballs", remeshed, ict().points[SKIN:], names, warp)
+
+
+def ring_neighbour(adjacency, vertex: int, rings: int, rng: np.random.Generator,
+                   skip: set[int]) -> int:
+    """A vertex exactly ``rings`` edges from ``vertex`` (random among them; not in ``skip``)."""
+    hops = dijkstra(adjacency, indices=vertex, limit=rings + 0.5, unweighted=True)
+    choices = [v for v in np.flatnonzero(hops == rings) if int(v) not in skip]
+    return int(rng.choice(choices)) if choices else vertex
+
+
+def noisy(case: Case, rings: int, seed: int = 0) -> Case:
+    """``case`` with every skin feature point of the target moved ``rings`` edge rings away:
+    how a detector or a person places them (the reference shapes do not change)."""
+    rng = np.random.default_rng(seed + 100 * rings)
+    target = case.target
+    skin = case.skin
+    triangles = target.triangles[skin[target.triangles].all(axis=1)]
+    adjacency = MeshGraph(target.points, triangles).weighted
+    moved: dict[str, int] = {}
+    taken = {v for f, v in target.landmarks.items() if not skin[v]}
+    for fdp, vertex in sorted(target.landmarks.items()):
+        if not skin[vertex]:
+            moved[fdp] = vertex
+            continue
+        moved[fdp] = ring_neighbour(adjacency, vertex, rings, rng, taken)
+        taken.add(moved[fdp])
+    return Case(f"{case.name}_ring{rings}", f"{case.description}; feature points moved "
+                f"{rings} ring{'s' if rings > 1 else ''}", case.source,
+                Face(target.points, target.triangles, moved, target.parts, target.label),
+                case.shapes, case.reference, case.fit_fdps, case.parts)
+
+
 CASES = {
     "self_ict": case_self_ict,
     "self_mediapipe": case_self_mediapipe,
@@ -375,7 +512,17 @@ CASES = {
                                                                names),
     "warp": case_warp,
     "paper_size": case_paper_size,
+    **{f"people_{k}": (lambda k: lambda names=None: case_people(k, names))(k)
+       for k in range(1001, 1007)},
+    "warp_remesh_70": lambda names=None: case_warp_remesh("warp_remesh_70", smooth_warp, 3,
+                                                          names),
+    "warp2_remesh_70": lambda names=None: case_warp_remesh("warp2_remesh_70", second_warp, 4,
+                                                           names),
 }
+for _base in ("people_1004", "warp_remesh_70", "remesh_50"):
+    for _rings in (1, 2):
+        CASES[f"{_base}_ring{_rings}"] = (
+            lambda base, rings: lambda names=None: noisy(CASES[base](names), rings))(_base, _rings)
 
 
 if __name__ == "__main__":

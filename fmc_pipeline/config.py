@@ -112,6 +112,17 @@ class ContourOptions:
 
 
 @dataclass(frozen=True)
+class RegisterOptions:
+    """Dense registration after the fit (cloning/register.py, docs/decisions/005)."""
+
+    enabled: bool = False
+    stiffness: tuple[float, ...] = (100.0, 30.0, 10.0, 3.0)
+    iterations: int = 3
+    landmark_weight: float = 1.0
+    max_distance: float = 0.3  # x the target's ENS0
+
+
+@dataclass(frozen=True)
 class CloningOptions:
     """Algorithm settings; lengths are multiples of ENS0 (eye-nose separation of the source).
 
@@ -131,6 +142,8 @@ class CloningOptions:
     smoothing: float = 2.0  # x ENS0; 0 = the paper's interpolation (docs/decisions/003, 004)
     slide_rounds: int = 20  # feature points slide over their one-ring; 0 = off (decision 004)
     projection_closest_ratio: float = 3.0  # 0 = every ray hit kept, as the paper (decision 004)
+    register: RegisterOptions = field(default_factory=lambda: RegisterOptions())
+    transport: str = "morph"  # morph | registered | rotation (docs/decisions/006)
 
     def __post_init__(self):
         if self.projection_ray_length is None:
@@ -653,6 +666,8 @@ class _Builder:
             **{k: int(data[k]) for k in ("slide_rounds",) if k in data},
             **{k: bool(data[k]) for k in ("normal_offsets",) if k in data},
             contours=ContourOptions(**{k: _CONTOUR_TYPES[k](v) for k, v in contours.items()}),
+            **({"transport": str(data["transport"])} if "transport" in data else {}),
+            register=RegisterOptions(**_register_options(data.get("register", {}))),
         )
 
     def _check_finite(self, value: Any, key: _KeyPath) -> None:
@@ -801,3 +816,12 @@ def _same_file(a: Path, b: Path) -> bool:
         return a.exists() and b.exists() and os.path.samefile(a, b)
     except OSError:
         return False
+
+
+def _register_options(data: dict) -> dict:
+    """cloning.register's keys (schema-checked) as RegisterOptions fields."""
+    types = {"enabled": bool, "iterations": int, "landmark_weight": float, "max_distance": float}
+    out = {k: types[k](v) for k, v in data.items() if k in types}
+    if "stiffness" in data:
+        out["stiffness"] = tuple(float(v) for v in data["stiffness"])
+    return out

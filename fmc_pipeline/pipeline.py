@@ -261,7 +261,11 @@ def settings_from(config: Config) -> CloneSettings:
         normal_offsets=options.normal_offsets, contour_pairs=options.contours.pairs,
         contour_walk=options.contours.walk, contour_spacing=options.contours.spacing,
         smoothing=options.smoothing, slide_rounds=options.slide_rounds,
-        projection_closest_ratio=options.projection_closest_ratio)
+        projection_closest_ratio=options.projection_closest_ratio,
+        register=options.register.enabled, register_stiffness=options.register.stiffness,
+        register_iterations=options.register.iterations,
+        register_landmark_weight=options.register.landmark_weight,
+        register_max_distance=options.register.max_distance, transport=options.transport)
 
 
 def clone_job(config: Config, job: Job, progress: Progress | None = None) -> CloneResult:

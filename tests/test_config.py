@@ -24,6 +24,7 @@ from fmc_pipeline.config import (
     OutputSpec,
     PartSpec,
     RefineOptions,
+    RegisterOptions,
     config_schema,
     load_config,
     selected_shape_names,
@@ -799,14 +800,18 @@ def test_schema_defaults_equal_the_dataclass_defaults():
 def test_every_cloning_option_is_in_the_schema_and_back():
     props = _schema_at("cloning")["properties"]
     assert set(props) == {"moving_threshold", "ray_length", "refine", "projection",
-                          "normal_offsets", "contours", "smoothing", "slide_rounds"}
+                          "normal_offsets", "contours", "smoothing", "slide_rounds", "register",
+                          "transport"}
+    assert set(props["register"]["properties"]) == {f.name for f in
+                                                    dataclasses.fields(RegisterOptions)}
     assert set(props["projection"]["properties"]) == {"ray_length", "closest_ratio"}
     assert set(props["contours"]["properties"]) == {f.name for f in
                                                     dataclasses.fields(ContourOptions)}
     assert set(props["refine"]["properties"]) == {f.name for f in dataclasses.fields(RefineOptions)}
     assert {f.name for f in dataclasses.fields(CloningOptions)} == \
         {"moving_threshold", "ray_length", "refine", "projection_ray_length", "normal_offsets",
-         "contours", "smoothing", "slide_rounds", "projection_closest_ratio"}
+         "contours", "smoothing", "slide_rounds", "projection_closest_ratio", "register",
+         "transport"}
 
 
 def test_config_fields():
@@ -853,4 +858,18 @@ def test_empty_blendshape_name(folder):
     path = write(folder, text)
     with config_error(path, "source.blendshapes", "names must not be empty",
                       line_of(text, "blendshapes")):
+        load_config(path)
+
+
+def test_register_and_transport_keys_reach_the_core(folder):
+    from fmc_pipeline.pipeline import settings_from
+
+    path = folder / "config.yaml"
+    path.write_text(MINIMAL + "cloning:\n  transport: rotation\n  register:\n    enabled: true\n"
+                    "    stiffness: [10, 1]\n    max_distance: 0.5\n")
+    settings = settings_from(load_config(path))
+    assert settings.transport == "rotation" and settings.register
+    assert settings.register_stiffness == (10.0, 1.0) and settings.register_max_distance == 0.5
+    path.write_text(MINIMAL + "cloning:\n  transport: sideways\n")
+    with pytest.raises(ConfigError, match="transport"):
         load_config(path)

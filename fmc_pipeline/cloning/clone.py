@@ -22,6 +22,7 @@ from .project import Projection, project
 from .raycast import Surface
 from .rbf import HardyRBF
 from .regions import side_labels
+from .register import RegisterSettings, deformation_gradients, register, rotations
 from .rigid import fit_affine, transfer_part
 from .transfer import Transfer
 
@@ -66,6 +67,17 @@ class CloneSettings:
     contour_spacing: float = 0.0
     slide_rounds: int = 20
     projection_closest_ratio: float = 3.0
+    # Dense registration after the fit (register.py, docs/decisions/005); stiffness high to low,
+    # landmark weight at the first level, pairs farther than max_distance x target ENS0 dropped.
+    register: bool = False
+    register_stiffness: tuple[float, ...] = (100.0, 30.0, 10.0, 3.0)
+    register_iterations: int = 3
+    register_landmark_weight: float = 1.0
+    register_max_distance: float = 0.3
+    # How motion is carried (docs/decisions/006): "morph" (through G, the paper), "registered"
+    # (G composed with the registration's local linear map), "rotation" (the source delta turned
+    # into the registered surface's local frame, its length kept).
+    transport: str = "morph"
 
 
 @dataclass(frozen=True)
@@ -230,9 +242,22 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
     stages["refined"] = len(pairs)
     fitted_at = time.perf_counter()
 
-    # Projection of the target skin onto the fitted source skin (section 6).
+    # Dense registration of the fitted source onto the target (register.py), then the projection
+    # of the target skin onto it (section 6; the paper projects onto the fitted source).
     fitted_source = rbf(source.points)
-    fitted_surface = Surface(fitted_source, source_triangles)
+    registered = fitted_source
+    if settings.register:
+        landmark_vertices = np.array(sorted(pairs.fixed))
+        registration = register(
+            fitted_source, source_triangles, target_surface,
+            (landmark_vertices, np.array([pairs.fixed[v] for v in landmark_vertices])),
+            list(zip(source_labels, target_labels)),
+            RegisterSettings(tuple(settings.register_stiffness), settings.register_iterations,
+                             settings.register_landmark_weight,
+                             settings.register_max_distance * target_fapu.ens0))
+        registered = registration.points
+    registered_at = time.perf_counter()
+    fitted_surface = Surface(registered, source_triangles)
     target_vertices = np.flatnonzero(target_skin)
     normals = vertex_normals(target.points, target_triangles)[target_vertices]
     projection_length = (settings.projection_ray_length or settings.ray_length) * target_fapu.ens0
@@ -241,9 +266,18 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
                          [(t[target_vertices], s) for t, s in zip(target_labels, source_labels)],
                          settings.projection_closest_ratio)
     weights = projection.weights(source_triangles, len(source.points))
+    frames = None
+    if settings.transport == "registered":
+        frames = deformation_gradients(fitted_source, registered, source_triangles)
+    elif settings.transport == "rotation":
+        frames = rotations(deformation_gradients(source.points, registered, source_triangles))
+    elif settings.transport != "morph":
+        raise CloningError(f"cloning.transport: unknown {settings.transport!r}; one of morph, "
+                           "registered, rotation")
     transfer = Transfer(rbf, source.points, fitted_source, source_triangles, weights,
                         target.points[target_vertices], settings.normal_offsets,
-                        linear_below=_LINEAR_BELOW * source_fapu.ens0)
+                        linear_below=_LINEAR_BELOW * source_fapu.ens0, frames=frames,
+                        through_morph=settings.transport != "rotation")
 
     # Parts that follow the skin are tied to the target's own skin surface once.
     followers = {part.name: bind_to_skin(target.points[target.parts[part.name]],
@@ -284,7 +318,8 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
         "fallback_vertices": int(projection.fallback.sum()),
         "parts": {part.name: {"role": part.role, "vertices": int(len(target.parts[part.name]))}
                   for part in parts},
-        "timings_s": {"fit": fitted_at - started, "clone": finished - fitted_at},
+        "timings_s": {"fit": fitted_at - started, "register": registered_at - fitted_at,
+                      "clone": finished - fitted_at},
         "fapu": {"source": source_fapu.to_dict(), "target": target_fapu.to_dict()},
         "contours": {face.label: {name: {"slit": o.slit, "upper": len(o.upper),
                                          "lower": len(o.lower)} for name, o in ops.items()}

@@ -41,6 +41,7 @@ class Surface:
         self.triangles = np.asarray(triangles, dtype=np.int64)
         self.mesh = trimesh.Trimesh(self.points, self.triangles, process=False, validate=False)
         self._rays = RayMeshIntersector(self.mesh)
+        self._trees: dict[bytes, tuple[np.ndarray, np.ndarray, cKDTree]] = {}
 
     def cast_both_ways(self, origins: np.ndarray, directions: np.ndarray, length: float) -> Hits:
         """Nearest surface point within ``length`` of each origin along +/- its direction
@@ -90,10 +91,16 @@ class Surface:
         point farther than the true closest one. Queries go in blocks, so memory stays flat.
         """
         points = np.asarray(points, dtype=np.float64)
-        subset = np.arange(len(self.triangles)) if allowed is None else np.flatnonzero(allowed)
-        corners = self.points[self.triangles[subset]]
+        # One KD-tree per triangle subset, kept: the registration asks the same subsets in
+        # every iteration (register.py).
+        key = b"all" if allowed is None else np.packbits(allowed).tobytes()
+        if key not in self._trees:
+            subset = (np.arange(len(self.triangles)) if allowed is None
+                      else np.flatnonzero(allowed))
+            corners = self.points[self.triangles[subset]]
+            self._trees[key] = (subset, corners, cKDTree(corners.mean(axis=1)))
+        subset, corners, tree = self._trees[key]
         k = min(candidates, len(subset))
-        tree = cKDTree(corners.mean(axis=1))
         out = Hits(np.empty(len(points), dtype=np.int64), np.empty((len(points), 3)),
                    np.empty(len(points)))
         for start in range(0, len(points), _BLOCK):

@@ -32,13 +32,19 @@ class Transfer:
         neutral place (a 3x3 product) instead of G itself (a sum over every centre). The error
         is second order in the move; real shapes move most of their vertices a little, so this
         is most of the per-shape cost. 0 evaluates G everywhere.
+    frames : (N, 3, 3) or None: a linear map per source vertex applied to each moved vertex's
+        delta before the barycentric mapping (``cloning.transport``, register.py).
+    through_morph : False: the source deltas go straight to ``frames`` (the local rotation
+        transport), G is not evaluated per shape.
     """
 
     def __init__(self, rbf: HardyRBF, source_points: np.ndarray, fitted_source: np.ndarray,
                  source_triangles: np.ndarray, weights: scipy.sparse.csr_matrix,
                  target_points: np.ndarray, normal_offsets: bool = False,
-                 linear_below: float = 0.0):
+                 linear_below: float = 0.0, frames: np.ndarray | None = None,
+                 through_morph: bool = True):
         self.rbf, self.fitted, self.weights = rbf, fitted_source, weights
+        self.through_morph = through_morph
         used = np.zeros(len(source_points), dtype=bool)
         used[np.unique(weights.indices)] = True
         self.normal_offsets = normal_offsets
@@ -57,8 +63,9 @@ class Transfer:
         self.used = np.flatnonzero(used)
         self.used_points, self.used_fitted = source_points[self.used], fitted_source[self.used]
         self.used_weights = weights.tocsc()[:, self.used].tocsr()
-        self.linear_below = linear_below
-        if linear_below > 0:
+        self.frames = None if frames is None else frames[self.used]
+        self.linear_below = linear_below if through_morph else 0.0
+        if self.linear_below > 0:
             self.jacobian = rbf.jacobian(self.used_points)
 
     def __call__(self, deltas: np.ndarray) -> np.ndarray:
@@ -66,6 +73,10 @@ class Transfer:
         used_deltas = deltas[self.used]
         moving = np.flatnonzero(used_deltas.any(axis=1))
         fitted_deltas = np.zeros_like(used_deltas, dtype=np.float64)
+        if not self.through_morph:
+            fitted_deltas[moving] = np.einsum("ujk,uk->uj", self.frames[moving],
+                                              used_deltas[moving])
+            moving = moving[:0]
         if self.linear_below > 0 and len(moving):
             small = np.linalg.norm(used_deltas[moving], axis=1) <= self.linear_below
             tiny, moving = moving[small], moving[~small]
@@ -73,6 +84,8 @@ class Transfer:
         if len(moving):
             fitted_deltas[moving] = (self.rbf(self.used_points[moving] + used_deltas[moving])
                                      - self.used_fitted[moving])
+        if self.through_morph and self.frames is not None:
+            fitted_deltas = np.einsum("ujk,uk->uj", self.frames, fitted_deltas)
         target_deltas = np.asarray(self.used_weights @ fitted_deltas)
         if self.normal_offsets and len(moving):
             full = np.zeros_like(self.fitted)
