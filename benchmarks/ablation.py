@@ -2,7 +2,8 @@
 
 ``--table fit`` (default): decision 004's fit knobs. ``--table transport``: decisions 005/006, the
 registration stage and ``cloning.transport`` on every kind of case (``--cases``: the split; the
-defaults were chosen on CHOOSE_CASES and are reported on the others). Every variant is the default ``CloneSettings()`` with a few fields changed; each cell is the
+defaults were chosen on CHOOSE_CASES and are reported on the others). Every variant is the
+default ``CloneSettings()`` with a few fields changed; each cell is the
 overall motion error (%) on one benchmark case, with the sliding rounds run in brackets. Errors
 are deterministic, so one run of each is enough. Prints a Markdown table and writes
 ``benchmarks/results/ablation-latest.json``.

@@ -50,7 +50,7 @@ because ICT's 53 shapes never move them.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import lru_cache
+from functools import lru_cache, partial
 from pathlib import Path
 
 import numpy as np
@@ -210,6 +210,60 @@ def write_test_mesh(path: Path = TEST_MESH, vertex_count: int = 2000, seed: int 
     np.savez_compressed(path, points=new.points, triangles=new.triangles.astype(np.int32),
                         host=new.host.astype(np.int32), barycentric=new.barycentric)
     return path
+
+
+PEOPLE_TEST_MESH = Path(__file__).resolve().parent / "data" / "ict_identity_1001_skin_2000.npz"
+"""A stored ~2,000-vertex remesh of person 1001's face (ICT FaceKit identity, MIT: derived from
+ICT FaceKit, see ../shared/data/ict-facekit/LICENSE) with its landmarks, for the tests: CI then
+reads neither the archive nor fast-simplification. Rewrite: python -m benchmarks.cases"""
+
+
+def write_people_test_mesh(path: Path = PEOPLE_TEST_MESH, identity: int = 1001,
+                           vertex_count: int = 2000, seed: int = 7) -> Path:
+    person = remeshed_identity(identity, vertex_count, seed)
+    new = person.remeshed
+    names = sorted(person.landmarks)
+    np.savez_compressed(path, points=new.points, triangles=new.triangles.astype(np.int32),
+                        host=new.host.astype(np.int32), barycentric=new.barycentric,
+                        fdps=np.array(names), vertices=np.array([person.landmarks[n]
+                                                                 for n in names]))
+    return path
+
+
+def stored_people_remesh(path: Path = PEOPLE_TEST_MESH) -> RemeshedIct:
+    """The stored remesh of person 1001, with the sample's deltas read where its vertices lie
+    (ICT's expressions do not depend on identity)."""
+    data = ict()
+    with np.load(path) as stored:
+        new = Remeshed(stored["points"], stored["triangles"], stored["host"],
+                       stored["barycentric"])
+        landmarks = {str(f): int(v) for f, v in zip(stored["fdps"], stored["vertices"])}
+    shapes = tuple((name, new.sample(data.skin_triangles, deltas[:SKIN]))
+                   for name, deltas in data.shapes)
+    return RemeshedIct(new, landmarks, shapes)
+
+
+def case_small_people(person: RemeshedIct, names=None) -> Case:
+    """Between people at small size: the full ICT face onto a 2k remesh of another person."""
+    case = case_small_remesh(person, names)
+    return Case("small_people", f"ICT onto a {len(person.remeshed.points):,}-vertex remesh of "
+                "person 1001", case.source, case.target, case.shapes, case.reference,
+                case.fit_fdps)
+
+
+def case_small_warp_remesh(small: RemeshedIct, names=None) -> Case:
+    """Cross-shape and cross-topology at small size: the full ICT face onto a 2k remesh of its
+    skin under the smooth warp."""
+    data = ict()
+    warped = smooth_warp(small.remeshed.points)
+    target = Face(warped, small.remeshed.triangles, small.landmarks, label="small_warped")
+    shapes = _pick(data.shapes, names)
+    reference = {n: smooth_warp(small.remeshed.points + d) - warped for n, d in small.shapes
+                 if n in dict(shapes)}
+    source = Face(data.points, data.triangles, data.landmarks,
+                  {"eyes": np.arange(SKIN, len(data.points))}, "ict")
+    return Case("small_warp_remesh", f"ICT onto a {len(warped):,}-vertex remesh of its skin, "
+                "warped", source, target, shapes, reference, data.fdps)
 
 
 def _with_eyes(remeshed: RemeshedIct) -> tuple[np.ndarray, np.ndarray, dict[str, int]]:
@@ -462,8 +516,8 @@ def second_warp(points: np.ndarray) -> np.ndarray:
     """Another smooth non-rigid map (cm), bending the face the other way round."""
     x, y, z = points.T
     return np.stack([0.93 * x - 0.35 * np.sin(y / 7) + 0.03 * z,
-                     1.08 * y + 0.3 * np.cos(x / 6), 0.97 * z + 0.45 * np.sin(x / 8) * np.cos(y / 6)],
-                    axis=1)
+                     1.08 * y + 0.3 * np.cos(x / 6),
+                     0.97 * z + 0.45 * np.sin(x / 8) * np.cos(y / 6)], axis=1)
 
 
 def case_warp_remesh(name: str, warp, seed: int, names=None) -> Case:
@@ -512,8 +566,7 @@ CASES = {
                                                                names),
     "warp": case_warp,
     "paper_size": case_paper_size,
-    **{f"people_{k}": (lambda k: lambda names=None: case_people(k, names))(k)
-       for k in range(1001, 1007)},
+    **{f"people_{k}": partial(case_people, k) for k in range(1001, 1007)},
     "warp_remesh_70": lambda names=None: case_warp_remesh("warp_remesh_70", smooth_warp, 3,
                                                           names),
     "warp2_remesh_70": lambda names=None: case_warp_remesh("warp2_remesh_70", second_warp, 4,
@@ -527,3 +580,4 @@ for _base in ("people_1004", "warp_remesh_70", "remesh_50"):
 
 if __name__ == "__main__":
     print(write_test_mesh())
+    print(write_people_test_mesh())

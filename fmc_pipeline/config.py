@@ -120,6 +120,7 @@ class RegisterOptions:
     iterations: int = 3
     landmark_weight: float = 1.0
     max_distance: float = 0.3  # x the target's ENS0
+    contour_weight: float = 0.0  # lip and lid lines paired by arc length; 0 = off
 
 
 @dataclass(frozen=True)
@@ -820,7 +821,8 @@ def _same_file(a: Path, b: Path) -> bool:
 
 def _register_options(data: dict) -> dict:
     """cloning.register's keys (schema-checked) as RegisterOptions fields."""
-    types = {"enabled": bool, "iterations": int, "landmark_weight": float, "max_distance": float}
+    types = {"enabled": bool, "iterations": int, "landmark_weight": float, "max_distance": float,
+             "contour_weight": float}
     out = {k: types[k](v) for k, v in data.items() if k in types}
     if "stiffness" in data:
         out["stiffness"] = tuple(float(v) for v in data["stiffness"])

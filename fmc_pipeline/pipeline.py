@@ -265,7 +265,8 @@ def settings_from(config: Config) -> CloneSettings:
         register=options.register.enabled, register_stiffness=options.register.stiffness,
         register_iterations=options.register.iterations,
         register_landmark_weight=options.register.landmark_weight,
-        register_max_distance=options.register.max_distance, transport=options.transport)
+        register_max_distance=options.register.max_distance,
+        register_contour_weight=options.register.contour_weight, transport=options.transport)
 
 
 def clone_job(config: Config, job: Job, progress: Progress | None = None) -> CloneResult:

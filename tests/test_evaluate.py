@@ -30,7 +30,15 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from benchmarks import baselines  # noqa: E402
-from benchmarks.cases import case_small_remesh, case_small_warp, ict, stored_remesh  # noqa: E402
+from benchmarks.cases import (  # noqa: E402
+    case_small_people,
+    case_small_remesh,
+    case_small_warp,
+    case_small_warp_remesh,
+    ict,
+    stored_people_remesh,
+    stored_remesh,
+)
 
 
 def _random_face(seed=0, count=200):
@@ -197,6 +205,14 @@ def _motion(case, deltas):
 #                 3.49 % with the feature points kept on their vertices (decision 004)
 SMALL_WARP_BOUND = 2.7  # % motion error, 2.06 + 30 %
 SMALL_REMESH_BOUND = 2.2  # % motion error, 1.66 + 30 %
+# Issue 15 (docs/decisions/006), measured when pinned:
+#   small_people (ICT onto a 2k remesh of person 1001): morph 21.2 %, rotation 15.56 %
+#                (nearest vertex 13.07 %: between people of one linear model, copying the delta
+#                is the right transport, and its sloppy correspondence costs it less than ours)
+#   small_warp_remesh (ICT onto a 2k remesh of its skin, warped): morph 2.93 %, rotation 8.60 %,
+#                nearest vertex 21.0 %
+SMALL_PEOPLE_BOUND = {"morph": 27.5, "rotation": 20.2}  # + 30 %
+SMALL_WARP_REMESH_BOUND = 3.8  # + 30 %
 
 
 def test_stored_remesh_lies_on_the_ict_surface():
@@ -228,6 +244,29 @@ def test_cross_topology_motion_error_is_pinned_and_beats_pandzic():
     pandzic = _motion(case, baselines.pandzic(case.source, case.target, case.shapes,
                                               case.fit_fdps).deltas)
     assert ours["motion"] < pandzic["motion"], (ours["motion"], pandzic["motion"])
+
+
+def test_between_people_motion_error_is_pinned_for_both_transports():
+    """Another person (ICT FaceKit identity 1001, remeshed): the right motion is the source's own
+    delta, so carrying it in the local frame beats carrying it through G."""
+    case = case_small_people(stored_people_remesh())
+    errors = {}
+    for transport, bound in SMALL_PEOPLE_BOUND.items():
+        deltas = clone(case.source, case.target, case.shapes, case.fit_fdps,
+                       CloneSettings(transport=transport)).deltas
+        errors[transport] = _motion(case, deltas)["motion"]
+        assert errors[transport] < bound, (transport, errors[transport])
+    assert errors["rotation"] < 0.85 * errors["morph"], errors
+
+
+def test_remeshed_warp_motion_error_is_pinned_and_beats_nearest_vertex():
+    """A warp scales motion: through G (the default) it is carried; copied, it is not."""
+    case = case_small_warp_remesh(_small())
+    ours = _motion(case, clone(case.source, case.target, case.shapes, case.fit_fdps).deltas)
+    nearest = _motion(case, baselines.nearest_vertex(case.source, case.target, case.shapes,
+                                                     case.fit_fdps).deltas)
+    assert ours["motion"] < SMALL_WARP_REMESH_BOUND, ours["motion"]
+    assert ours["motion"] < 0.25 * nearest["motion"], (ours["motion"], nearest["motion"])
 
 
 def test_sliding_feature_points_earns_its_keep_on_a_coarse_target():

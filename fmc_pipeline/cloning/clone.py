@@ -21,8 +21,8 @@ from .follow import bind_to_skin
 from .project import Projection, project
 from .raycast import Surface
 from .rbf import HardyRBF
-from .regions import side_labels
-from .register import RegisterSettings, deformation_gradients, register, rotations
+from .regions import hole_arcs, side_labels
+from .register import RegisterSettings, arc_length_pairs, deformation_gradients, register, rotations
 from .rigid import fit_affine, transfer_part
 from .transfer import Transfer
 
@@ -74,6 +74,7 @@ class CloneSettings:
     register_iterations: int = 3
     register_landmark_weight: float = 1.0
     register_max_distance: float = 0.3
+    register_contour_weight: float = 0.0
     # How motion is carried (docs/decisions/006): "morph" (through G, the paper), "registered"
     # (G composed with the registration's local linear map), "rotation" (the source delta turned
     # into the registered surface's local frame, its length kept).
@@ -154,6 +155,29 @@ def _labels(graph: MeshGraph, openings: dict[str, Opening], fapu: Fapu) -> list[
     bands = {"mouth": 0.5 * fapu.mns0, "eye_left": fapu.irisd0, "eye_right": fapu.irisd0}
     return [side_labels(graph, openings[name], bands[name], use_hole=True,
                         tie=_SIDE_TIE) for name in openings]
+
+
+def _line_pairs(source_graph: MeshGraph, source_openings: dict[str, Opening],
+                source_points: np.ndarray, target_graph: MeshGraph,
+                target_openings: dict[str, Opening], target_points: np.ndarray,
+                fapu: Fapu) -> tuple[np.ndarray, np.ndarray]:
+    """Lip and lid lines of both faces paired by arc length (register.arc_length_pairs): each
+    opening's upper and lower contour, and the upper and lower arcs of the hole inside it
+    (regions.hole_arcs, ordered along x: they run from corner to corner)."""
+    bands = {"mouth": 0.5 * fapu.mns0, "eye_left": fapu.irisd0, "eye_right": fapu.irisd0}
+    vertices, points = [], []
+    for name in source_openings:
+        lines = []
+        for graph, opening in ((source_graph, source_openings[name]),
+                               (target_graph, target_openings[name])):
+            upper, lower, _ = hole_arcs(graph, opening, bands[name])
+            arcs = [a[np.argsort(graph.points[a, 0], kind="stable")] for a in (upper, lower)]
+            lines.append([opening.upper, opening.lower, *arcs])
+        for source_line, target_line in zip(*lines):
+            v, p = arc_length_pairs(source_points, source_line, target_points, target_line)
+            vertices.append(v)
+            points.append(p)
+    return np.concatenate(vertices), np.concatenate(points)
 
 
 def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
@@ -254,7 +278,11 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
             list(zip(source_labels, target_labels)),
             RegisterSettings(tuple(settings.register_stiffness), settings.register_iterations,
                              settings.register_landmark_weight,
-                             settings.register_max_distance * target_fapu.ens0))
+                             settings.register_max_distance * target_fapu.ens0,
+                             contour_weight=settings.register_contour_weight),
+            _line_pairs(source_graph, source_openings, source.points, target_graph,
+                        target_openings, target.points, source_fapu)
+            if settings.register_contour_weight > 0 else None)
         registered = registration.points
     registered_at = time.perf_counter()
     fitted_surface = Surface(registered, source_triangles)

@@ -73,7 +73,9 @@ def hole_arcs(graph: MeshGraph, opening: Opening,
     for label in np.unique(piece[rest]):
         members = rest[piece[rest] == label]
         (upper if height[members].mean() > middle else lower).append(members)
-    join = (lambda parts: np.concatenate(parts) if parts else empty)
+    def join(parts):
+        return np.concatenate(parts) if parts else empty
+
     return join(upper), join(lower), split
 
 

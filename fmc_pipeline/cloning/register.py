@@ -47,6 +47,7 @@ class RegisterSettings:
     landmark_weight: float = 1.0
     max_distance: float = 1.0
     max_angle: float = 60.0
+    contour_weight: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -102,10 +103,13 @@ def _boundary_vertices(triangles: np.ndarray, count: int) -> np.ndarray:
 def register(fitted: np.ndarray, triangles: np.ndarray, target: Surface,
              landmarks: tuple[np.ndarray, np.ndarray],
              side_constraints: list[tuple[np.ndarray, np.ndarray]],
-             settings: RegisterSettings = RegisterSettings()) -> Registration:
+             settings: RegisterSettings = RegisterSettings(),
+             contours: tuple[np.ndarray, np.ndarray] | None = None) -> Registration:
     """Register the fitted source (fitted (N, 3), its skin triangles (T, 3)) onto ``target``.
 
     landmarks : (source vertex indices (F,), target points (F, 3)).
+    contours : (source vertex indices (C,), target points (C, 3)) from arc_length_pairs: lip and
+        lid lines, weighted by ``contour_weight``, held at every level.
     side_constraints : per opening, (source vertex labels (N,), target vertex labels), from
         regions.side_labels: a labelled source vertex pairs only with target triangles that are
         not mostly on its other side.
@@ -124,6 +128,10 @@ def register(fitted: np.ndarray, triangles: np.ndarray, target: Surface,
     landmark_mask = np.zeros(count)
     landmark_mask[landmark_vertices] = 1.0
     cos_limit = np.cos(np.radians(settings.max_angle))
+    contour_vertices, contour_points = (contours if contours is not None
+                                        else (np.zeros(0, dtype=np.int64), np.zeros((0, 3))))
+    contour_mask = np.zeros(count)
+    np.add.at(contour_mask, contour_vertices, settings.contour_weight)
     # Vertices no triangle uses keep a unit data term on themselves, so the matrix stays
     # definite; they have no pairs and do not move.
     displacement = np.zeros((count, 3))
@@ -132,7 +140,7 @@ def register(fitted: np.ndarray, triangles: np.ndarray, target: Surface,
     for alpha in settings.stiffness:
         beta = settings.landmark_weight * alpha / alpha0
         matrix = (scipy.sparse.identity(count) + alpha * bending
-                  + scipy.sparse.diags(beta * landmark_mask)).tocsr()
+                  + scipy.sparse.diags(beta * landmark_mask + contour_mask)).tocsr()
         solver = _Cholesky(matrix)
         for _ in range(settings.iterations):
             current = fitted + displacement
@@ -159,6 +167,8 @@ def register(fitted: np.ndarray, triangles: np.ndarray, target: Surface,
                 paired[vertices[good]] = True
             rhs = goal - fitted
             rhs[landmark_vertices] += beta * (landmark_points - fitted[landmark_vertices])
+            np.add.at(rhs, contour_vertices,
+                      settings.contour_weight * (contour_points - fitted[contour_vertices]))
             displacement = solver.solve(rhs)
             displacement[~used] = 0.0
     return Registration(fitted + displacement, paired)
@@ -202,3 +212,29 @@ def rotations(gradients: np.ndarray) -> np.ndarray:
     flip = np.linalg.det(u @ vt) < 0
     u[flip, :, -1] *= -1
     return u @ vt
+
+
+def arc_length_pairs(source_points: np.ndarray, source_path: np.ndarray,
+                     target_points: np.ndarray,
+                     target_path: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each vertex of a source path (an ordered (k,) vertex list) with the point of the target
+    path at the same share of its length: (source vertices (k,), target points (k, 3)).
+
+    The two paths run between the same two corners (the lid or lip corners), so equal shares of
+    length are the same place on two different people's lids where the closest point is not:
+    closest points only pull along the normal, and what is left between people is tangential.
+    """
+    if len(source_path) < 2 or len(target_path) < 2:
+        return np.zeros(0, dtype=np.int64), np.zeros((0, 3))
+
+    def shares(points):
+        steps = np.linalg.norm(np.diff(points, axis=0), axis=1)
+        total = np.concatenate([[0.0], np.cumsum(steps)])
+        return total / max(total[-1], 1e-300)
+
+    source_share = shares(source_points[source_path])
+    target_line = target_points[target_path]
+    target_share = shares(target_line)
+    matched = np.stack([np.interp(source_share, target_share, target_line[:, k])
+                        for k in range(3)], axis=1)
+    return np.asarray(source_path, dtype=np.int64), matched

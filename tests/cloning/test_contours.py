@@ -92,7 +92,6 @@ def test_lip_and_lid_sides_follow_the_surface_a_vertex_lies_on():
     walks run in front of the hole and both are about as far); seeded from the hole's upper and
     lower arcs, with near-ties left unlabelled, at most 1."""
     from benchmarks.cases import SKIN, ict, stored_remesh
-
     from fmc_pipeline.cloning.regions import hole_arcs
     from fmc_pipeline.mpeg4.fapu import compute_fapu
 

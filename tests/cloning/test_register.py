@@ -2,8 +2,8 @@
 
 import numpy as np
 import pytest
-from benchmarks.cases import ict, stored_remesh
 
+from benchmarks.cases import ict, stored_remesh
 from fmc_pipeline.cloning.clone import CloneSettings, Face, clone
 from fmc_pipeline.cloning.raycast import Surface
 from fmc_pipeline.cloning.register import deformation_gradients, register, rotations
