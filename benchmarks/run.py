@@ -284,7 +284,10 @@ def main(argv=None) -> int:
         print(markdown(json.loads(args.markdown.read_text())))
         return 0
     repeat = args.repeat or (1 if args.quick else 3)
-    case_names = args.cases or (list(QUICK_CASES) if args.quick else list(CASES))
+    # The noisy-landmark variants (*_ring1, *_ring2) are for benchmarks.ablation's noise curve;
+    # name them with --cases to run them here.
+    case_names = args.cases or (list(QUICK_CASES) if args.quick
+                                else [c for c in CASES if "_ring" not in c])
     methods = args.methods or list(METHODS)
     names = QUICK_SHAPES if args.quick else None
     started = time.perf_counter()

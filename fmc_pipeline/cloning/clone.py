@@ -298,7 +298,9 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
     if settings.transport == "registered":
         frames = deformation_gradients(fitted_source, registered, source_triangles)
     elif settings.transport == "rotation":
-        frames = rotations(deformation_gradients(source.points, registered, source_triangles))
+        # G's local frames, not the registration's: the registered surface is rougher, and its
+        # frames cost person 1001 5 points (17.5 % against 11.9 % with G's, decision 005).
+        frames = rotations(deformation_gradients(source.points, fitted_source, source_triangles))
     elif settings.transport != "morph":
         raise CloningError(f"cloning.transport: unknown {settings.transport!r}; one of morph, "
                            "registered, rotation")
