@@ -41,11 +41,20 @@ def _say(quiet: bool, text: str) -> None:
         sys.stdout.write(text + "\n")
 
 
+def _checked(config, args):
+    """The config, with the landmark plausibility checks off under --no-landmark-checks."""
+    if not getattr(args, "no_landmark_checks", False):
+        return config
+    from .landmarks.commands import without_checks
+
+    return without_checks(config)
+
+
 def _validate(args) -> int:
     from .config import load_config
     from .pipeline import prepare
 
-    config = load_config(args.config)
+    config = _checked(load_config(args.config), args)
     job = prepare(config)
     _say(args.quiet, f"ok: {config.path}: source {job.source.asset.mesh.vertex_count} vertices, "
                      f"{len(job.names)} shapes to clone; target "
@@ -59,7 +68,7 @@ def _run(args) -> int:
     from .outputs import clean
     from .pipeline import run
 
-    config = load_config(args.config)
+    config = _checked(load_config(args.config), args)
     progress = _Progress(not args.quiet)
     try:
         report = run(config, progress)
@@ -80,10 +89,17 @@ def _run(args) -> int:
 
 def _command(name: str):
     """A handler that runs commands.<name> and prints what it returns (lines, and warnings)."""
-    def handler(args) -> int:
+    def run_named(args):
         from . import commands
 
-        done = getattr(commands, name)(args)
+        return getattr(commands, name)(args)
+    return _printing(run_named)
+
+
+def _printing(function):
+    """A handler that runs ``function(args)`` and prints what it returns (lines, warnings)."""
+    def handler(args) -> int:
+        done = function(args)
         lines, warnings = done if isinstance(done, tuple) else (done, [])
         for warning in warnings:
             _say(args.quiet, f"warning: {warning}")
@@ -160,9 +176,12 @@ def _edit_landmarks(args) -> int:
 
 def _add_landmark_commands(commands) -> None:
     landmarks = commands.add_parser(
-        "landmarks", help="feature-point files: see and fix them in a browser",
+        "landmarks", help="feature-point files: check, detect, or see and fix them in a browser",
         description="Work on feature-point (landmarks) files.")
     actions = landmarks.add_subparsers(dest="action", required=True)
+    from .landmarks.commands import add_commands as add_check_and_detect
+
+    add_check_and_detect(actions, _printing)
     edit = actions.add_parser(
         "edit", help="see and fix feature points on a mesh in a web browser",
         description="Serve a page (on this machine only, unless --host says otherwise) that "
@@ -189,6 +208,8 @@ def build_parser() -> argparse.ArgumentParser:
         command = commands.add_parser(name, help=text, description=text)
         command.add_argument("config", help="YAML config (schemas/config.v1.schema.json)")
         command.add_argument("-q", "--quiet", action="store_true", help="print errors only")
+        command.add_argument("--no-landmark-checks", action="store_true",
+                             help="skip the feature-point plausibility checks (unusual faces)")
         command.set_defaults(handler=handler)
     _add_more_commands(commands)
     _add_landmark_commands(commands)

@@ -66,6 +66,7 @@ class FaceSpec:
     # source's own shapes), "auto" (rig when the source has shapes, else bumps).
     synthesize_from: str = "bumps"
     fap_table: Path | None = None  # hand-edited FAP table (file) or "preset:NAME" for the rig
+    landmark_checks: bool = True  # the geometric plausibility checks (landmarks/checks.py)
 
 
 @dataclass(frozen=True)
@@ -558,6 +559,7 @@ class _Builder:
             exclude=tuple(_as_list(data.get("exclude", FaceSpec.exclude))),
             synthesize=self.synthesize(data, key),
             **self.synthesize_how(data.get("synthesize"), key),
+            landmark_checks=bool(data.get("landmark_checks", True)),
         )
 
     def synthesize_how(self, value, key: str) -> dict:

@@ -120,6 +120,7 @@ class Landmarks:
 
     points: dict[str, int]
     source: str | None = None
+    mesh: str | None = None  # the mesh the file says it was made for (its "mesh" key)
 
     def position(self, mesh_points: np.ndarray, fdp: str) -> np.ndarray:
         return mesh_points[self.points[fdp]]

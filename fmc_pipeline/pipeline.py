@@ -35,6 +35,7 @@ class LoadedFace:
     asset: FaceAsset
     landmarks: Landmarks
     spec: FaceSpec
+    warnings: tuple[str, ...] = ()  # soft landmark-check findings, for the report
 
 
 @dataclass(frozen=True)
@@ -76,8 +77,20 @@ def load_face(spec: FaceSpec, label: str) -> LoadedFace:
                            mesh_label=label)
         # measured again by the core; here an error can still name the file
         compute_fapu({f: asset.mesh.points[v] for f, v in landmarks.points.items()})
+        warnings = _plausible(asset, landmarks, label) if spec.landmark_checks else []
     _check_surface(asset, path)
-    return LoadedFace(asset, landmarks, spec)
+    return LoadedFace(asset, landmarks, spec, tuple(warnings))
+
+
+def _plausible(asset: FaceAsset, landmarks: Landmarks, label: str) -> list[str]:
+    """The geometric landmark checks (landmarks/checks.py): errors raise, warnings returned."""
+    from .landmarks.checks import check_landmarks, enforce
+
+    mesh = asset.mesh
+    findings = check_landmarks(mesh.points, mesh.triangles(), dict(landmarks.points),
+                               mesh_name=mesh.name, file_mesh_name=landmarks.mesh)
+    return enforce(findings, file=landmarks.source, mesh_label=label,
+                   file_mesh_name=landmarks.mesh, mesh_name=mesh.name)
 
 
 def _landmarks(spec: FaceSpec, asset: FaceAsset, path: Path,
@@ -181,6 +194,7 @@ def prepare(config: Config) -> Job:
     output_names = _renames(config, names)
     check_planned(config, list(dict.fromkeys([*(s.name for s in target.asset.blendshapes),
                                               *(output_names.get(n, n) for n in names)])))
+    warnings = [*source.warnings, *target.warnings, *warnings]
     return Job(source, target, names, source_parts, _part_vertices(config, target, "target"),
                tuple(warnings), output_names, rig_solve)
 
@@ -232,7 +246,7 @@ def _synthesized(face: LoadedFace, parts: dict[str, np.ndarray],
     warnings.extend(f"source: synthesize: {note}" for note in notes)
     asset = face.asset
     return LoadedFace(FaceAsset(mesh, tuple(shapes), asset.path, asset.format, asset.document,
-                                asset.metadata), face.landmarks, face.spec), report
+                                asset.metadata), face.landmarks, face.spec, face.warnings), report
 
 
 # ------------------------------------------------------------------------------- cloning

@@ -445,7 +445,7 @@ def test_unknown_target_key_blendshapes(folder):
                            "  landmarks: target.landmarks.json\n  blendshapes: shapes/*.obj")
     path = write(folder, text)
     with config_error(path, "target.blendshapes", "unknown key 'blendshapes'; allowed: path, "
-                      "mesh, landmarks$", line_of(text, "blendshapes")):
+                      "mesh, landmarks, landmark_checks$", line_of(text, "blendshapes")):
         load_config(path)
 
 

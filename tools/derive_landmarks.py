@@ -559,7 +559,7 @@ def main(argv: list[str] | None = None) -> int:
           "ICT FaceKit generic_neutral_mesh.obj restricted to Face + both eyeballs (OBJ vertices "
           "0-9408 then 21451-24590, file order): iBUG-68 ids from vertex_indices.json plus "
           f"geometric rules; {how}", ict_p, len(ict.v))
-    write(args.root, "tests/data/ict_full.landmarks.json", "ict_facekit_generic_neutral_mesh",
+    write(args.root, "tests/data/ict_full.landmarks.json", "generic_neutral_mesh",
           "ICT FaceKit generic_neutral_mesh.obj, all 26719 vertices: the points of "
           f"configs/sample/ict_face.landmarks.json in full-OBJ indexing; {how}",
           {k: ict_sample_to_full(i) for k, i in ict_p.items()}, len(full_verts))

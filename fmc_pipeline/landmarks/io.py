@@ -80,7 +80,8 @@ def load_landmarks(path: str | os.PathLike) -> Landmarks:
     document = _parse_json(text, source)
     _check_document(document, source)
     points = {f: int(document["points"][f]) for f in standard_order(document["points"])}
-    return Landmarks(points=points, source=source)
+    mesh = document.get("mesh")
+    return Landmarks(points=points, source=source, mesh=mesh if isinstance(mesh, str) else None)
 
 
 def _parse_json(text: str, source: str):
