@@ -132,15 +132,18 @@ def register(fitted: np.ndarray, triangles: np.ndarray, target: Surface,
                                         else (np.zeros(0, dtype=np.int64), np.zeros((0, 3))))
     contour_mask = np.zeros(count)
     np.add.at(contour_mask, contour_vertices, settings.contour_weight)
-    # Vertices no triangle uses keep a unit data term on themselves, so the matrix stays
-    # definite; they have no pairs and do not move.
     displacement = np.zeros((count, 3))
     paired = np.zeros(count, dtype=bool)
     alpha0 = settings.stiffness[0]
+    # The unknowns are the vertices some triangle uses (a head's eyeballs and loose vertices are
+    # left out of the matrix: a third of ICT's vertices, and of the factorisation's cost).
+    index = np.flatnonzero(used)
+    restrict = scipy.sparse.identity(count, format="csr")[index]
+    bending = (restrict @ bending @ restrict.T).tocsr()
     for alpha in settings.stiffness:
         beta = settings.landmark_weight * alpha / alpha0
-        matrix = (scipy.sparse.identity(count) + alpha * bending
-                  + scipy.sparse.diags(beta * landmark_mask + contour_mask)).tocsr()
+        diagonal = 1.0 + beta * landmark_mask + contour_mask
+        matrix = (scipy.sparse.diags(diagonal[index]) + alpha * bending).tocsr()
         solver = _Cholesky(matrix)
         for _ in range(settings.iterations):
             current = fitted + displacement
@@ -169,8 +172,8 @@ def register(fitted: np.ndarray, triangles: np.ndarray, target: Surface,
             rhs[landmark_vertices] += beta * (landmark_points - fitted[landmark_vertices])
             np.add.at(rhs, contour_vertices,
                       settings.contour_weight * (contour_points - fitted[contour_vertices]))
-            displacement = solver.solve(rhs)
-            displacement[~used] = 0.0
+            displacement = np.zeros((count, 3))
+            displacement[index] = solver.solve(rhs[index])
     return Registration(fitted + displacement, paired)
 
 
