@@ -125,6 +125,16 @@ class RegisterOptions:
 
 
 @dataclass(frozen=True)
+class InteriorOptions:
+    """Vertices with no honest source counterpart (cloning/interior.py); lengths x target ENS0."""
+
+    enabled: bool = True
+    max_distance: float = 0.25
+    fade: float = 1.0
+    width: float = 0.1
+
+
+@dataclass(frozen=True)
 class CloningOptions:
     """Algorithm settings; lengths are multiples of ENS0 (eye-nose separation of the source).
 
@@ -146,6 +156,7 @@ class CloningOptions:
     projection_closest_ratio: float = 3.0  # 0 = every ray hit kept, as the paper (decision 004)
     register: RegisterOptions = field(default_factory=lambda: RegisterOptions())
     transport: str = "morph"  # morph | registered | rotation (docs/decisions/006)
+    interior: InteriorOptions = field(default_factory=InteriorOptions)
 
     def __post_init__(self):
         if self.projection_ray_length is None:
@@ -671,6 +682,8 @@ class _Builder:
             contours=ContourOptions(**{k: _CONTOUR_TYPES[k](v) for k, v in contours.items()}),
             **({"transport": str(data["transport"])} if "transport" in data else {}),
             register=RegisterOptions(**_register_options(data.get("register", {}))),
+            interior=InteriorOptions(**{k: bool(v) if k == "enabled" else float(v)
+                                        for k, v in data.get("interior", {}).items()}),
         )
 
     def _check_finite(self, value: Any, key: _KeyPath) -> None:

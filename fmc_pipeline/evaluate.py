@@ -390,3 +390,54 @@ def plot_vertex_errors(points: np.ndarray, triangles: np.ndarray, errors: np.nda
     figure.savefig(png, format="png", dpi=110)
     atomic_write_bytes(path, png.getvalue())
     return path
+
+
+# ------------------------------------------------------------------------------------------
+# Whole-avatar metrics: stretch per part, closure per opening
+
+
+# The openings and the feature points at their contour mid-points (upper, lower).
+OPENINGS = {"eye_left": ("3.1", "3.3"), "eye_right": ("3.2", "3.4"), "mouth": ("2.2", "2.3")}
+
+
+def edges_of(triangles: np.ndarray) -> np.ndarray:
+    """(E, 2) unique undirected edges of a triangle list."""
+    pairs = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
+    return np.unique(np.sort(pairs, axis=1), axis=0)
+
+
+def stretch(points: np.ndarray, edges: np.ndarray, deltas: np.ndarray,
+            parts: Mapping[str, np.ndarray]) -> dict[str, float]:
+    """Per part, the worst ratio of an edge's length in the shape to its neutral length (edges
+    with both ends in the part): 1 for a part that only moves rigidly, large where a surface
+    tears into curtains."""
+    neutral = np.linalg.norm(points[edges[:, 0]] - points[edges[:, 1]], axis=1)
+    moved = points + deltas
+    shaped = np.linalg.norm(moved[edges[:, 0]] - moved[edges[:, 1]], axis=1)
+    ratio = np.where(neutral > 0, shaped / np.where(neutral > 0, neutral, 1.0), 1.0)
+    out = {}
+    for name, vertices in parts.items():
+        inside = np.zeros(len(points), dtype=bool)
+        inside[vertices] = True
+        chosen = inside[edges].all(axis=1)
+        out[name] = float(ratio[chosen].max()) if chosen.any() else 1.0
+    return out
+
+
+def closure(points: np.ndarray, deltas: np.ndarray,
+            landmarks: Mapping[str, int]) -> dict[str, float]:
+    """Per opening, the gap between its contour mid-points in the shape as a fraction of the
+    neutral gap (1 = as open as at rest, 0 = closed, below 0 = crossed over): measured along the
+    neutral gap's direction, so lids that meet read 0 even when they slide past each other."""
+    out = {}
+    for name, (upper, lower) in OPENINGS.items():
+        if upper not in landmarks or lower not in landmarks:
+            continue
+        a, b = landmarks[upper], landmarks[lower]
+        gap = points[a] - points[b]
+        length = float(np.linalg.norm(gap))
+        if length == 0:
+            continue
+        moved = (points[a] + deltas[a]) - (points[b] + deltas[b])
+        out[name] = float(moved @ gap / length ** 2)
+    return out

@@ -21,6 +21,8 @@ from fmc_pipeline.config import (
     Config,
     ContourOptions,
     FaceSpec,
+    InteriorOptions,
+    NameOptions,
     OutputSpec,
     PartSpec,
     RefineOptions,
@@ -788,6 +790,11 @@ def test_schema_defaults_equal_the_dataclass_defaults():
     assert default("cloning", "slide_rounds") == cloning.slide_rounds
     assert default("cloning", "projection", "closest_ratio") == cloning.projection_closest_ratio
     assert default("parts", "motion") == PartSpec("n", [], []).motion
+    assert default("parts", "role") == PartSpec("n", [], []).role
+    for f in dataclasses.fields(InteriorOptions):
+        assert default("cloning", "interior", f.name) == getattr(InteriorOptions(), f.name)
+    assert default("names", "preset") == NameOptions().preset
+    assert default("names", "map") == NameOptions().map
     assert default("outputs", "options") == OutputSpec(Path("x")).options
     spec = FaceSpec(Path("f"), None, Path("l"))
     assert default("source", "include") == list(spec.include)
@@ -801,7 +808,7 @@ def test_every_cloning_option_is_in_the_schema_and_back():
     props = _schema_at("cloning")["properties"]
     assert set(props) == {"moving_threshold", "ray_length", "refine", "projection",
                           "normal_offsets", "contours", "smoothing", "slide_rounds", "register",
-                          "transport"}
+                          "transport", "interior"}
     assert set(props["register"]["properties"]) == {f.name for f in
                                                     dataclasses.fields(RegisterOptions)}
     assert set(props["projection"]["properties"]) == {"ray_length", "closest_ratio"}
@@ -811,7 +818,7 @@ def test_every_cloning_option_is_in_the_schema_and_back():
     assert {f.name for f in dataclasses.fields(CloningOptions)} == \
         {"moving_threshold", "ray_length", "refine", "projection_ray_length", "normal_offsets",
          "contours", "smoothing", "slide_rounds", "projection_closest_ratio", "register",
-         "transport"}
+         "transport", "interior"}
 
 
 def test_config_fields():

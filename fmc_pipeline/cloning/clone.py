@@ -16,6 +16,7 @@ from ..errors import CloningError, LandmarkError
 from ..geometry import face_normals, vertex_normals
 from ..mpeg4.fapu import Fapu, compute_fapu
 from . import fit as fitting
+from . import interior
 from .contours import MeshGraph, Opening, find_openings
 from .follow import bind_to_skin
 from .project import Projection, project
@@ -79,6 +80,11 @@ class CloneSettings:
     # (G composed with the registration's local linear map), "rotation" (the source delta turned
     # into the registered surface's local frame, its length kept).
     transport: str = "morph"
+    # Vertices with no honest counterpart on the source (cloning/interior.py), x target ENS0.
+    interior: bool = True
+    interior_max_distance: float = 0.25
+    interior_fade: float = 1.0
+    interior_width: float = 0.1
 
 
 @dataclass(frozen=True)
@@ -178,6 +184,31 @@ def _line_pairs(source_graph: MeshGraph, source_openings: dict[str, Opening],
             vertices.append(v)
             points.append(p)
     return np.concatenate(vertices), np.concatenate(points)
+
+
+def _interior(target: Face, target_vertices: np.ndarray, normals: np.ndarray,
+              fitted_source: np.ndarray, source_triangles: np.ndarray, projection: Projection,
+              fapu: Fapu, settings: CloneSettings):
+    """(interior target vertices, (honest target vertices, extension weights) or None)."""
+    corners = fitted_source[source_triangles[projection.triangle]]
+    bound = np.einsum("mk,mkj->mj", projection.barycentric, corners)
+    distance = np.linalg.norm(target.points[target_vertices] - bound, axis=1)
+    face_normal = face_normals(fitted_source, source_triangles[projection.triangle])
+    face_normal /= np.maximum(np.linalg.norm(face_normal, axis=1, keepdims=True), 1e-300)
+    cosine = np.einsum("ij,ij->i", normals / np.maximum(
+        np.linalg.norm(normals, axis=1, keepdims=True), 1e-300), face_normal)
+    if np.median(cosine) < 0:  # the two meshes wind their triangles oppositely
+        cosine = -cosine
+    good = interior.honest(distance, cosine, settings.interior_max_distance * fapu.ens0)
+    if good.all() or not good.any():
+        return np.zeros(0, dtype=np.int64), None
+    honest_vertices, interior_vertices = target_vertices[good], target_vertices[~good]
+    frame = interior.mouth_frame(target.points, target.landmarks, radius=fapu.mw0)
+    matrix = interior.extension_weights(
+        target.points[interior_vertices], target.points[honest_vertices],
+        frame.side(target.points[interior_vertices]), frame.side(target.points[honest_vertices]),
+        width=settings.interior_width * fapu.ens0, fade=settings.interior_fade * fapu.ens0)
+    return interior_vertices, (honest_vertices, matrix)
 
 
 def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
@@ -293,6 +324,12 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
                          projection_length,
                          [(t[target_vertices], s) for t, s in zip(target_labels, source_labels)],
                          settings.projection_closest_ratio)
+    interior_vertices, extension = np.zeros(0, dtype=np.int64), None
+    if settings.interior:
+        # measured against the surface the target was projected onto (registered or not)
+        interior_vertices, extension = _interior(target, target_vertices, normals,
+                                                 registered, source_triangles, projection,
+                                                 target_fapu, settings)
     weights = projection.weights(source_triangles, len(source.points))
     frames = None
     if settings.transport == "registered":
@@ -324,6 +361,9 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
         # dropping small motions here would show as error in every shape.
         # (the transfer reads only vertices of skin triangles, so rigid parts never leak in)
         target_deltas[target_vertices] = transfer(deltas)
+        if extension is not None:
+            honest_vertices, matrix = extension
+            target_deltas[interior_vertices] = matrix @ target_deltas[honest_vertices]
         for part in parts:
             if part.role != "rigid":
                 continue
@@ -346,6 +386,7 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
         "slide_last_move": float(slide.last_move),
         "feature_points_used": fdps,
         "fallback_vertices": int(projection.fallback.sum()),
+        "interior_vertices": int(len(interior_vertices)),
         "parts": {part.name: {"role": part.role, "vertices": int(len(target.parts[part.name]))}
                   for part in parts},
         "timings_s": {"fit": fitted_at - started, "register": registered_at - fitted_at,

@@ -1,0 +1,106 @@
+"""Target vertices with no honest counterpart on the source surface: no binding, a motion field.
+
+A real head carries surfaces the source face does not have: the mouth bag and throat behind the
+lips, the eye sockets behind the lids, the neck and scalp beyond the face's edge. Projected onto
+the fitted source like the skin, each such vertex binds to whatever lip or chin triangle its ray
+or closest point reaches, some upper, some lower, and the mouth bag tears into curtains when the
+jaw opens (FINDINGS.md, pitfall 9).
+
+Here a target vertex counts as *interior* when its bound point on the fitted source is far
+(more than ``max_distance``), or off the surface and facing another way (normals more than
+~70 degrees apart: the inner wall of the mouth bag faces back, the lip it reaches faces
+forward). Interior vertices
+take the motion of the honest skin near them instead: a normalised Gaussian average of the
+cloned motion of their nearest honest vertices in space (a smooth volumetric extension),
+restricted near the mouth to vertices on the same side of the mouth slit (upper or lower, so
+the lower mouth bag follows the jaw), and faded to exactly nothing within ``3 x fade`` of the
+honest surface (the neck and scalp beyond the source's face stay still).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse
+from scipy.spatial import cKDTree
+
+# Neighbours averaged per interior vertex: enough for a smooth field over a coarse skin.
+_NEIGHBOURS = 16
+
+
+@dataclass(frozen=True)
+class MouthFrame:
+    """The mouth slit as a plane: through ``centre`` (between the inner-lip mid-points), spanned
+    by the corner line and the depth direction; ``up`` is its unit normal, pointing to the nose.
+    Within ``radius`` of the centre, interior vertices take motion from their own side only."""
+
+    centre: np.ndarray
+    up: np.ndarray
+    radius: float
+
+    def side(self, points: np.ndarray) -> np.ndarray:
+        """(N,) +1 above the slit, -1 below, 0 outside the radius (either side may lend)."""
+        offset = points - self.centre
+        side = np.where(offset @ self.up >= 0, 1, -1)
+        return np.where(np.linalg.norm(offset, axis=1) <= self.radius, side, 0).astype(np.int8)
+
+
+def mouth_frame(points: np.ndarray, landmarks: dict[str, int], radius: float) -> MouthFrame:
+    """The target's mouth plane from its feature points: inner-lip mid-points 2.2 / 2.3, mouth
+    corners 8.3 / 8.4 and the eyes' lid mid-points 3.1-3.4 (for "up")."""
+    at = {f: points[v] for f, v in landmarks.items()}
+    centre = 0.5 * (at["2.2"] + at["2.3"])
+    across = at["8.4"] - at["8.3"]
+    across /= np.linalg.norm(across)
+    eyes = np.mean([at[f] for f in ("3.1", "3.2", "3.3", "3.4")], axis=0)
+    up = eyes - centre
+    up -= (up @ across) * across
+    return MouthFrame(centre, up / np.linalg.norm(up), radius)
+
+
+def honest(distance: np.ndarray, cosine: np.ndarray, max_distance: float,
+           min_cosine: float = 0.35) -> np.ndarray:
+    """(M,) bool: vertices whose bound source point is near and faces the same way. A vertex
+    on the surface (within 5 % of ``max_distance``) is honest whatever its normal: at a lid
+    margin or a lip edge a vertex normal may point anywhere, and a self-clone binds every
+    vertex to itself."""
+    on_surface = distance <= 0.05 * max_distance
+    return on_surface | ((distance <= max_distance) & (cosine >= min_cosine))
+
+
+def extension_weights(interior_points: np.ndarray, honest_points: np.ndarray,
+                      interior_side: np.ndarray, honest_side: np.ndarray, width: float,
+                      fade: float) -> scipy.sparse.csr_matrix:
+    """(K, H) weights: interior vertex k moves by ``weights[k] @ honest deltas``.
+
+    width : the Gaussian's radius beyond the nearest honest vertex (smoothness of the field).
+    fade : the motion is scaled by exp(-(r / fade)^2), r = distance to the nearest honest
+        vertex, and is exactly 0 where r > 3 fade.
+    """
+    rows, columns, values = [], [], []
+    for side in (1, -1, 0):
+        chosen = np.flatnonzero(interior_side == side)
+        if not len(chosen):
+            continue
+        # a side's interior vertices lean on that side's honest vertices (and on the
+        # unlabelled ones, outside the mouth); outside the mouth every honest vertex lends
+        lenders = np.flatnonzero(honest_side != -side) if side else np.arange(len(honest_side))
+        if not len(lenders):
+            continue
+        k = min(_NEIGHBOURS, len(lenders))
+        distance, nearest = cKDTree(honest_points[lenders]).query(interior_points[chosen], k=k)
+        distance, nearest = distance.reshape(len(chosen), k), nearest.reshape(len(chosen), k)
+        sigma = distance[:, :1] + width
+        weight = np.exp(-((distance - distance[:, :1]) / sigma) ** 2)
+        weight /= weight.sum(axis=1, keepdims=True)
+        first = distance[:, 0]
+        scale = np.where(first > 3 * fade, 0.0, np.exp(-(first / fade) ** 2))
+        rows.append(np.repeat(chosen, k))
+        columns.append(lenders[nearest].reshape(-1))
+        values.append((weight * scale[:, None]).reshape(-1))
+    if not rows:
+        return scipy.sparse.csr_matrix((len(interior_points), len(honest_points)))
+    return scipy.sparse.csr_matrix(
+        (np.concatenate(values), (np.concatenate(rows), np.concatenate(columns))),
+        shape=(len(interior_points), len(honest_points)))
