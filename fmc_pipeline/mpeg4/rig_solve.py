@@ -20,7 +20,8 @@ combination of the rig's shapes instead (docs/decisions/010-rig-solved-faps.md):
   (:data:`OWN_TOLERANCE`, :data:`OTHER_TOLERANCE` of the amplitude) is removed with the
   synthesized bumps of the points concerned (least squares over the bump shapes), the smallest
   correction that meets the tolerance. A FAP whose point the rig cannot move its way at all
-  (less than :data:`FALLBACK_REACH` of the amplitude) is today's bump, said per FAP.
+  (less than :data:`FALLBACK_REACH` of the amplitude), or whose corrections would outweigh the
+  rig's part (:data:`MAX_BUMP_SHARE`), is today's bump, said per FAP.
 
 The result is a table ``{shape name: {rig shape or "bump:<shape>": weight}}`` that a TD can read
 and edit (:func:`read_fap_table`), and the shapes it defines (:func:`apply_table`).
@@ -54,6 +55,10 @@ RIG_RANGE = (0.0, 1.0)    # ARKit/FACS weights
 OWN_TOLERANCE = 0.02      # own point within 2 % of the amplitude after correction
 OTHER_TOLERANCE = 0.10    # other controlled points within 10 % of it
 FALLBACK_REACH = 0.5      # the rig moves the own point less than half the amplitude: bump
+# A FAP whose bump corrections outweigh its rig part (|bump part| / |shape| above this) is the
+# bump alone: the rig's motion between the feature points would be left uncorrected there, and
+# a stream summing such FAPs shows it (mouth corners pulled into points, a creased chin).
+MAX_BUMP_SHARE = 0.5
 MOVING = 1e-3             # roughness counts vertices moving more than this share of the maximum
 TABLE_VERSION = 1
 EYE_TURNS = (23, 24, 25, 26)  # yaw/pitch of the eyeballs: rows that must stay 0
@@ -235,12 +240,13 @@ def _tolerated_excess(residual: np.ndarray, target: _Target) -> np.ndarray:
 
 def _solve_one(target: _Target, rig_matrix: np.ndarray, rig_names: list[str],
                bump_matrix: np.ndarray, bump_names: list[str],
-               groups: list[list[int]]) -> tuple[dict[str, float], str]:
+               groups: list[list[int]], held: np.ndarray) -> tuple[dict[str, float], str]:
     """Table entry and how it was made ("rig", "rig+bump", "bump") for one target."""
     scale = target.scale
     if not scale > 0:
         return {}, "rig"
     row_weights = np.ones(len(target.motion))
+    row_weights[held] = OWN_WEIGHT  # the eyeball turns stay 0 as firmly as the own point moves
     if target.own is not None:
         row_weights[target.own] = OWN_WEIGHT
     weights = sparse_bounded_fit(rig_matrix / scale, target.motion / scale, row_weights,
@@ -296,6 +302,7 @@ def solve_from_rig(points, triangles, landmarks: Mapping[str, int], rig: Sequenc
     bump_matrix = np.stack([coordinates.read(low[k].deltas) for k in sorted(low)], axis=1)
 
     groups = mirror_groups(rig_names)
+    held = np.array([n in EYE_TURNS for n in coordinates.numbers], dtype=bool)
     given = dict(table or {})
     solved: dict[str, dict[str, float]] = {}
     made: dict[str, str] = {}
@@ -307,15 +314,29 @@ def solve_from_rig(points, triangles, landmarks: Mapping[str, int], rig: Sequenc
             solved[shape.name], made[shape.name] = {BUMP_PREFIX + shape.name: 1.0}, "bump"
         else:
             solved[shape.name], made[shape.name] = _solve_one(
-                targets[shape.name], rig_matrix, rig_names, bump_matrix, bump_names, groups)
+                targets[shape.name], rig_matrix, rig_names, bump_matrix, bump_names, groups,
+                held)
+    by_bump = {s.name: s for s in bumps}
     shapes = apply_table(solved, bumps, rig)
+    undone = []
+    for shape in shapes:
+        if made[shape.name] == "rig+bump" and "fap" in shape.metadata and \
+                _bump_share(shape.deltas, solved[shape.name], by_bump) > MAX_BUMP_SHARE:
+            undone.append(shape.name)
+            solved[shape.name], made[shape.name] = {BUMP_PREFIX + shape.name: 1.0}, "bump"
+    if undone:
+        shapes = apply_table(solved, bumps, rig)
     shapes = [BlendShape(s.name, s.deltas, {**s.metadata, "made": made[s.name]}) for s in shapes]
-    fallbacks = [name for name, how in made.items() if how == "bump" and rig]
+    fallbacks = [name for name, how in made.items() if how == "bump" and rig
+                 and name not in undone]
     if fallbacks:
         warnings.append(f"from the rig: no rig shape moves the feature point of "
                         f"{', '.join(fallbacks)} its way; synthesized bumps used")
+    if undone:
+        warnings.append(f"from the rig: the corrections would outweigh the rig's shapes in "
+                        f"{', '.join(undone)} (bump share > {MAX_BUMP_SHARE}); synthesized "
+                        f"bumps used")
     laplacian = graph_laplacian(np.asarray(triangles), n)
-    by_bump = {s.name: s for s in bumps}
     report = {
         "shapes": {s.name: {"made": made[s.name], "weights": solved[s.name],
                             **measure(s.deltas, targets[s.name], coordinates, fapu, laplacian),

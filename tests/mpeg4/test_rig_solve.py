@@ -120,10 +120,13 @@ def test_ict_faps_meet_the_standard(solved):
     most 15 % of it into any other FAP's coordinate."""
     low = {n: m for n, m in solved.report["shapes"].items() if "point_motion" in m}
     from_rig = {n: m for n, m in low.items() if m["made"] != "bump"}
-    assert len(from_rig) >= 40, sorted(set(low) - set(from_rig))
+    assert {"open_jaw", "thrust_jaw", "shift_jaw", "close_t_l_eyelid", "close_t_r_eyelid",
+            "close_b_l_eyelid", "lift_l_cheek", "stretch_l_cornerlip_o"} <= set(from_rig)
+    assert len(from_rig) >= 14, sorted(set(low) - set(from_rig))
     for name, m in from_rig.items():
         assert abs(m["point_motion"] - m["amplitude"]) <= 0.05 * m["amplitude"], name
         assert m["other_max_pct"] <= 15.0, (name, m["other_worst"])
+        assert m["bump_share"] <= 0.5, name   # the rig does most of the work
     # The rig makes the big ones itself: the jaw from jawOpen, the lids from eyeBlink.
     assert max(solved.table["open_jaw"], key=solved.table["open_jaw"].get) == "jawOpen"
     assert max(solved.table["close_t_l_eyelid"],
@@ -148,8 +151,12 @@ def test_ict_fallbacks_are_named(solved):
     fallbacks = [n for n, m in solved.report["shapes"].items() if m["made"] == "bump"]
     assert solved.table["thrust_l_eyeball"] == {"bump:thrust_l_eyeball": 1.0}
     assert "thrust_l_eyeball" in fallbacks
-    line = next(w for w in solved.warnings if w.startswith("from the rig:"))
-    assert all(name in line for name in fallbacks)
+    lines = " ".join(w for w in solved.warnings if w.startswith("from the rig:"))
+    assert all(name in lines for name in fallbacks)
+    assert "no rig shape moves the feature point of lower_t_midlip" in lines
+    assert "corrections would outweigh the rig's shapes in " in lines
+    for name in fallbacks:   # exactly the synthesized shape
+        assert solved.report["shapes"][name]["bump_share"] == 1.0
 
 
 def test_table_round_trip_and_hand_edit(ict, solved, tmp_path):
