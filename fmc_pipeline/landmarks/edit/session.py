@@ -114,6 +114,7 @@ class EditSession:
         edges = mesh.edges_unique_length
         self.edge_length = float(np.median(edges)) if len(edges) else 1.0
         self._graph: MeshGraph | None = None
+        self._openings: dict[tuple, object] = {}  # (name, its four vertices) -> Opening or error
 
     # -- what the page shows ------------------------------------------------------------------
     @property
@@ -228,10 +229,15 @@ class EditSession:
             if missing:
                 notes.append(f"{name}: place {', '.join(missing)} to see its contour")
                 continue
-            try:
-                opening = find_opening(self._graph, name, self.landmarks)
-            except FmcError as error:
-                notes.append(f"{name}: {error.bare_message}")
+            key = (name, *(self.landmarks[f] for f in needed))
+            if key not in self._openings:  # a walk costs ~0.2 s on a 12k-vertex face
+                try:
+                    self._openings[key] = find_opening(self._graph, name, self.landmarks)
+                except FmcError as error:
+                    self._openings[key] = error
+            opening = self._openings[key]
+            if isinstance(opening, FmcError):
+                notes.append(f"{name}: {opening.bare_message}")
                 continue
             paths[f"{name}.upper"] = self.lifted(opening.upper)
             paths[f"{name}.lower"] = self.lifted(opening.lower)
