@@ -252,4 +252,5 @@ class EditorPage:
                 "<div style='font-size:0.8em'>* required for a run</div>")
 
     def stop(self) -> None:
-        self.server.stop()
+        with contextlib.redirect_stdout(io.StringIO()):  # "(viser) Server stopped"
+            self.server.stop()
