@@ -21,7 +21,7 @@ from fmc_pipeline.io import read_face
 from fmc_pipeline.landmarks import load_landmarks
 from fmc_pipeline.landmarks.edit import default_output, open_session, views
 from fmc_pipeline.landmarks.edit.session import MIRROR_PAIRS, EditSession
-from fmc_pipeline.mpeg4 import FDP_IDS
+from fmc_pipeline.mpeg4 import FDP_IDS, FMC_CANDIDATES
 from fmc_pipeline.mpeg4.fdps import FDPS
 
 SAMPLE = Path(__file__).resolve().parents[1] / "configs" / "sample"
@@ -45,7 +45,7 @@ def test_mirror_pairs_are_left_right_counterparts():
     assert MIRROR_PAIRS["3.7"] == "3.12" and MIRROR_PAIRS["3.11"] == "3.8"
     assert MIRROR_PAIRS["2.6"] == "2.7" and MIRROR_PAIRS["8.9"] == "8.10"
     assert all(FDPS[f].side in "LR" for f in MIRROR_PAIRS)
-    assert not [f for f in FDP_IDS if FDPS[f].side in "LR" and f not in MIRROR_PAIRS]
+    assert not [f for f in FMC_CANDIDATES if FDPS[f].side in "LR" and f not in MIRROR_PAIRS]
 
 
 def test_pick_lands_on_the_vertex_the_ray_passes_through(session):
@@ -117,9 +117,12 @@ def test_mirror_on_a_symmetric_mesh_finds_the_other_side(session):
 
 def test_mirror_refuses_where_the_mesh_is_not_symmetric(tmp_path):
     face = read_face(OBJ).mesh
-    points = face.points.copy()
-    points[points[:, 0] < -1.0, 2] -= 5.0  # push the right side back: no longer a mirror image
     marks = dict(load_landmarks(MP_LANDMARKS).points)
+    points = face.points.copy()
+    corner = points[marks["3.12"]].copy()  # swell the right eye's outer corner forward
+    near = np.linalg.norm(points - corner, axis=1) < 2.0
+    points[near, 2] += 8.0
+    del marks["3.12"]
     session = EditSession(points, face.triangles(), marks, output=tmp_path / "o.json",
                           protected=[])
     with pytest.raises(LandmarkError, match=r"not symmetric at 3\.7.*edge lengths away"):
@@ -228,15 +231,19 @@ def test_opens_multi_mesh_files_by_mesh_name(tmp_path, make, selector, whole):
     path = make(tmp_path)
     session = open_session(path, mesh=selector, landmarks=MP_LANDMARKS,
                            output=tmp_path / "o.json")
-    assert len(session.points) == 468 and session.findings() == []
-    assert session.mesh_name == selector
+    assert len(session.points) == 468
+    # the sample file names its own mesh: the checks say so, and Save records the mesh in hand
+    assert [(f.severity, f.message) for f in session.findings()] == [
+        ("warning", f"the file was made for mesh 'mediapipe_face', it is used on '{selector}'")]
+    session.save()
+    assert json.loads((tmp_path / "o.json").read_text())["mesh"] == selector
+    again = open_session(path, mesh=selector, landmarks=tmp_path / "o.json")
+    assert again.findings() == [] and again.landmarks == session.landmarks
     if whole is None:
         with pytest.raises(AssetError, match="choose one by prim path"):
             open_session(path, output=tmp_path / "o.json")
     else:
         assert open_session(path, output=tmp_path / "o.json").points.shape == (whole, 3)
-    session.save()
-    assert json.loads((tmp_path / "o.json").read_text())["mesh"] == selector
 
 
 @pytest.mark.parametrize("face, landmarks", [(OBJ, MP_LANDMARKS), (USDA, MP_LANDMARKS),

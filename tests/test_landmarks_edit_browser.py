@@ -24,6 +24,7 @@ from playwright.sync_api import sync_playwright
 from fmc_pipeline.io import read_face
 from fmc_pipeline.landmarks.edit import open_session, views
 from fmc_pipeline.landmarks.edit.page import EditorPage
+from fmc_pipeline.mpeg4.fdps import FDPS
 
 SAMPLE = Path(__file__).resolve().parents[1] / "configs" / "sample"
 CHROMIUM = "/usr/bin/chromium"
@@ -96,19 +97,32 @@ def _vertex_under(points, triangles, origin, direction) -> int:
     return int(corners[np.argmin(np.linalg.norm(points[corners] - hits[first], axis=1))])
 
 
-def _pixel(page, x: float, y: float) -> tuple[int, int, int]:
+def _drawn(page, rect: dict, at: tuple[float, float]) -> bool:
+    """Whether the pixel ``at`` differs from the 3D view's empty corner (the mesh is drawn)."""
     shot = Image.open(io.BytesIO(page.screenshot())).convert("RGB")
-    return shot.getpixel((int(x), int(y)))
+    corner = shot.getpixel((int(rect["x"]) + 5, int(rect["y"]) + 5))
+    return shot.getpixel((int(at[0]), int(at[1]))) != corner
+
+
+def _state(page, fdp: str) -> str:
+    return page.locator(f"tr[data-fdp='{fdp}']").get_attribute("data-state")
+
+
+def _select(page, fdp: str) -> None:
+    page.get_by_role("combobox", name="Feature point").click()
+    page.get_by_role("option", name=fdp, exact=True).click()
+    page.get_by_text(f"{fdp} {FDPS[fdp].description}").wait_for()
 
 
 @pytest.fixture
 def workspace(tmp_path):
-    face = tmp_path / "head.obj"
+    face = tmp_path / "mediapipe_face.obj"  # the mesh name the sample file records
     shutil.copy(SAMPLE / "mediapipe_face.obj", face)
     document = json.loads((SAMPLE / "mediapipe_face.landmarks.json").read_text())
     truth = dict(document["points"])
-    del document["points"]["2.2"]  # a point the user still has to place
-    landmarks = tmp_path / "head.landmarks.json"
+    # the mistake that once tore a mouth: inner-lip points 2.2 and 2.3 swapped
+    document["points"]["2.2"], document["points"]["2.3"] = truth["2.3"], truth["2.2"]
+    landmarks = tmp_path / "mediapipe_face.landmarks.json"
     landmarks.write_text(json.dumps(document))
     return face, landmarks, truth
 
@@ -116,7 +130,7 @@ def workspace(tmp_path):
 def test_place_a_point_by_clicking_in_chromium(workspace, tmp_path):
     face, landmarks, truth = workspace
     session = open_session(face, landmarks=landmarks, output=tmp_path / "fixed.json")
-    editor = EditorPage(session, title="head.obj", port=_free_port())
+    editor = EditorPage(session, title="mediapipe_face.obj", port=_free_port())
     outside: list[str] = []
     try:
         with sync_playwright() as playwright:
@@ -133,10 +147,11 @@ def test_place_a_point_by_clicking_in_chromium(workspace, tmp_path):
             page.route("**/*", local_only)
             page.goto(editor.url)
 
-            # The broken file's message and the FDP's state are on the page before any edit.
-            page.get_by_text("lack 1 required FDP(s): 2.2").wait_for(timeout=60_000)
-            assert page.locator("tr[data-fdp='2.2']").get_attribute("data-state") == "failing"
-            assert page.locator("tr[data-fdp='2.3']").get_attribute("data-state") == "placed"
+            # The broken file's message and the FDPs' states are on the page before any edit.
+            page.get_by_text("2.2 (upper inner lip) is below 2.3 (lower inner lip): swapped?"
+                             ).wait_for(timeout=60_000)
+            assert _state(page, "2.2") == _state(page, "2.3") == "failing"
+            assert _state(page, "2.1") == "placed"
             for close in page.locator(".mantine-Notification-closeButton").all():
                 close.click()  # "software WebGL" notice from SwiftShader
 
@@ -144,8 +159,9 @@ def test_place_a_point_by_clicking_in_chromium(workspace, tmp_path):
             client = _wait(lambda: next(iter(editor.server.get_clients().values()), None),
                            "the page to connect")
             points = session.points
+            triangles = read_face(face).mesh.triangles()
             center = (points.min(axis=0) + points.max(axis=0)) / 2
-            camera = {"position": center + [3.0, 2.0, 45.0], "look_at": center,
+            camera = {"position": center + [3.0, -2.0, 45.0], "look_at": center,
                       "up": (0.0, 1.0, 0.0), "fov": np.radians(35.0)}
             with client.atomic():
                 client.camera.up_direction = camera["up"]
@@ -159,46 +175,53 @@ def test_place_a_point_by_clicking_in_chromium(workspace, tmp_path):
             rect = canvas.bounding_box()
             assert rect["width"] > 600  # the 3D view, beside the control panel
 
-            # Aim at the true 2.2 (upper inner lip) and wait for the mesh to be drawn there.
-            x, y = _project(camera, rect, points[truth["2.2"]])
-            x, y = round(x), round(y)
-            assert rect["x"] < x < rect["x"] + rect["width"]
-            _wait(lambda: _pixel(page, x, y) != _pixel(page, rect["x"] + 5, rect["y"] + 5),
-                  "the mesh to be drawn")
+            def click_on(vertex: int) -> int:
+                """Click the pixel where ``vertex`` is seen; the vertex under that pixel, by
+                the test's own ray cast from the camera it set."""
+                x, y = (round(c) for c in _project(camera, rect, points[vertex]))
+                assert rect["x"] < x < rect["x"] + rect["width"]
+                page.mouse.click(x, y)
+                origin, direction = _ray(camera, rect, x + 0.5, y + 0.5)  # the pixel's centre
+                return _vertex_under(points, triangles, origin, direction)
 
-            page.get_by_role("combobox", name="Feature point").click()
-            page.get_by_role("option", name="2.2", exact=True).click()
-            page.get_by_text("not placed: click the mesh").wait_for()
-            page.mouse.click(x, y)
-            origin, direction = _ray(camera, rect, x + 0.5, y + 0.5)  # the pixel's centre
-            expected = _vertex_under(points, read_face(face).mesh.triangles(), origin, direction)
-            assert expected == truth["2.2"]
-            page.get_by_text(f"2.2 placed on vertex {expected}.").wait_for()
+            # The contours the cloning stage would walk through the swapped points, and the
+            # picture for the README (FMC_EDITOR_SCREENSHOT=docs/images/landmarks-edit.png).
+            page.get_by_label("Show contours").check()
+            page.get_by_text("eye_left: no mesh boundary runs through its points").wait_for()
+            _wait(lambda: _drawn(page, rect, _project(camera, rect, points[truth["2.2"]])),
+                  "the mesh to be drawn")
+            time.sleep(1.0)
+            shot = Path(os.environ.get("FMC_EDITOR_SCREENSHOT", tmp_path / "landmarks-edit.png"))
+            page.screenshot(path=str(shot))
+
+            # Fix it as a person would: select 2.2, click the upper lip; then 2.3, the lower.
+            _select(page, "2.2")
+            under = click_on(truth["2.2"])
+            assert under == truth["2.2"]
+            page.get_by_text(f"2.2 placed on vertex {under}.").wait_for()
+            page.get_by_text(f"2.2 and 2.3 on vertex {under}").wait_for()  # both on one now
+            _select(page, "2.3")
+            under = click_on(truth["2.3"])
+            assert under == truth["2.3"]
+            page.get_by_text(f"2.3 placed on vertex {under}.").wait_for()
             page.get_by_text("Checks: all pass.").wait_for()
-            assert page.locator("tr[data-fdp='2.2']").get_attribute("data-state") == "placed"
+            assert _state(page, "2.2") == _state(page, "2.3") == "placed"
 
             page.get_by_role("button", name="Save").click()
             page.get_by_text("Saved 57 points").wait_for()
             saved = json.loads((tmp_path / "fixed.json").read_text())
-            assert saved["points"]["2.2"] == expected
             assert saved["points"] == truth and saved["mesh"] == "mediapipe_face"
 
-            # Undo on the page takes the click back (the file keeps what was saved).
+            # Undo on the page takes the last click back (the file keeps what was saved).
             page.get_by_role("button", name="Undo").click()
             page.get_by_text("Undone.").wait_for()
-            assert page.locator("tr[data-fdp='2.2']").get_attribute("data-state") == "failing"
-            assert "2.2" not in session.landmarks and session.dirty
+            page.get_by_text(f"2.2 and 2.3 on vertex {truth['2.2']}").wait_for()
+            assert _state(page, "2.3") == "failing" and session.dirty
 
             page.get_by_role("button", name="Front").click()
             front = views.front(points)
             _wait(lambda: np.allclose(client.camera.position, front.position, atol=1e-3),
                   "the front view")
-            page.get_by_label("Show contours").check()
-            page.get_by_text("eye_left: no mesh boundary runs through its points").wait_for()
-            time.sleep(1.0)
-            # FMC_EDITOR_SCREENSHOT=docs/images/landmarks-edit.png makes the README's picture.
-            shot = Path(os.environ.get("FMC_EDITOR_SCREENSHOT", tmp_path / "landmarks-edit.png"))
-            page.screenshot(path=str(shot))
             browser.close()
     finally:
         editor.stop()

@@ -41,7 +41,9 @@ def open_session(face: Path, *, mesh: str | None = None, landmarks: Path | None 
                                 f"another mesh? use --mesh", file=str(landmarks), field="points")
     target = output or landmarks or default_output(face)
     return EditSession(points, asset.mesh.triangles(), start, output=Path(target),
-                       protected=[face, *side_files(face)], mesh_name=mesh,
+                       protected=[face, *side_files(face)],
+                       # the OBJ reader names a selected mesh after the file's first object
+                       mesh_name=mesh if isinstance(mesh, str) else asset.mesh.name,
                        file_mesh_name=named, comment=comment)
 
 

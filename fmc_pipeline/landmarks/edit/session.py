@@ -23,7 +23,8 @@ from ...errors import ConfigError, FmcError, LandmarkError
 from ...io.atomic import same_file
 from ...model import Landmarks
 from ...mpeg4.fdps import FDP_IDS, FDPS, FMC_CANDIDATES, standard_order
-from ..io import IGNORED_FDPS, validate_landmarks, write_landmarks
+from ..checks import PAIRS, check_landmarks, face_frame
+from ..io import validate_landmarks, write_landmarks
 
 MIRROR_TOLERANCE_EDGES = 3.0
 """A mirrored point must have a vertex within this many median edge lengths of its mirror
@@ -39,31 +40,8 @@ class Finding:
     message: str
 
 
-def _swap_sides(text: str) -> str:
-    swap = {"left": "right", "right": "left", "Left": "Right", "Right": "Left"}
-    return " ".join(swap.get(word, word) for word in text.split(" "))
-
-
-def _mirror_pairs() -> dict[str, str]:
-    """Left/right counterparts among the FDPs: the FDP whose description reads the same with left
-    and right swapped (3.7 "Left corner of left eye" <-> 3.12 "Right corner of right eye"), else
-    the neighbour of the other side in the same group (2.6 <-> 2.7, whose descriptions name
-    points instead of sides). Which of a pair is left does not matter for mirroring."""
-    by_text = {f.description: f.id for f in FDPS.values()}
-    pairs: dict[str, str] = {}
-    for fdp in FDPS.values():
-        if fdp.side == "C" or fdp.id in pairs:
-            continue
-        other = by_text.get(_swap_sides(fdp.description))
-        if other is None or other == fdp.id:
-            following = FDP_IDS[FDP_IDS.index(fdp.id) + 1]
-            other = following if FDPS[following].side not in ("C", fdp.side) else None
-        if other is not None and other not in pairs:
-            pairs[fdp.id], pairs[other] = other, fdp.id
-    return pairs
-
-
-MIRROR_PAIRS: dict[str, str] = _mirror_pairs()
+MIRROR_PAIRS: dict[str, str] = {**dict(PAIRS), **{right: left for left, right in PAIRS}}
+"""Left/right counterparts (the checks' table), both ways."""
 
 
 def _basic_findings(landmarks: Landmarks, vertex_count: int) -> list[Finding]:
@@ -80,8 +58,11 @@ def _basic_findings(landmarks: Landmarks, vertex_count: int) -> list[Finding]:
 def run_checks(points: np.ndarray, triangles: np.ndarray, landmarks: Landmarks, *,
                mesh_name: str | None, file_mesh_name: str | None) -> list[Finding]:
     """Every check ``landmarks check`` makes, on the points as they are now (the one place the
-    editor calls the checks)."""
-    return _basic_findings(landmarks, len(points))
+    editor calls the checks). The session keeps every index in range, as they require."""
+    geometric = check_landmarks(points, triangles, dict(landmarks.points), mesh_name=mesh_name,
+                                file_mesh_name=file_mesh_name)
+    return _basic_findings(landmarks, len(points)) + [
+        Finding(f.severity, tuple(f.fdps), f.message) for f in geometric]
 
 
 class EditSession:
@@ -182,15 +163,22 @@ class EditSession:
         self.landmarks = self._history.pop()
         return True
 
-    def symmetry_x(self) -> float:
-        """x of the face's symmetry plane: the median of the placed midline FDPs (they define
-        it), else the middle of the mesh's bounding box."""
-        midline = [self.points[v, 0] for f, v in self.landmarks.items()
-                   if FDPS[f].side == "C" and f not in IGNORED_FDPS]
-        if midline:
-            return float(np.median(midline))
-        low, high = self.points[:, 0].min(), self.points[:, 0].max()
-        return float((low + high) / 2)
+    def mirror_image(self, vertex: int) -> np.ndarray:
+        """Where ``vertex`` lands reflected across the face's symmetry plane. With left/right
+        pairs placed, the plane through their midpoints normal to their mean left-minus-right
+        direction (exact on a symmetric face, and it turns with a turned head); else the plane
+        the checks measure left and right from."""
+        pairs = [(self.landmarks[a], self.landmarks[b]) for a, b in PAIRS
+                 if a in self.landmarks and b in self.landmarks]
+        if pairs:
+            left, right = self.points[[a for a, _ in pairs]], self.points[[b for _, b in pairs]]
+            normal = (left - right).sum(axis=0)
+            normal /= np.linalg.norm(normal)
+            origin = ((left + right) / 2).mean(axis=0)
+        else:
+            frame = face_frame(self.points, self.triangles, self.landmarks, normals=self.normals)
+            normal, origin = frame.left, frame.origin
+        return self.points[vertex] - 2 * ((self.points[vertex] - origin) @ normal) * normal
 
     def mirror(self, fdp: str) -> tuple[str, int]:
         """Place ``fdp``'s counterpart on the vertex nearest to ``fdp``'s mirror image."""
@@ -198,9 +186,7 @@ class EditSession:
             raise LandmarkError(f"{fdp} ({FDPS[fdp].description}) has no other side to mirror to")
         if fdp not in self.landmarks:
             raise LandmarkError(f"{fdp} is not placed yet: place it, then mirror it")
-        image = self.points[self.landmarks[fdp]].copy()
-        image[0] = 2 * self.symmetry_x() - image[0]
-        gap, vertex = self._tree.query(image)
+        gap, vertex = self._tree.query(self.mirror_image(self.landmarks[fdp]))
         if gap > MIRROR_TOLERANCE_EDGES * self.edge_length:
             raise LandmarkError(f"the mesh is not symmetric at {fdp}: the nearest vertex to its "
                                 f"mirror image is {gap / self.edge_length:.1f} edge lengths away "
