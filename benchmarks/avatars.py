@@ -5,7 +5,8 @@ are the known answers, including the mouth socket, teeth and tongue that jawOpen
 For each shape: motion error per part (sum |d_ref - d| / sum |d_ref| over the part's moving
 vertices), the worst edge stretch per part beside the reference's own, and the closure of the
 eyes and the mouth (gap at the contour mid-points as a fraction of the neutral gap) beside the
-reference's; with the interior extension (cloning/interior.py) on and off.
+reference's; as the paper would (every vertex bound) and with the avatar defaults (interior
+extension, contact, teeth rigid tooth by tooth).
 
     python -m benchmarks.avatars [--json benchmarks/results/avatars.json]
 """
@@ -38,6 +39,9 @@ def _groups(mesh, names):
 
 
 def run(interior: bool) -> dict:
+    """interior False: the paper (every skin vertex bound, no contact, teeth bound as skin);
+    True: the avatar defaults (interior extension, contact, teeth as a rigid part with no
+    source part: tooth by tooth)."""
     source = read_face(SAMPLE / "ict_face.glb")
     source_marks = load_landmarks(SAMPLE / "ict_face.landmarks.json").points
     target = read_face(ICT / "generic_neutral_mesh.obj", ReadOptions(
@@ -46,6 +50,8 @@ def run(interior: bool) -> dict:
     mesh = target.mesh
     # the sample's eyeballs are vertices 9409.. (1570 each); matched to the head's by side
     target_parts = {name: _groups(mesh, groups) for name, groups in EYES.items()}
+    if interior:
+        target_parts["teeth"] = mesh.groups["M_Teeth"]
     halves = [np.arange(9409, 10979), np.arange(10979, 12549)]
     left_x = mesh.points[target_parts["eye_left"], 0].mean()
     first_left = (source.mesh.points[halves[0], 0].mean() > 0) == (left_x > 0)
@@ -58,8 +64,8 @@ def run(interior: bool) -> dict:
                    Face(mesh.points, mesh.triangles(), target_marks, target_parts, "target"),
                    [(n, shapes[n]) for n in SHAPES],
                    fitting_fdps(load_landmarks(SAMPLE / "ict_face.landmarks.json")),
-                   CloneSettings(interior=interior),
-                   [PartPair("eye_left"), PartPair("eye_right")])
+                   CloneSettings(interior=interior, contact=interior),
+                   [PartPair(name) for name in target_parts])
     seconds = time.perf_counter() - started
     edges = edges_of(mesh.triangles())
     parts = {name.removeprefix("M_"): indices for name, indices in mesh.groups.items()}
@@ -88,7 +94,7 @@ def run(interior: bool) -> dict:
 
 
 def table(runs: list[dict], parts=("Face", "BackHead", "GumsTongue", "Teeth")) -> str:
-    lines = ["| shape | interior | " + " | ".join(f"{p} error / stretch (ref)" for p in parts)
+    lines = ["| shape | run | " + " | ".join(f"{p} error / stretch (ref)" for p in parts)
              + " | closure eye_left / mouth (ref) |", "|---" * (3 + len(parts)) + "|"]
     for name in SHAPES:
         for result in runs:
@@ -101,7 +107,7 @@ def table(runs: list[dict], parts=("Face", "BackHead", "GumsTongue", "Teeth")) -
             c, r = row["closure"], row["closure_reference"]
             cells.append(f"{c['eye_left']:.3f} ({r['eye_left']:.3f}) / "
                          f"{c['mouth']:.3f} ({r['mouth']:.3f})")
-            lines.append(f"| {name} | {'on' if result['interior'] else 'off'} | "
+            lines.append(f"| {name} | {'avatar' if result['interior'] else 'paper'} | "
                          + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -113,7 +119,7 @@ def main(argv=None) -> int:
     runs = [run(False), run(True)]
     print(table(runs))
     for result in runs:
-        print(f"interior {'on' if result['interior'] else 'off'}: "
+        print(f"{'avatar' if result['interior'] else 'paper'}: "
               f"{result['interior_vertices']} interior vertices, clone {result['seconds']:.1f} s")
     if args.json:
         args.json.write_text(json.dumps(runs, indent=1) + "\n")

@@ -73,7 +73,8 @@ class FaceSpec:
 class PartSpec:
     """A part of the asset that is not cloned as skin.
 
-    role : ``rigid`` (eye, teeth: one rigid/affine motion per shape, of the source part),
+    role : ``rigid`` (eye, teeth: one rigid/affine motion per shape, of the source part; with
+        no source part, each connected piece moves rigidly with the cloned motion around it),
         ``follow`` (lashes, brows, eye occlusion: bound to the cloned target skin and carried by
         it; target only), ``static`` (hair, glasses, body: exactly still; target only).
     """
@@ -157,6 +158,7 @@ class CloningOptions:
     register: RegisterOptions = field(default_factory=lambda: RegisterOptions())
     transport: str = "morph"  # morph | registered | rotation (docs/decisions/006)
     interior: InteriorOptions = field(default_factory=InteriorOptions)
+    contact: bool = True  # openings the source closes close as far on the target (decision 008)
 
     def __post_init__(self):
         if self.projection_ray_length is None:
@@ -647,9 +649,10 @@ class _Builder:
                                        ("parts", index, side))
                     owner[side][group] = index
             role = item.get("role", PartSpec.role)
-            if role == "rigid" and "source" not in item:
-                self.doc.error("a rigid part needs `source`: the source part whose motion it "
-                               "takes", ("parts", index))
+            if role == "rigid" and "source" not in item and "target" not in item:
+                self.doc.error("a rigid part needs `source` (the source part whose motion it "
+                               "takes), `target` (moved piece by piece by the cloned motion "
+                               "around it) or both", ("parts", index))
             if role != "rigid" and "source" in item:
                 self.doc.error(f"a {role} part takes no motion from the source; give only "
                                "`target`", ("parts", index, "source"))
@@ -678,7 +681,7 @@ class _Builder:
             **({"projection_closest_ratio": float(projection["closest_ratio"])}
                if "closest_ratio" in projection else {}),
             **{k: int(data[k]) for k in ("slide_rounds",) if k in data},
-            **{k: bool(data[k]) for k in ("normal_offsets",) if k in data},
+            **{k: bool(data[k]) for k in ("normal_offsets", "contact") if k in data},
             contours=ContourOptions(**{k: _CONTOUR_TYPES[k](v) for k, v in contours.items()}),
             **({"transport": str(data["transport"])} if "transport" in data else {}),
             register=RegisterOptions(**_register_options(data.get("register", {}))),

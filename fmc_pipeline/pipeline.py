@@ -282,7 +282,8 @@ def settings_from(config: Config) -> CloneSettings:
         register_max_distance=options.register.max_distance,
         register_contour_weight=options.register.contour_weight, transport=options.transport,
         interior=options.interior.enabled, interior_max_distance=options.interior.max_distance,
-        interior_fade=options.interior.fade, interior_width=options.interior.width)
+        interior_fade=options.interior.fade, interior_width=options.interior.width,
+        contact=options.contact)
 
 
 def clone_job(config: Config, job: Job, progress: Progress | None = None) -> CloneResult:

@@ -174,7 +174,7 @@ def test_a_name_clash_or_an_unknown_rename_is_a_config_error(tmp_path):
 
 def test_a_rigid_part_needs_a_source_and_the_others_none(tmp_path):
     build_avatar(tmp_path)
-    config = write_config(tmp_path, parts=[{"name": "hat", "target": ["hat"]}])
+    config = write_config(tmp_path, parts=[{"name": "hat"}])
     with pytest.raises(ConfigError, match=r"parts\[0\].*a rigid part needs `source`"):
         load_config(config)
     config = write_config(tmp_path, parts=[{"name": "hat", "source": ["9409:12549"],

@@ -808,7 +808,7 @@ def test_every_cloning_option_is_in_the_schema_and_back():
     props = _schema_at("cloning")["properties"]
     assert set(props) == {"moving_threshold", "ray_length", "refine", "projection",
                           "normal_offsets", "contours", "smoothing", "slide_rounds", "register",
-                          "transport", "interior"}
+                          "transport", "interior", "contact"}
     assert set(props["register"]["properties"]) == {f.name for f in
                                                     dataclasses.fields(RegisterOptions)}
     assert set(props["projection"]["properties"]) == {"ray_length", "closest_ratio"}
@@ -818,7 +818,7 @@ def test_every_cloning_option_is_in_the_schema_and_back():
     assert {f.name for f in dataclasses.fields(CloningOptions)} == \
         {"moving_threshold", "ray_length", "refine", "projection_ray_length", "normal_offsets",
          "contours", "smoothing", "slide_rounds", "projection_closest_ratio", "register",
-         "transport", "interior"}
+         "transport", "interior", "contact"}
 
 
 def test_config_fields():

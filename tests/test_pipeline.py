@@ -93,7 +93,8 @@ def test_every_cloning_option_reaches_the_core(workspace):
                "smoothing": 0.5, "transport": "rotation",
                "register": {"enabled": True, "stiffness": [10, 1], "iterations": 2,
                             "landmark_weight": 0.5, "max_distance": 0.2, "contour_weight": 3},
-               "interior": {"enabled": False, "max_distance": 0.5, "fade": 2.0, "width": 0.2}}
+               "interior": {"enabled": False, "max_distance": 0.5, "fade": 2.0, "width": 0.2},
+               "contact": False}
     settings = settings_from(load_config(workspace.config(cloning=cloning)))
     assert settings == CloneSettings(
         moving_threshold=0.002, ray_length=0.25, refine=True, pairs_per_round=7, max_rounds=3,
@@ -102,7 +103,8 @@ def test_every_cloning_option_reaches_the_core(workspace):
         projection_closest_ratio=0.0, transport="rotation", register=True,
         register_stiffness=(10.0, 1.0), register_iterations=2, register_landmark_weight=0.5,
         register_max_distance=0.2, register_contour_weight=3.0,
-        interior=False, interior_max_distance=0.5, interior_fade=2.0, interior_width=0.2)
+        interior=False, interior_max_distance=0.5, interior_fade=2.0, interior_width=0.2,
+        contact=False)
     defaults = CloneSettings()
     unchanged = [name for name in CloneSettings.__dataclass_fields__
                  if getattr(settings, name) == getattr(defaults, name)]

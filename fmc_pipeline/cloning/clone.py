@@ -11,12 +11,13 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.sparse
 
 from ..errors import CloningError, LandmarkError
 from ..geometry import face_normals, vertex_normals
 from ..mpeg4.fapu import Fapu, compute_fapu
+from . import contact, interior
 from . import fit as fitting
-from . import interior
 from .contours import MeshGraph, Opening, find_openings
 from .follow import bind_to_skin
 from .project import Projection, project
@@ -24,7 +25,7 @@ from .raycast import Surface
 from .rbf import HardyRBF
 from .regions import hole_arcs, side_labels
 from .register import RegisterSettings, arc_length_pairs, deformation_gradients, register, rotations
-from .rigid import fit_affine, transfer_part
+from .rigid import fit_affine, fit_rigid, transfer_part
 from .transfer import Transfer
 
 Progress = Callable[[str, int, int], None]
@@ -85,13 +86,16 @@ class CloneSettings:
     interior_max_distance: float = 0.25
     interior_fade: float = 1.0
     interior_width: float = 0.1
+    # Openings the source closes are closed by the same fraction on the target (contact.py).
+    contact: bool = True
 
 
 @dataclass(frozen=True)
 class PartPair:
     """A target part that is not skin. role: ``rigid`` (one transform per shape, fitted on the
-    source part of the same name; ``motion`` rigid/affine), ``follow`` (carried by the cloned
-    target skin, cloning/follow.py) or ``static`` (exactly still)."""
+    source part of the same name, ``motion`` rigid/affine; without one, each connected piece
+    rigidly follows the cloned motion around it, cloning/interior.py), ``follow`` (carried by
+    the cloned target skin, cloning/follow.py) or ``static`` (exactly still)."""
 
     name: str
     motion: str = "rigid"
@@ -209,6 +213,20 @@ def _interior(target: Face, target_vertices: np.ndarray, normals: np.ndarray,
         frame.side(target.points[interior_vertices]), frame.side(target.points[honest_vertices]),
         width=settings.interior_width * fapu.ens0, fade=settings.interior_fade * fapu.ens0)
     return interior_vertices, (honest_vertices, matrix)
+
+
+def _carried_pieces(target: Face, part: str, lenders: np.ndarray, fapu: Fapu,
+                    settings: CloneSettings) -> list[tuple[np.ndarray, scipy.sparse.csr_matrix]]:
+    """A rigid target part with no source part (teeth the source lacks): its pieces and their
+    extension weights over ``lenders`` (the honest skin), each piece on one side of the mouth."""
+    vertices = target.parts[part]
+    frame = interior.mouth_frame(target.points, target.landmarks, radius=fapu.mw0)
+    found = interior.pieces(vertices, target.triangles, len(target.points))
+    weights = interior.piece_weights(found, target.points, target.points[lenders], frame,
+                                     frame.side(target.points[lenders]),
+                                     settings.interior_width * fapu.ens0,
+                                     settings.interior_fade * fapu.ens0)
+    return list(zip(found, weights))
 
 
 def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
@@ -346,6 +364,20 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
                         linear_below=_LINEAR_BELOW * source_fapu.ens0, frames=frames,
                         through_morph=settings.transport != "rotation")
 
+    # Contact: the openings the target closes where the source does (cloning/contact.py).
+    lid_handles = []
+    if settings.contact:
+        bands = {"mouth": 0.5 * source_fapu.mns0, "eye_left": source_fapu.irisd0,
+                 "eye_right": source_fapu.irisd0}
+        lid_handles = contact.handles(source.points, source.landmarks, target_in_source_frame,
+                                      target.landmarks, target_openings, target_labels, bands)
+    closures: dict[str, dict] = {}
+
+    # Rigid parts the source has no counterpart of ride the cloned motion around them.
+    lenders = extension[0] if extension is not None else target_vertices
+    carried = {part.name: _carried_pieces(target, part.name, lenders, target_fapu, settings)
+               for part in parts if part.role == "rigid" and part.name not in source.parts}
+
     # Parts that follow the skin are tied to the target's own skin surface once.
     followers = {part.name: bind_to_skin(target.points[target.parts[part.name]],
                                          Surface(target.points, target_triangles),
@@ -364,12 +396,26 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
         if extension is not None:
             honest_vertices, matrix = extension
             target_deltas[interior_vertices] = matrix @ target_deltas[honest_vertices]
+        for handle in lid_handles:
+            done = contact.close_like_the_source(handle, source.points, deltas, target.points,
+                                                 target_deltas)
+            if done is not None:
+                closures.setdefault(name, {})[handle.name] = done
         for part in parts:
-            if part.role != "rigid":
+            if part.role != "rigid" or part.name in carried:
                 continue
             src, tgt = source.parts[part.name], target.parts[part.name]
             target_deltas[tgt] = transfer_part(rbf, source.points[src], deltas[src],
                                                target.points[tgt], part.motion)
+        for pieces in carried.values():
+            skin_deltas = target_deltas[lenders]
+            for piece, weights in pieces:
+                field = np.asarray(weights @ skin_deltas)
+                if not field.any():
+                    continue
+                at = target.points[piece]
+                motion = fit_rigid(at, at + field)
+                target_deltas[piece] = at @ motion[:3, :3].T + motion[:3, 3] - at
         for part_name, weights in followers.items():
             target_deltas[target.parts[part_name]] = weights @ target_deltas
         out[name] = target_deltas
@@ -387,6 +433,7 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
         "feature_points_used": fdps,
         "fallback_vertices": int(projection.fallback.sum()),
         "interior_vertices": int(len(interior_vertices)),
+        "closed_like_the_source": closures,
         "parts": {part.name: {"role": part.role, "vertices": int(len(target.parts[part.name]))}
                   for part in parts},
         "timings_s": {"fit": fitted_at - started, "register": registered_at - fitted_at,

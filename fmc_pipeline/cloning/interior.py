@@ -15,6 +15,11 @@ cloned motion of their nearest honest vertices in space (a smooth volumetric ext
 restricted near the mouth to vertices on the same side of the mouth slit (upper or lower, so
 the lower mouth bag follows the jaw), and faded to exactly nothing within ``3 x fade`` of the
 honest surface (the neck and scalp beyond the source's face stay still).
+
+Rigid parts with no source part (teeth of a target whose source has none) move piece by piece
+(each connected piece, a tooth) by the rigid motion that best fits that field over the piece,
+all of the piece on the side of the mouth its centre is on: lower teeth with the jaw, upper
+teeth with the skull.
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse
+import scipy.sparse.csgraph
 from scipy.spatial import cKDTree
 
 # Neighbours averaged per interior vertex: enough for a smooth field over a coarse skin.
@@ -104,3 +110,30 @@ def extension_weights(interior_points: np.ndarray, honest_points: np.ndarray,
     return scipy.sparse.csr_matrix(
         (np.concatenate(values), (np.concatenate(rows), np.concatenate(columns))),
         shape=(len(interior_points), len(honest_points)))
+
+
+def pieces(vertices: np.ndarray, triangles: np.ndarray, vertex_count: int) -> list[np.ndarray]:
+    """The connected pieces of a part (each tooth of a set), as arrays of its vertices."""
+    inside = np.zeros(vertex_count, dtype=bool)
+    inside[vertices] = True
+    own = triangles[inside[triangles].all(axis=1)]
+    graph = scipy.sparse.coo_matrix(
+        (np.ones(own.size), (own.reshape(-1), np.roll(own, 1, axis=1).reshape(-1))),
+        shape=(vertex_count, vertex_count))
+    _, label = scipy.sparse.csgraph.connected_components(graph, directed=False)
+    label = label[vertices]
+    return [vertices[label == k] for k in np.unique(label)]
+
+
+def piece_weights(pieces_: list[np.ndarray], points: np.ndarray, honest_points: np.ndarray,
+                  frame: MouthFrame, honest_side: np.ndarray, width: float,
+                  fade: float) -> list[scipy.sparse.csr_matrix]:
+    """Per piece, extension weights (as :func:`extension_weights`) for its vertices, all taking
+    the side of the mouth its centre is on: a lower tooth follows the jaw as a whole."""
+    out = []
+    for piece in pieces_:
+        side = frame.side(points[piece].mean(axis=0, keepdims=True))[0]
+        out.append(extension_weights(points[piece], honest_points,
+                                     np.full(len(piece), side, np.int8), honest_side,
+                                     width, fade))
+    return out

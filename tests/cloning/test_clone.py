@@ -110,7 +110,10 @@ def test_affine_target_gets_the_affine_transformed_shapes():
     target = ict_face(asset.mesh.points @ matrix.T + shift, "target")
     picked = [s for s in shapes() if s[0] in ("jawOpen", "eyeBlink_L", "mouthSmile_R",
                                               "eyesTurn", "browInnerUp_L")]
-    result = clone(ict_face(label="source"), target, picked, fdps,
+    # Contact off: measured in the target's own frame, the sheared blink closes the eye to
+    # 0.089 of its gap where the source closes to 0.069, and contact would close it further
+    # (decision 008); the affine map itself is what this pins.
+    result = clone(ict_face(label="source"), target, picked, fdps, CloneSettings(contact=False),
                    parts=[PartPair(name, "affine") for name in EYE_PARTS])
     for name, deltas in picked:
         expected = deltas @ matrix.T

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from fmc_pipeline.cloning.clone import CloneSettings, Face, clone
+from fmc_pipeline.cloning.clone import CloneSettings, Face, PartPair, clone
 from fmc_pipeline.cloning.interior import MouthFrame, extension_weights, honest
 from fmc_pipeline.evaluate import edges_of, stretch
 from fmc_pipeline.io import ReadOptions, read_face
@@ -77,13 +77,16 @@ def ict_head_jaw():
     jaw = {s.name: s.deltas for s in source.blendshapes}["jawOpen"]
     eyes = {"eyes": np.arange(9409, 12549)}
     out = {}
-    for enabled in (False, True):
-        result = clone(Face(source.mesh.points, source.mesh.triangles(), source_marks.points,
-                            eyes, "source"),
-                       Face(head.mesh.points, head.mesh.triangles(), head_marks, {}, "target"),
-                       [("jawOpen", jaw)], fitting_fdps(source_marks),
-                       CloneSettings(interior=enabled))
-        out[enabled] = result
+    teeth = {"teeth": head.mesh.groups["M_Teeth"]}
+    # bound (the paper), extended, and extended with the teeth (the source has none) as a
+    # rigid part without a source part
+    for key, enabled, parts in ((False, False, {}), (True, True, {}), ("teeth", True, teeth)):
+        out[key] = clone(Face(source.mesh.points, source.mesh.triangles(), source_marks.points,
+                              eyes, "source"),
+                         Face(head.mesh.points, head.mesh.triangles(), head_marks, parts,
+                              "target"),
+                         [("jawOpen", jaw)], fitting_fdps(source_marks),
+                         CloneSettings(interior=enabled), [PartPair(p) for p in parts])
     return head, out
 
 
@@ -115,3 +118,21 @@ def test_away_from_the_source_face_the_head_moves_less_than_bound(ict_head_jaw):
     bound = np.linalg.norm(results[False].deltas["jawOpen"][far], axis=1)
     extended = np.linalg.norm(results[True].deltas["jawOpen"][far], axis=1)
     assert extended.max() < 0.25 * bound.max()
+
+
+def test_teeth_the_source_lacks_move_tooth_by_tooth_rigidly_with_their_side(ict_head_jaw):
+    """Each of ICT's 32 teeth is one piece: bound to the lips, jawOpen stretches them 69x into
+    curtains; as a rigid part without a source part each stays a solid tooth, the lower ones
+    going down with the jaw as ICT's own do, the upper ones staying with the skull."""
+    head, results = ict_head_jaw
+    teeth = head.mesh.groups["M_Teeth"]
+    edges = edges_of(head.mesh.triangles())
+    bound = stretch(head.mesh.points, edges, results[False].deltas["jawOpen"], {"t": teeth})
+    solid = stretch(head.mesh.points, edges, results["teeth"].deltas["jawOpen"], {"t": teeth})
+    assert bound["t"] > 10 and solid["t"] == pytest.approx(1.0, abs=1e-9)
+    reference = head.blendshapes[0].deltas[teeth]
+    cloned = results["teeth"].deltas["jawOpen"][teeth]
+    lower = reference[:, 1] < -0.5  # ICT's own jawOpen takes the lower teeth down > 5 mm
+    assert lower.sum() > 1000 and (~lower).sum() > 1000
+    assert (cloned[lower, 1] < -0.5).mean() > 0.95
+    assert np.abs(cloned[~lower]).max() < 0.5 * np.abs(cloned[lower]).max()
