@@ -1,0 +1,184 @@
+"""Landmark detection measured: ``python -m benchmarks.landmarks [--quick]``.
+
+1. Accuracy: per FDP, the distance from the detected vertex to the known one in units of the
+   eye-corner distance |3.7 - 3.12| (median and worst over the required FDPs, median over all),
+   on the ICT sample face, the full ICT head (../shared/data/ict-facekit) and the MediaPipe
+   canonical face, upright at two render sizes, in metres instead of centimetres, turned 90
+   degrees and lying on its back.
+2. What it costs the clone: benchmark cases (benchmarks/cases.py) cloned with the known
+   feature points and with points detected on both faces; motion error side by side.
+3. Time: detection of a ~10k-vertex head (ICT remeshed to 10,000 skin vertices plus its eyes),
+   median of 3 runs after a first one that loads MediaPipe.
+
+Prints tables and writes benchmarks/results/landmarks-latest.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+if __package__ in (None, ""):  # python benchmarks/landmarks.py
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    __package__ = "benchmarks"
+
+import numpy as np  # noqa: E402
+from scipy.spatial.transform import Rotation  # noqa: E402
+
+from fmc_pipeline.cloning.clone import Face, clone  # noqa: E402
+from fmc_pipeline.evaluate import evaluate  # noqa: E402
+from fmc_pipeline.io import read_face  # noqa: E402
+from fmc_pipeline.landmarks import REQUIRED_FDPS, load_landmarks  # noqa: E402
+from fmc_pipeline.landmarks.detect import detect_landmarks  # noqa: E402
+
+from .cases import CASES, ROOT, SAMPLE, _with_eyes, remeshed_ict  # noqa: E402
+
+RESULTS = Path(__file__).resolve().parent / "results"
+SHARED = ROOT.parent / "shared" / "data"
+FACES = {
+    "ict_face": (SAMPLE / "ict_face.glb", SAMPLE / "ict_face.landmarks.json"),
+    "ict_full_head": (SHARED / "ict-facekit" / "generic_neutral_mesh.obj",
+                      ROOT / "tests" / "data" / "ict_full.landmarks.json"),
+    "mediapipe_face": (SAMPLE / "mediapipe_face.obj", SAMPLE / "mediapipe_face.landmarks.json"),
+}
+POSES = {  # name: (rotation, scale, render size)
+    "upright 256 px": (None, 1.0, 256),
+    "upright 512 px": (None, 1.0, 512),
+    "in metres": (None, 0.01, 256),
+    "turned 90 deg": (Rotation.from_euler("y", 90, degrees=True), 1.0, 256),
+    "lying on its back": (Rotation.from_euler("x", -90, degrees=True), 1.0, 256),
+}
+MOTION_CASES = ("self_mediapipe", "warp", "remesh_50", "remesh_200", "paper_size")
+QUICK_POSES = ("upright 256 px", "lying on its back")
+QUICK_CASES = ("self_mediapipe", "warp")
+
+
+def errors(vertices: np.ndarray, known: dict[str, int], found: dict[str, int]) -> dict:
+    scale = float(np.linalg.norm(vertices[known["3.7"]] - vertices[known["3.12"]]))
+    return {f: float(np.linalg.norm(vertices[found[f]] - vertices[known[f]])) / scale
+            for f in known if f in found}
+
+
+def summary(error: dict) -> dict:
+    required = [error[f] for f in REQUIRED_FDPS if f in error]
+    worst = max(REQUIRED_FDPS, key=lambda f: error.get(f, -1.0))
+    return {"required_median": statistics.median(required), "required_worst": max(required),
+            "required_worst_fdp": worst, "all_median": statistics.median(error.values()),
+            "missing": [f for f in REQUIRED_FDPS if f not in error]}
+
+
+def accuracy(poses: list[str]) -> list[dict]:
+    rows = []
+    for name, (mesh_path, points_path) in FACES.items():
+        asset = read_face(mesh_path)
+        known = dict(load_landmarks(points_path).points)
+        vertices, triangles = asset.mesh.points, asset.mesh.triangles()
+        for pose in poses:
+            rotation, scale, size = POSES[pose]
+            posed = vertices if rotation is None else vertices @ rotation.as_matrix().T
+            started = time.perf_counter()
+            found = detect_landmarks(posed * scale, triangles, size=size)
+            seconds = time.perf_counter() - started
+            error = errors(vertices, known, found.points)
+            rows.append({"face": name, "vertices": len(vertices), "pose": pose,
+                         "seconds": seconds, "views_searched": found.views_searched,
+                         **summary(error), "per_fdp": error})
+            row = rows[-1]
+            print(f"  {name} / {pose}: {100 * row['required_median']:.2f} % median, "
+                  f"{100 * row['required_worst']:.2f} % worst ({row['required_worst_fdp']}), "
+                  f"{seconds:.1f} s", flush=True)
+    return rows
+
+
+def _motion(case, source_points: dict, target_points: dict) -> float:
+    fdps = tuple(f for f in case.fit_fdps if f in source_points and f in target_points)
+    source = Face(case.source.points, case.source.triangles, source_points, case.source.parts,
+                  case.source.label)
+    target = Face(case.target.points, case.target.triangles, target_points, case.target.parts,
+                  case.target.label)
+    result = clone(source, target, case.shapes, fdps, parts=case.parts)
+    metrics = evaluate(case.target.points, case.reference, result.deltas, vertices=case.skin)
+    return float(metrics["overall"]["motion"])
+
+
+def motion(names: list[str]) -> list[dict]:
+    rows = []
+    for name in names:
+        case = CASES[name]()
+        detected_source = detect_landmarks(case.source.points, case.source.triangles).points
+        detected_target = detect_landmarks(case.target.points, case.target.triangles).points
+        known = _motion(case, dict(case.source.landmarks), dict(case.target.landmarks))
+        detected = _motion(case, detected_source, detected_target)
+        error = errors(case.target.points, dict(case.target.landmarks), detected_target)
+        rows.append({"case": name, "known_motion": known, "detected_motion": detected,
+                     "ratio": detected / known if known > 1e-9 else None,
+                     "target_required_median": summary(error)["required_median"]})
+        print(f"  {name}: motion {known:.2f} % known, {detected:.2f} % detected", flush=True)
+    return rows
+
+
+def timing(runs: int = 3) -> dict:
+    remeshed = remeshed_ict(10000, 3)
+    points, triangles, _ = _with_eyes(remeshed)
+    started = time.perf_counter()
+    detect_landmarks(points, triangles)
+    first = time.perf_counter() - started
+    times = []
+    for _ in range(runs):
+        started = time.perf_counter()
+        detect_landmarks(points, triangles)
+        times.append(time.perf_counter() - started)
+    return {"vertices": len(points), "skin_vertices": len(remeshed.remeshed.points),
+            "first_s": first, "median_s": statistics.median(times), "runs_s": times}
+
+
+def print_tables(record: dict) -> None:
+    print("\n| face | vertices | pose | required median | required worst | all median | s |")
+    print("|---|---|---|---|---|---|---|")
+    for r in record["accuracy"]:
+        print(f"| {r['face']} | {r['vertices']:,} | {r['pose']} | "
+              f"{100 * r['required_median']:.2f} % | {100 * r['required_worst']:.2f} % "
+              f"({r['required_worst_fdp']}) | {100 * r['all_median']:.2f} % | "
+              f"{r['seconds']:.1f} |")
+    if record["motion"]:
+        print("\n| case | motion error, known points | detected on both faces | ratio |")
+        print("|---|---|---|---|")
+        for r in record["motion"]:
+            ratio = "-" if r["ratio"] is None else f"{r['ratio']:.2f}x"
+            print(f"| {r['case']} | {r['known_motion']:.2f} % | {r['detected_motion']:.2f} % | "
+                  f"{ratio} |")
+    t = record["timing"]
+    if t:
+        print(f"\ndetection of a {t['vertices']:,}-vertex head ({t['skin_vertices']:,} skin + "
+              f"eyes): {t['median_s']:.2f} s median of {len(t['runs_s'])} "
+              f"(first call, loading MediaPipe: {t['first_s']:.2f} s)")
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.landmarks",
+                                     description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true",
+                        help=f"poses {', '.join(QUICK_POSES)}; cases {', '.join(QUICK_CASES)}")
+    parser.add_argument("--no-motion", action="store_true", help="skip the clone comparison")
+    args = parser.parse_args(argv)
+    print("accuracy (x eye-corner distance):", flush=True)
+    record = {"accuracy": accuracy(list(QUICK_POSES if args.quick else POSES))}
+    print("motion error:", flush=True)
+    record["motion"] = [] if args.no_motion else motion(
+        list(QUICK_CASES if args.quick else MOTION_CASES))
+    print("timing:", flush=True)
+    record["timing"] = timing()
+    print_tables(record)
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    path = RESULTS / ("landmarks-quick.json" if args.quick else "landmarks-latest.json")
+    path.write_text(json.dumps(record, indent=2) + "\n")
+    print(f"\nwrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,143 @@
+"""Landmark detection with the real MediaPipe model (fmc_pipeline/landmarks/detect.py).
+
+Known answers: on MediaPipe's canonical face, vertex i IS Face Mesh landmark i, so the sample's
+file (configs/sample/mediapipe_face.landmarks.json) is the right answer for every FDP. The mesh
+has 468 vertices, which keeps these real-model runs to about a second each; the accuracy on the
+ICT face and head is measured by ``python -m benchmarks.landmarks``, not here.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from conftest import SAMPLE
+from scipy.spatial.transform import Rotation
+
+from fmc_pipeline.cli import main
+from fmc_pipeline.errors import AssetError
+from fmc_pipeline.io import read_face
+from fmc_pipeline.landmarks import REQUIRED_FDPS, load_landmarks
+from fmc_pipeline.landmarks.checks import check_landmarks
+from fmc_pipeline.landmarks.detect import MEDIAPIPE_INDEX, detect_landmarks
+
+MP = SAMPLE / "mediapipe_face.obj"
+KNOWN = load_landmarks(SAMPLE / "mediapipe_face.landmarks.json").points
+
+
+@pytest.fixture(scope="module")
+def face():
+    asset = read_face(MP)
+    return asset.mesh.points, asset.mesh.triangles()
+
+
+@pytest.fixture(scope="module")
+def upright(face):
+    return detect_landmarks(*face)
+
+
+def errors_in_eye_corner_distances(vertices, points):
+    scale = np.linalg.norm(vertices[KNOWN["3.7"]] - vertices[KNOWN["3.12"]])
+    return {f: float(np.linalg.norm(vertices[points[f]] - vertices[KNOWN[f]]) / scale)
+            for f in KNOWN if f in points}
+
+
+def test_the_mapping_is_the_sample_files(face):
+    """MediaPipe index -> FDP is the canonical face's file, where vertex i is landmark i."""
+    assert MEDIAPIPE_INDEX == KNOWN
+
+
+def test_the_canonical_face_gets_every_fdp_near_its_own_landmark(face, upright):
+    vertices, triangles = face
+    assert set(upright.points) == set(KNOWN)  # no eye meshes: no pupils, nothing else missing
+    assert len(set(upright.points.values())) == len(upright.points)
+    error = errors_in_eye_corner_distances(vertices, upright.points)
+    required = [error[f] for f in REQUIRED_FDPS]
+    # measured 0.06 median, 0.17 worst (one front view, nearest vertex: about 0.05-0.06)
+    assert np.median(required) < 0.08
+    assert max(required) < 0.25
+    assert check_landmarks(vertices, triangles, upright.points) == []
+    assert upright.up @ [0, 1, 0] > 0.95 and upright.gaze @ [0, 0, 1] > 0.95
+    assert all(d.views >= 1 for d in upright.diagnostics.values())
+
+
+@pytest.mark.parametrize("turn", ["lying on its back", "turned 90 degrees"])
+def test_a_face_lying_down_or_turned_is_found_the_same(face, upright, turn):
+    vertices, triangles = face
+    rotation = (Rotation.from_euler("x", -90, degrees=True) if turn.startswith("lying")
+                else Rotation.from_euler("y", 90, degrees=True))
+    found = detect_landmarks(vertices @ rotation.as_matrix().T * 10.0, triangles)
+    assert found.views_searched > 1  # the upright front view saw no face
+    assert rotation.apply([0.0, 1.0, 0.0]) @ found.up > 0.95
+    error = errors_in_eye_corner_distances(vertices, found.points)
+    upright_error = errors_in_eye_corner_distances(vertices, upright.points)
+    assert np.median([error[f] for f in REQUIRED_FDPS]) < 0.08
+    assert np.median(list(error.values())) < np.median(list(upright_error.values())) + 0.02
+
+
+def test_no_face_is_a_clear_error():
+    import trimesh
+
+    ball = trimesh.creation.icosphere(subdivisions=3)
+    with pytest.raises(AssetError, match=r"^no face found in any of 24 views; is it a head\? "
+                                         r"choose the head mesh with --mesh$"):
+        detect_landmarks(ball.vertices, ball.faces)
+
+
+def _two_objects(tmp_path):
+    """The MediaPipe face and a box beside it, as one OBJ with two objects."""
+    lines = MP.read_text().splitlines()
+    count = sum(line.startswith("v ") for line in lines)
+    box = [f"v {x} {y} {z}" for x in (12, 16) for y in (-2, 2) for z in (-2, 2)]
+    quads = [(1, 2, 4, 3), (5, 7, 8, 6), (1, 5, 6, 2), (3, 4, 8, 7), (1, 3, 7, 5), (2, 6, 8, 4)]
+    path = tmp_path / "two.obj"
+    path.write_text("\n".join(["o face", *lines, "o box", *box,
+                               *(f"f {' '.join(str(count + i) for i in q)}" for q in quads)])
+                    + "\n")
+    return path
+
+
+def test_detect_command_writes_a_file_that_passes_its_checks_and_a_preview(tmp_path, capsys):
+    out, picture = tmp_path / "face.landmarks.json", tmp_path / "face.png"
+    assert main(["landmarks", "detect", str(MP), "-o", str(out), "--preview", str(picture)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].startswith("detected 57 feature points on mediapipe_face (468 vertices)")
+    document = json.loads(out.read_text())
+    assert document["mesh"] == "mediapipe_face" and len(document["points"]) == 57
+    assert main(["landmarks", "check", str(MP), str(out)]) == 0
+    assert picture.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_detect_on_a_multi_mesh_file(tmp_path):
+    """Two objects, --mesh chooses the face: the indices are the chosen object's."""
+    out = tmp_path / "two.landmarks.json"
+    argv = ["landmarks", "detect", str(_two_objects(tmp_path)), "-o", str(out), "-q"]
+    assert main(argv + ["--mesh", "face"]) == 0
+    assert json.loads(out.read_text())["mesh"] == "face"
+    points = json.loads(out.read_text())["points"]
+    vertices = read_face(MP).mesh.points  # the face comes first in both vertex orders
+    error = errors_in_eye_corner_distances(vertices, points)
+    assert np.median([error[f] for f in REQUIRED_FDPS]) < 0.08
+
+
+def test_detect_on_usd_and_gltf(tmp_path):
+    """The USD copy of the face, and a glTF written from it: the same points come out."""
+    usd_out, gltf_out = tmp_path / "usd.json", tmp_path / "gltf.json"
+    assert main(["landmarks", "detect", str(SAMPLE / "mediapipe_face.usda"), "-o",
+                 str(usd_out), "-q"]) == 0
+    from fmc_pipeline.io import write_face
+
+    glb = tmp_path / "face.glb"
+    write_face(glb, read_face(MP))
+    assert main(["landmarks", "detect", str(glb), "-o", str(gltf_out), "-q"]) == 0
+    usd_points = json.loads(usd_out.read_text())["points"]
+    gltf_points = json.loads(gltf_out.read_text())["points"]
+    same = sum(usd_points[f] == gltf_points[f] for f in usd_points)
+    assert same >= 0.9 * len(usd_points)
+
+
+def test_detect_writes_json_only(tmp_path, capsys):
+    assert main(["landmarks", "detect", str(MP), "-o", str(tmp_path / "face.obj")]) == 2
+    assert capsys.readouterr().err == (f"error: {tmp_path / 'face.obj'}: --output: landmarks "
+                                       f"are written as .json\n")
