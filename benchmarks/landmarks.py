@@ -3,8 +3,8 @@
 1. Accuracy: per FDP, the distance from the detected vertex to the known one in units of the
    eye-corner distance |3.7 - 3.12| (median and worst over the required FDPs, median over all),
    on the ICT sample face, the full ICT head (../shared/data/ict-facekit) and the MediaPipe
-   canonical face, upright at two render sizes, in metres instead of centimetres, turned 90
-   degrees and lying on its back.
+   canonical face, upright (512 px views, the default, and 256 px), in metres instead of
+   centimetres, turned 90 degrees and lying on its back.
 2. What it costs the clone: benchmark cases (benchmarks/cases.py) cloned with the known
    feature points and with points detected on both faces; motion error side by side.
 3. Time: detection of a ~10k-vertex head (ICT remeshed to 10,000 skin vertices plus its eyes),
@@ -46,14 +46,14 @@ FACES = {
     "mediapipe_face": (SAMPLE / "mediapipe_face.obj", SAMPLE / "mediapipe_face.landmarks.json"),
 }
 POSES = {  # name: (rotation, scale, render size)
-    "upright 256 px": (None, 1.0, 256),
-    "upright 512 px": (None, 1.0, 512),
-    "in metres": (None, 0.01, 256),
-    "turned 90 deg": (Rotation.from_euler("y", 90, degrees=True), 1.0, 256),
-    "lying on its back": (Rotation.from_euler("x", -90, degrees=True), 1.0, 256),
+    "upright": (None, 1.0, 512),
+    "upright, 256 px views": (None, 1.0, 256),
+    "in metres": (None, 0.01, 512),
+    "turned 90 deg": (Rotation.from_euler("y", 90, degrees=True), 1.0, 512),
+    "lying on its back": (Rotation.from_euler("x", -90, degrees=True), 1.0, 512),
 }
 MOTION_CASES = ("self_mediapipe", "warp", "remesh_50", "remesh_200", "paper_size")
-QUICK_POSES = ("upright 256 px", "lying on its back")
+QUICK_POSES = ("upright", "lying on its back")
 QUICK_CASES = ("self_mediapipe", "warp")
 
 
@@ -127,13 +127,16 @@ def timing(runs: int = 3) -> dict:
     started = time.perf_counter()
     detect_landmarks(points, triangles)
     first = time.perf_counter() - started
-    times = []
+    times, cpu = [], []
     for _ in range(runs):
-        started = time.perf_counter()
+        started, started_cpu = time.perf_counter(), time.process_time()
         detect_landmarks(points, triangles)
         times.append(time.perf_counter() - started)
+        cpu.append(time.process_time() - started_cpu)
+    # CPU time beside the wall clock: on a shared machine the wall clock counts other jobs too
     return {"vertices": len(points), "skin_vertices": len(remeshed.remeshed.points),
-            "first_s": first, "median_s": statistics.median(times), "runs_s": times}
+            "first_s": first, "median_s": statistics.median(times), "runs_s": times,
+            "cpu_s": statistics.median(cpu)}
 
 
 def print_tables(record: dict) -> None:
@@ -153,8 +156,9 @@ def print_tables(record: dict) -> None:
                   f"{ratio} |")
     t = record["timing"]
     if t:
+        cpu = f", {t['cpu_s']:.2f} s of CPU" if "cpu_s" in t else ""
         print(f"\ndetection of a {t['vertices']:,}-vertex head ({t['skin_vertices']:,} skin + "
-              f"eyes): {t['median_s']:.2f} s median of {len(t['runs_s'])} "
+              f"eyes): {t['median_s']:.2f} s median of {len(t['runs_s'])}{cpu} "
               f"(first call, loading MediaPipe: {t['first_s']:.2f} s)")
 
 
@@ -163,18 +167,27 @@ def main(argv=None) -> int:
                                      description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true",
                         help=f"poses {', '.join(QUICK_POSES)}; cases {', '.join(QUICK_CASES)}")
-    parser.add_argument("--no-motion", action="store_true", help="skip the clone comparison")
+    parser.add_argument("--parts", default="accuracy,motion,timing",
+                        help="which of accuracy, motion, timing to run (comma-separated); the "
+                             "others are kept from the last record")
     args = parser.parse_args(argv)
-    print("accuracy (x eye-corner distance):", flush=True)
-    record = {"accuracy": accuracy(list(QUICK_POSES if args.quick else POSES))}
-    print("motion error:", flush=True)
-    record["motion"] = [] if args.no_motion else motion(
-        list(QUICK_CASES if args.quick else MOTION_CASES))
-    print("timing:", flush=True)
-    record["timing"] = timing()
+    parts = set(args.parts.split(","))
+    path = RESULTS / ("landmarks-quick.json" if args.quick else "landmarks-latest.json")
+    record = json.loads(path.read_text()) if path.exists() else {}
+    record.setdefault("accuracy", [])
+    record.setdefault("motion", [])
+    record.setdefault("timing", {})
+    if "accuracy" in parts:
+        print("accuracy (x eye-corner distance):", flush=True)
+        record["accuracy"] = accuracy(list(QUICK_POSES if args.quick else POSES))
+    if "motion" in parts:
+        print("motion error:", flush=True)
+        record["motion"] = motion(list(QUICK_CASES if args.quick else MOTION_CASES))
+    if "timing" in parts:
+        print("timing:", flush=True)
+        record["timing"] = timing()
     print_tables(record)
     RESULTS.mkdir(parents=True, exist_ok=True)
-    path = RESULTS / ("landmarks-quick.json" if args.quick else "landmarks-latest.json")
     path.write_text(json.dumps(record, indent=2) + "\n")
     print(f"\nwrote {path}")
     return 0

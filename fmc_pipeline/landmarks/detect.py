@@ -22,8 +22,9 @@ eye-corner distance, with misses over the openings):
 2. *Views.* Front, yaw +-20 degrees and pitch +-15 degrees about the face found, framed on the
    face; each detection's 478 pixels are cast back along the very rays that drew them.
 3. *Combine.* Per landmark the median of its hits over the views, after dropping views where the
-   hit is grazing (|n . ray| < 0.3) or lands off the skin (an eyeball behind a lid, a tooth
-   behind the lips), then hits far from that median (another surface in front: hidden).
+   hit is grazing (n . ray < 0.3), lands off the skin (an eyeball behind a lid, a tooth behind
+   the lips) or on the inside of the head (seen through the mouth), then hits far from that
+   median (another surface in front: hidden).
 4. *Map and snap.* MediaPipe index -> FDP as on the canonical face, where vertex i is landmark i
    (configs/sample/mediapipe_face.landmarks.json, docs/landmarks.md); the nearest skin vertex,
    each FDP its own. Eye and inner-lip points whose rays pass through an opening of the mesh
@@ -81,8 +82,9 @@ OPENING_FDPS = frozenset({"2.2", "2.3", "2.4", "2.5", "2.6", "2.7", "2.8", "2.9"
 _LEFT_EYE, _RIGHT_EYE, _CHIN, _TOP = (263, 362), (33, 133), 152, 10
 
 SEARCH_SIZE = 256           # px, views that look for the face
-DETECT_SIZE = 256           # px, views that place the points (MediaPipe crops the face to
-#                             192 px: 256-768 px renders of the canonical face measured alike)
+DETECT_SIZE = 512           # px, views that place the points: on the sample faces 512 px
+#                             beat 384 and 256 (required median: ICT 1.9/2.0/2.5 %, MediaPipe
+#                             2.7/4.0/6.0 %) at about 4x the render time of 256
 VIEWS = ((0.0, 0.0), (20.0, 0.0), (-20.0, 0.0), (0.0, 15.0), (0.0, -15.0))  # (yaw, pitch) deg
 GRAZING = 0.3               # |n . ray| below this: the view sees the point edge-on
 HIDDEN = 0.04               # x eye-corner distance: a hit this far from the median is another
@@ -414,6 +416,11 @@ def _place(scene: Scene, hits: _Hits, scale: float, up: np.ndarray):
     facing = np.stack(hits.facing)
     origins, directions = np.stack(hits.origins), np.stack(hits.directions)
     on_mesh = triangles >= 0
+    # Which side of the triangles is the outside: the side most landmark hits see (a mesh wound
+    # inside out has its normals inward). A hit on the other side is the inside of the head
+    # seen through an opening, never the point itself.
+    outside = 1.0 if (facing[on_mesh] >= 0).mean() >= 0.5 else -1.0
+    facing = facing * outside
     mapped = [i for i in MEDIAPIPE_INDEX.values()]
     labels = tri_component[triangles[:, mapped][on_mesh[:, mapped]]]
     skin = int(np.bincount(labels).argmax())
@@ -435,7 +442,8 @@ def _place(scene: Scene, hits: _Hits, scale: float, up: np.ndarray):
                 continue  # no eye meshes behind the lids: no pupils
             candidates = points[good, index]
         else:
-            through = ~(hit_component == skin)
+            # through the opening: past the skin onto another mesh, nothing, or the inside
+            through = (hit_component != skin) | (facing[:, index] < 0)
             candidates = points[good & ~through, index]
             if fdp in OPENING_FDPS and through.sum() > (good & ~through).sum():
                 # Most rays pass through the opening (a slit or a hole): take the front-most

@@ -74,12 +74,13 @@ class Camera:
 
 @dataclass(frozen=True)
 class Hits:
-    """Where rays met the mesh: per ray the triangle (-1: missed), the point and its cosine
-    to the ray (1: head-on, near 0: grazing)."""
+    """Where rays met the mesh: per ray the triangle (-1: missed), the point and the cosine of
+    the triangle's normal to the ray back to the camera (1: head-on, near 0: grazing, < 0: the
+    triangle's back, e.g. the inside of a head seen through its mouth)."""
 
     triangle: np.ndarray  # (K,) int64
     point: np.ndarray     # (K, 3) float64, NaN where missed
-    facing: np.ndarray    # (K,) float64, |n . ray|, 0 where missed
+    facing: np.ndarray    # (K,) float64, -n . ray, 0 where missed
 
 
 class Scene:
@@ -113,7 +114,7 @@ class Scene:
             where, ray, tri = self.mesh.ray.intersects_location(origins, directions,
                                                                 multiple_hits=False)
             triangle[ray], point[ray] = tri, where
-            facing[ray] = np.abs(np.einsum("ij,ij->i", self.face_normals[tri], directions[ray]))
+            facing[ray] = -np.einsum("ij,ij->i", self.face_normals[tri], directions[ray])
         return Hits(triangle, point, facing)
 
     def render(self, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
