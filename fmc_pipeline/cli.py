@@ -82,7 +82,8 @@ def _run(args) -> int:
                      f"{t['clone']:.2f} s, total {t['total']:.2f} s")
     for warning in report["warnings"]:
         _say(args.quiet, f"warning: {warning}")
-    for path in report["outputs"] + [str(clean(config.report))]:
+    detected = list(report.get("landmarks_detected", {}).values())
+    for path in report["outputs"] + [str(clean(config.report))] + detected:
         _say(args.quiet, f"wrote {path}")
     return 0
 

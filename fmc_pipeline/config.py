@@ -67,6 +67,7 @@ class FaceSpec:
     synthesize_from: str = "bumps"
     fap_table: Path | None = None  # hand-edited FAP table (file) or "preset:NAME" for the rig
     landmark_checks: bool = True  # the geometric plausibility checks (landmarks/checks.py)
+    landmarks_auto: bool = False  # landmarks: auto - detect them (landmarks/detect.py)
 
 
 @dataclass(frozen=True)
@@ -565,7 +566,7 @@ class _Builder:
             path=self.input_file(data["path"], (key, "path")),
             mesh=None if mesh is None else _as_list(mesh),
             landmarks=self.input_file(data["landmarks"], (key, "landmarks"))
-            if "landmarks" in data else None,
+            if data.get("landmarks", "auto") != "auto" else None,
             blendshapes=self.blendshapes(data["blendshapes"], (key, "blendshapes"))
             if "blendshapes" in data else None,
             include=tuple(_as_list(data.get("include", FaceSpec.include))),
@@ -573,6 +574,7 @@ class _Builder:
             synthesize=self.synthesize(data, key),
             **self.synthesize_how(data.get("synthesize"), key),
             landmark_checks=bool(data.get("landmark_checks", True)),
+            landmarks_auto=data.get("landmarks") == "auto",
         )
 
     def synthesize_how(self, value, key: str) -> dict:

@@ -18,7 +18,7 @@ import numpy as np
 from . import __version__
 from .cloning.clone import CloneResult, CloneSettings, Face, PartPair, clone
 from .config import Config, FaceSpec, selected_shape_names
-from .errors import AssetError, ConfigError, FmcError, blame, located
+from .errors import AssetError, ConfigError, FmcError, LandmarkError, blame, located
 from .geometry import face_normals
 from .io import ReadOptions, adapter_for, read_face, trust
 from .landmarks import REQUIRED_FDPS, fitting_fdps, load_landmarks, validate_landmarks
@@ -36,6 +36,7 @@ class LoadedFace:
     landmarks: Landmarks
     spec: FaceSpec
     warnings: tuple[str, ...] = ()  # soft landmark-check findings, for the report
+    detected: Path | None = None  # landmarks: auto - where the detected points are written
 
 
 @dataclass(frozen=True)
@@ -57,7 +58,7 @@ class Job:
 
 # --------------------------------------------------------------------------------- reading
 
-def load_face(spec: FaceSpec, label: str) -> LoadedFace:
+def load_face(spec: FaceSpec, label: str, *, detected_to: Path | None = None) -> LoadedFace:
     """Read a face and its feature points, and check they belong together.
 
     An error that names no field gets the config key that named the file (``target.path``).
@@ -71,7 +72,10 @@ def load_face(spec: FaceSpec, label: str) -> LoadedFace:
         shape_files = [str(p) for p in (shapes or {}).values()]
         key = f"{label}.blendshapes" if error.file in shape_files else f"{label}.path"
         raise located(error, path, key) from None
-    landmarks, where = _landmarks(spec, asset, path, label)
+    if spec.landmarks_auto:
+        landmarks, where = _detected(asset, path, label, detected_to), (path, f"{label}.landmarks")
+    else:
+        landmarks, where = _landmarks(spec, asset, path, label)
     with blame(*where):
         validate_landmarks(landmarks, asset.mesh.vertex_count, required=REQUIRED_FDPS,
                            mesh_label=label)
@@ -79,7 +83,42 @@ def load_face(spec: FaceSpec, label: str) -> LoadedFace:
         compute_fapu({f: asset.mesh.points[v] for f, v in landmarks.points.items()})
         warnings = _plausible(asset, landmarks, label) if spec.landmark_checks else []
     _check_surface(asset, path)
-    return LoadedFace(asset, landmarks, spec, tuple(warnings))
+    return LoadedFace(asset, landmarks, spec, tuple(warnings),
+                      detected_to if spec.landmarks_auto else None)
+
+
+def _detected(asset: FaceAsset, path: Path, label: str, detected_to: Path | None) -> Landmarks:
+    """landmarks: auto - the feature points detected on the face (landmarks/detect.py)."""
+    from .landmarks.detect import detect_landmarks, up_hint
+    from .landmarks.io import REQUIRED_FDPS as required
+
+    with blame(path, f"{label}.landmarks"):
+        found = detect_landmarks(asset.mesh.points, asset.mesh.triangles(), up=up_hint(asset))
+        missing = [f for f in required if f not in found.points]
+        if missing:
+            raise LandmarkError(f"landmarks: auto could not place the required FDP(s) "
+                                f"{', '.join(missing)}")
+    return Landmarks(found.points, source=str(detected_to or path), mesh=asset.mesh.name)
+
+
+def _check_detected_paths(config: Config) -> None:
+    """landmarks: auto writes beside the report: never over an input, never onto a folder."""
+    from .io.atomic import same_file
+    from .outputs import config_inputs
+
+    for spec, label in ((config.source, "source"), (config.target, "target")):
+        if not spec.landmarks_auto:
+            continue
+        path = detected_landmarks_path(config, spec, label)
+        if path.is_dir() or any(same_file(path, item) for item in config_inputs(config)):
+            what = "is a folder" if path.is_dir() else "would overwrite an input"
+            raise ConfigError(f"landmarks: auto writes {path}, which {what}",
+                              file=str(config.path), field=f"{label}.landmarks")
+
+
+def detected_landmarks_path(config: Config, spec: FaceSpec, label: str) -> Path:
+    """Where a run writes the points it detected for ``landmarks: auto``: beside the report."""
+    return clean(config.report).parent / f"{clean(spec.path).stem}.{label}.landmarks.json"
 
 
 def _plausible(asset: FaceAsset, landmarks: Landmarks, label: str) -> list[str]:
@@ -174,13 +213,16 @@ def _within_asset_roots(function):
 def prepare(config: Config) -> Job:
     """Every check that needs no fitting: outputs first, then both faces and the parts."""
     check_outputs(config)
-    source = load_face(config.source, "source")
+    _check_detected_paths(config)
+    source = load_face(config.source, "source",
+                       detected_to=detected_landmarks_path(config, config.source, "source"))
     source_parts = _part_vertices(config, source, "source")
     warnings: list[str] = []
     rig_solve: dict | None = None
     if config.source.synthesize:
         source, rig_solve = _synthesized(source, source_parts, warnings)
-    target = load_face(config.target, "target")
+    target = load_face(config.target, "target",
+                       detected_to=detected_landmarks_path(config, config.target, "target"))
     for k, output in enumerate(config.outputs):
         if output.options.get("mode") == "layer" and target.asset.format != "usd":
             raise ConfigError("a layer goes over a USD target; this target is "
@@ -246,7 +288,8 @@ def _synthesized(face: LoadedFace, parts: dict[str, np.ndarray],
     warnings.extend(f"source: synthesize: {note}" for note in notes)
     asset = face.asset
     return LoadedFace(FaceAsset(mesh, tuple(shapes), asset.path, asset.format, asset.document,
-                                asset.metadata), face.landmarks, face.spec, face.warnings), report
+                                asset.metadata), face.landmarks, face.spec, face.warnings,
+                      face.detected), report
 
 
 # ------------------------------------------------------------------------------- cloning
@@ -348,8 +391,23 @@ def run(config: Config, progress: Progress | None = None) -> dict:
         report["timings_s"].update(write=finished - cloned_at, total=finished - started)
         return json.dumps(report, indent=2, default=_json_default) + "\n"
 
+    detected = [face for face in (source, target) if face.detected is not None]
+    report["landmarks_detected"] = {label: str(face.detected) for label, face in
+                                    (("source", source), ("target", target)) if face.detected}
     write_all(config, output_asset, render)
+    _write_detected(detected)
     return report
+
+
+def _write_detected(faces: list[LoadedFace]) -> None:
+    """landmarks: auto - the detected points, written once the outputs are in place (a failed
+    run writes nothing), so the run can be repeated with them."""
+    from .landmarks.io import write_landmarks
+
+    for face in faces:
+        write_landmarks(face.detected, face.landmarks, mesh=face.asset.mesh.name,
+                        comment=f"detected on {face.spec.path.name} by landmarks: auto "
+                                f"(MediaPipe Face Mesh 0.10.14; fmc_pipeline/landmarks/detect.py)")
 
 
 def _json_default(value):

@@ -141,3 +141,20 @@ def test_detect_writes_json_only(tmp_path, capsys):
     assert main(["landmarks", "detect", str(MP), "-o", str(tmp_path / "face.obj")]) == 2
     assert capsys.readouterr().err == (f"error: {tmp_path / 'face.obj'}: --output: landmarks "
                                        f"are written as .json\n")
+
+
+def test_landmarks_auto_detects_writes_beside_the_report_and_repeats(workspace, capsys):
+    target = {"path": "in/mediapipe_face.obj", "landmarks": "auto"}
+    config = workspace.small_config(target=target)
+    assert main(["validate", "-q", config]) == 0
+    assert not workspace.path("out").exists()  # validate detects, and writes nothing
+    assert main(["run", config]) == 0
+    detected = workspace.path("out/mediapipe_face.target.landmarks.json")
+    assert f"wrote {detected}" in capsys.readouterr().out
+    report = json.loads(workspace.path("out/face.report.json").read_text())
+    assert report["landmarks_detected"] == {"target": str(detected)}
+    points = load_landmarks(detected)
+    assert points.mesh == "mediapipe_face" and set(REQUIRED_FDPS) <= set(points.points)
+    again = workspace.small_config("again.yaml", target={
+        "path": "in/mediapipe_face.obj", "landmarks": "out/mediapipe_face.target.landmarks.json"})
+    assert main(["validate", "-q", again]) == 0
