@@ -112,12 +112,15 @@ def motion(names: list[str]) -> list[dict]:
         detected_source = detect_landmarks(case.source.points, case.source.triangles).points
         detected_target = detect_landmarks(case.target.points, case.target.triangles).points
         known = _motion(case, dict(case.source.landmarks), dict(case.target.landmarks))
-        detected = _motion(case, detected_source, detected_target)
+        missing = sorted(set(REQUIRED_FDPS) - set(detected_source) - set(detected_target))
+        detected = None if missing else _motion(case, detected_source, detected_target)
         error = errors(case.target.points, dict(case.target.landmarks), detected_target)
         rows.append({"case": name, "known_motion": known, "detected_motion": detected,
-                     "ratio": detected / known if known > 1e-9 else None,
+                     "ratio": detected / known if detected is not None and known > 1e-9
+                     else None, "missing": missing,
                      "target_required_median": summary(error)["required_median"]})
-        print(f"  {name}: motion {known:.2f} % known, {detected:.2f} % detected", flush=True)
+        shown = f"{detected:.2f} %" if detected is not None else f"not placed: {missing}"
+        print(f"  {name}: motion {known:.2f} % known, {shown} detected", flush=True)
     return rows
 
 
@@ -152,8 +155,9 @@ def print_tables(record: dict) -> None:
         print("|---|---|---|---|")
         for r in record["motion"]:
             ratio = "-" if r["ratio"] is None else f"{r['ratio']:.2f}x"
-            print(f"| {r['case']} | {r['known_motion']:.2f} % | {r['detected_motion']:.2f} % | "
-                  f"{ratio} |")
+            shown = (f"{r['detected_motion']:.2f} %" if r["detected_motion"] is not None
+                     else f"{', '.join(r['missing'])} not placed")
+            print(f"| {r['case']} | {r['known_motion']:.2f} % | {shown} | {ratio} |")
     t = record["timing"]
     if t:
         cpu = f", {t['cpu_s']:.2f} s of CPU" if "cpu_s" in t else ""
