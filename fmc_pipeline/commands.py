@@ -65,6 +65,10 @@ def evaluate(args) -> list[str]:
         skin[indices] = False
     scores = metrics.evaluate(target.mesh.points, {s.name: s.deltas for s in reference.blendshapes},
                               cloned, dict(job.target.landmarks.points), vertices=skin)
+    scores["avatar"] = metrics.avatar_scores(
+        target.mesh.points, target.mesh.triangles(), target.mesh.groups,
+        {s.name: s.deltas for s in reference.blendshapes}, cloned,
+        dict(job.target.landmarks.points))
     lines = metrics.format_table(scores, max_shapes=args.max_shapes).splitlines()
     if args.json is not None:
         atomic_write_text(args.json, json.dumps(scores, indent=2) + "\n")

@@ -441,3 +441,21 @@ def closure(points: np.ndarray, deltas: np.ndarray,
         moved = (points[a] + deltas[a]) - (points[b] + deltas[b])
         out[name] = float(moved @ gap / length ** 2)
     return out
+
+
+def avatar_scores(points: np.ndarray, triangles: np.ndarray, groups: Mapping[str, np.ndarray],
+                  reference: Mapping[str, np.ndarray], cloned: Mapping[str, np.ndarray],
+                  landmarks: Mapping[str, int]) -> dict:
+    """Per shape scored on both sides: worst edge stretch per part (the mesh's groups, or the
+    whole mesh) and closure per opening, the clone beside the reference."""
+    edges = edges_of(triangles)
+    parts = dict(groups) or {"mesh": np.arange(len(points))}
+    out = {}
+    for name in reference:
+        if name not in cloned:
+            continue
+        out[name] = {"stretch": stretch(points, edges, cloned[name], parts),
+                     "stretch_reference": stretch(points, edges, reference[name], parts),
+                     "closure": closure(points, cloned[name], landmarks),
+                     "closure_reference": closure(points, reference[name], landmarks)}
+    return out

@@ -198,6 +198,14 @@ def test_evaluate_compares_the_meshes_the_config_chose(avatar_run, tmp_path, cap
                  str(tmp_path / "scores.json")]) == 0
     scores = json.loads((tmp_path / "scores.json").read_text())
     assert scores["shapes_scored"] == 2  # eyeBlinkLeft under its ARKit name, and jawOpen
+    # stretch per part and closure per opening, the clone beside the reference: the reference
+    # is the avatar run's own output, cloned the same way, so they agree
+    blink = scores["avatar"]["eyeBlinkLeft"]
+    assert set(blink["stretch"]) == {"face", "face/0"}
+    assert blink["stretch"]["face"] == pytest.approx(blink["stretch_reference"]["face"], rel=1e-4)
+    assert blink["closure"]["eye_left"] == pytest.approx(blink["closure_reference"]["eye_left"],
+                                                         abs=1e-4)
+    assert blink["closure"]["eye_left"] < 0.5 and blink["closure"]["eye_right"] > 0.9
     # --mesh overrides: the hat alone has another vertex count, refused by name
     assert main(["evaluate", str(config), "--reference", str(reference), "--mesh", "hat"]) == 2
     assert "has 8 vertices, the target 468" in capsys.readouterr().err
