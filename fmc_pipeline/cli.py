@@ -165,7 +165,13 @@ def _add_more_commands(commands) -> None:
                                  "ones, or a shipped preset (preset:ict-arkit); implies "
                                  "--from-rig")
     synthesize.set_defaults(handler=_command("synthesize"))
-    for command in (evaluate, animate, preview, synthesize):
+    inspect = commands.add_parser(
+        "inspect", help="read one file (mesh, .fap, landmarks .json, config .yaml) and say what "
+                        "it holds", description="Read FILE with the reader its suffix chooses "
+                        "and print one line about it; writes nothing.")
+    inspect.add_argument("file", type=Path)
+    inspect.set_defaults(handler=_command("inspect"))
+    for command in (evaluate, animate, preview, synthesize, inspect):
         command.add_argument("-q", "--quiet", action="store_true", help="print errors only")
 
 

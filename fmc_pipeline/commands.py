@@ -217,3 +217,27 @@ def _synthesize_from_rig(args, asset: FaceAsset, landmarks: dict, skin: np.ndarr
     lines = [rig_solve_summary(result.report)]
     lines += [f"wrote {clean(p)}" for p in [*paths, table_path, report_path]]
     return lines, result.warnings
+
+
+def inspect(args) -> list[str]:
+    """Read one file with the reader its suffix chooses and say what it holds; writes nothing.
+    A quick check of a vendor's file (and what the fuzzing harness, tools/fuzz.py, drives)."""
+    path = Path(args.file)
+    suffix = path.suffix.lower()
+    if suffix == ".fap":
+        from .mpeg4.fapstream import read_fap
+
+        stream = read_fap(path)
+        return [f"{clean(path)}: FAP stream {stream.version}, {stream.n_frames} frames at "
+                f"{stream.fps:g} fps"]
+    if suffix == ".json":
+        landmarks = load_landmarks(path)
+        return [f"{clean(path)}: {len(landmarks.points)} feature points"]
+    if suffix in (".yaml", ".yml"):
+        from .config import load_config
+
+        config = load_config(path)
+        return [f"{clean(path)}: config with {len(config.outputs)} output(s)"]
+    asset = read_face(path)
+    return [f"{clean(path)}: {asset.mesh.vertex_count} vertices, {len(asset.mesh.face_vertex_counts)} faces, "
+            f"{len(asset.blendshapes)} blendshapes"]

@@ -4,11 +4,12 @@ straightforward evaluator of UsdSkel blendshapes (see io/usd.py for the format's
 from __future__ import annotations
 
 import bisect
+import contextlib
 import hashlib
 import math
 import os
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -115,13 +116,28 @@ def _package_file(reference: str) -> str:
     return reference.split("[", 1)[0] if reference.endswith("]") else reference
 
 
+@contextlib.contextmanager
+def _usd_warnings_held() -> Iterator[None]:
+    """USD prints its warnings (unresolved asset paths, sublayer cycles) straight to the
+    terminal, which would break the one-line error; while a delegate is installed it does not.
+    What matters is reported by our own checks."""
+    delegate = UsdUtils.CoalescingDiagnosticDelegate()
+    try:
+        yield
+    finally:
+        del delegate
+
+
 def dependencies(path: str | os.PathLike[str]) -> list[Path]:
     """Every file the stage at ``path`` reads (its layers, then asset paths such as textures),
     each checked by the trust boundary before it is opened: a sublayer, reference or payload
     must resolve inside the root layer's folder or an allowed root, and so must every asset path
     (a .usdz packager would otherwise pack whatever file a layer names)."""
-    root = Path(path).absolute()
-    file = str(path)
+    with _usd_warnings_held():
+        return _dependencies(Path(path).absolute(), str(path))
+
+
+def _dependencies(root: Path, file: str) -> list[Path]:
     trust.check_input(root)
     layers: dict[Path, None] = {root.parent.resolve() / root.name: None}
     queue = [root]
@@ -163,6 +179,11 @@ def open_stage(path: str | os.PathLike[str]) -> Usd.Stage:
     """Open ``path`` fresh: layers of it that this process has open already are reloaded from
     disk first (Sdf shares open layers by path, and a file may have been replaced since). Every
     file it names passes the trust boundary first (:func:`dependencies`)."""
+    with _usd_warnings_held():
+        return _open_stage(path)
+
+
+def _open_stage(path: str | os.PathLike[str]) -> Usd.Stage:
     file = str(path)
     dependencies(path)
     loaded = {layer.identifier for layer in Sdf.Layer.GetLoadedLayers()}

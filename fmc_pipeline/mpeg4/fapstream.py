@@ -314,6 +314,9 @@ def _parse_header(source: str, number: int, line: str) -> tuple[str, str, float,
         # 1e-300 fps puts frames at 1e300 s and beyond: times overflow to inf
         _fail(source, number, f"header fps {fps_token!r} is outside {_FPS_RANGE[0]:g}.."
                               f"{_FPS_RANGE[1]:g}")
+    if len(count_token) > budgets.current().digits:
+        _fail(source, number, f"header frame count has {len(count_token)} digits, more than the "
+                              f"digits limit of {budgets.current().digits}")
     if not _UINT.fullmatch(count_token):
         _fail(source, number, f"header frame count {count_token!r} is not a non-negative "
                               f"integer (the header is 'version name fps nframes')")
@@ -349,6 +352,9 @@ def _parse_values(source: str, number: int, line: str, present: list[int]
     if not _UINT.fullmatch(tokens[0]):
         _fail(source, number, f"value line: frame number {tokens[0]!r} is not a non-negative "
                               f"integer")
+    if len(tokens[0]) > budgets.current().digits:
+        _fail(source, number, f"value line: frame number has {len(tokens[0])} digits, more than "
+                              f"the digits limit of {budgets.current().digits}")
     frame_no = int(tokens[0])
     values = tokens[1:]
     widths = {1: len(_VISEME_FIELDS), 2: len(_EXPRESSION_FIELDS)}
