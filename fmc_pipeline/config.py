@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 import jsonschema
+import numpy as np
 import yaml
 
 from . import budgets
@@ -275,6 +276,24 @@ def _construct_decimal_int(loader: yaml.SafeLoader, node: yaml.ScalarNode) -> in
     return int(text, 10)
 
 
+_QUOTED_OR_COMMENT = re.compile(r"""'[^']*'|"(?:\\.|[^"\\])*"|#[^\n]*""")
+
+
+def _flow_depth_problem(text: str) -> str | None:
+    """Before PyYAML sees the text: its scanner looks ahead over a whole flow collection, each
+    step over every open level, so ``[[[[...`` 100k deep takes minutes before the composer
+    could refuse it. Brackets outside quotes and comments are counted here instead."""
+    bare = _QUOTED_OR_COMMENT.sub("", text)
+    if "[" not in bare and "{" not in bare:
+        return None
+    steps = np.frombuffer(bare.encode("utf-8", "surrogatepass"), dtype=np.uint8)
+    change = (np.isin(steps, (ord("["), ord("{"))).astype(np.int64)
+              - np.isin(steps, (ord("]"), ord("}"))))
+    if change.size and int(np.cumsum(change).max()) > budgets.current().nesting:
+        return f"nested deeper than the nesting limit of {budgets.current().nesting}"
+    return None
+
+
 def _node_problem(node: yaml.Node) -> str | None:
     """Before anything walks the node graph: its size with every alias expanded (a 1 KB alias
     bomb expands to billions of nodes) and its depth, both under the budgets; iterative, and
@@ -320,6 +339,9 @@ class _Document:
 
     @classmethod
     def parse(cls, text: str, file: str) -> _Document:
+        problem = _flow_depth_problem(text)
+        if problem:
+            _raise(problem, file=file)
         loader = _Loader(text)
         try:
             node = loader.get_single_node()
@@ -545,6 +567,10 @@ class _Builder:
     def resolve(self, value: str, key: _KeyPath) -> Path:
         if "\0" in value:
             self.doc.error("a path cannot hold a NUL character", key)
+        try:
+            os.fsencode(value)
+        except UnicodeError:  # "\udae3" in YAML: a lone surrogate no file system can name
+            self.doc.error(f"{_show(value)} is not valid Unicode (a lone surrogate)", key)
         try:
             path = Path(value).expanduser()
         except RuntimeError as exc:  # ~unknownuser

@@ -393,6 +393,7 @@ def save(reader: str, files: dict[str, bytes]) -> Path:
     case = CORPUS / reader / digest
     case.mkdir(parents=True, exist_ok=True)
     for name, data in files.items():
+        (case / name).parent.mkdir(parents=True, exist_ok=True)
         (case / name).write_bytes(data)
     (case / "ORDER").write_text("\n".join(files) + "\n")
     return case

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 from pxr import Sdf, Tf, Usd, UsdGeom, UsdSkel, UsdUtils, Vt
 
+from .. import budgets
 from ..errors import AssetError
 from ..model import BlendShape, FaceAsset, Mesh
 from . import ReadOptions, trust
@@ -216,6 +217,12 @@ def _value_at_default(attr: Usd.Attribute):
 
 
 def _array(value, dtype, width: int | None, where: str, file: str) -> np.ndarray:
+    # USD has decompressed the array already (no API tells a crate array's length before);
+    # what is capped here is the copy and everything built from it (decision 011)
+    cap = 8 * budgets.current().vertices  # face-vertex indices run ~6x the vertices
+    if hasattr(value, "__len__") and len(value) > cap:
+        raise AssetError(f"holds {len(value)} elements, more than 8 x the vertices limit "
+                         f"({cap}; raise it with --limit vertices=N)", file=file, field=where)
     try:
         array = np.array(value, dtype=dtype)
     except (TypeError, ValueError) as exc:

@@ -1,0 +1,35 @@
+"""Replays the fuzzing harness's regression corpus (tests/security/corpus/<reader>/<case>/):
+every input tools/fuzz.py ever found breaking a rule, and the issue's hostile inputs, through
+the same checks (exit 0 or 2, one printable line, no traceback, nothing opened outside the
+roots, nothing written). Fast: a few dozen small files."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(REPO / "tools"))
+
+import fuzz  # noqa: E402
+
+CASES = sorted(p for p in (REPO / "tests/security/corpus").glob("*/*") if p.is_dir())
+sys.addaudithook(fuzz._Opened.hook)
+
+
+def _files(case: Path) -> dict[str, bytes]:
+    order = (case / "ORDER").read_text().split()
+    return {name: (case / name).read_bytes() for name in order}
+
+
+def test_the_corpus_covers_every_reader():
+    assert {case.parent.name for case in CASES} == set(fuzz.READERS)
+
+
+@pytest.mark.parametrize("case", CASES, ids=lambda c: f"{c.parent.name}/{c.name}")
+def test_corpus_case(case):
+    outcome, problems = fuzz.check(_files(case))
+    assert problems == []
+    assert outcome == "refused"  # every case in the corpus is hostile
