@@ -659,20 +659,25 @@ def _target_names(mesh, index: int = 0, file: str | None = None) -> list[str]:
     extras = mesh.extras if isinstance(mesh.extras, dict) else {}
     given = extras.get("targetNames")
     given = given if isinstance(given, list) else []
-    names: list[str] = []
-    explicit = {}
-    for i in range(_target_count(mesh)):
-        name = given[i] if i < len(given) and isinstance(given[i], str) and given[i] else None
-        if name is not None:
+    count = _target_count(mesh)
+    explicit: dict[str, int] = {}
+    for i, name in enumerate(given[:count]):
+        if isinstance(name, str) and name:
             if name in explicit:
                 # renaming one of them would move a name onto other data
                 raise AssetError(f"{trust._quoted(name)} is also targetNames[{explicit[name]}]; "
                                  f"shape names must be unique", file=file,
                                  field=f"meshes[{index}].extras.targetNames[{i}]")
             explicit[name] = i
-        name = name or f"target_{i}"
-        while name in names or (name in explicit and explicit[name] != i):
-            name = f"{name}_{i}"
+    names: list[str] = []
+    taken = set(explicit)  # a set: 10,000 targets must not take n^2 steps
+    for i in range(count):
+        name = given[i] if i < len(given) and isinstance(given[i], str) and given[i] else None
+        if name is None:  # generated names give way to every given one
+            name = f"target_{i}"
+            while name in taken:
+                name = f"{name}_{i}"
+            taken.add(name)
         names.append(name)
     return names
 

@@ -131,7 +131,8 @@ def _check_document(document, source: str) -> None:
 
 def _id_hint(fdp: str) -> str:
     group, _, index = fdp.partition(".")
-    if group.isdigit() and int(group) in GROUP_SIZES:
+    # isascii: str.isdigit() is True for '²', which int() refuses (found by tools/fuzz.py)
+    if group.isascii() and group.isdigit() and len(group) < 4 and int(group) in GROUP_SIZES:
         return f" (group {group} has {group}.1 to {group}.{GROUP_SIZES[int(group)]})"
     return " (ids are 'group.index', groups 2 to 11, e.g. '2.1')"
 

@@ -30,6 +30,5 @@ def test_the_corpus_covers_every_reader():
 
 @pytest.mark.parametrize("case", CASES, ids=lambda c: f"{c.parent.name}/{c.name}")
 def test_corpus_case(case):
-    outcome, problems = fuzz.check(_files(case))
+    _, problems = fuzz.check(_files(case))  # read within the bounds (10,000 targets), or refused
     assert problems == []
-    assert outcome == "refused"  # every case in the corpus is hostile
