@@ -22,7 +22,8 @@ from PIL import Image
 from playwright.sync_api import sync_playwright
 
 from fmc_pipeline.io import read_face
-from fmc_pipeline.landmarks.edit import open_session, views
+from fmc_pipeline.landmarks import REQUIRED_FDPS
+from fmc_pipeline.landmarks.edit import detector_for, open_session, views
 from fmc_pipeline.landmarks.edit.page import EditorPage
 from fmc_pipeline.mpeg4.fdps import FDPS
 
@@ -130,7 +131,8 @@ def workspace(tmp_path):
 def test_place_a_point_by_clicking_in_chromium(workspace, tmp_path):
     face, landmarks, truth = workspace
     session = open_session(face, landmarks=landmarks, output=tmp_path / "fixed.json")
-    editor = EditorPage(session, title="mediapipe_face.obj", port=_free_port())
+    editor = EditorPage(session, title="mediapipe_face.obj", port=_free_port(),
+                        detector=detector_for(session))
     outside: list[str] = []
     try:
         with sync_playwright() as playwright:
@@ -222,6 +224,23 @@ def test_place_a_point_by_clicking_in_chromium(workspace, tmp_path):
             front = views.front(points)
             _wait(lambda: np.allclose(client.camera.position, front.position, atol=1e-3),
                   "the front view")
+
+            # The detector's proposal, for review: every required point placed, the checks
+            # pass, each point near the known one; Undo takes the whole proposal back.
+            before = dict(session.landmarks)
+            page.get_by_role("button", name="Detect all points").click()
+            page.get_by_text("review them; Undo takes the whole proposal back").wait_for(
+                timeout=180_000)
+            page.get_by_text("Checks: all pass.").wait_for()
+            detected = dict(session.landmarks)
+            assert set(REQUIRED_FDPS) <= set(detected)
+            eye_corners = np.linalg.norm(points[truth["3.7"]] - points[truth["3.12"]])
+            for fdp in REQUIRED_FDPS:
+                gap = np.linalg.norm(points[detected[fdp]] - points[truth[fdp]])
+                assert gap < 0.25 * eye_corners, fdp
+            page.get_by_role("button", name="Undo").click()
+            page.get_by_text("Undone.").wait_for()
+            assert session.landmarks == before
             browser.close()
     finally:
         editor.stop()

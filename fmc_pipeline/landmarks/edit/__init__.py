@@ -7,6 +7,7 @@ camera for the view buttons. This module wires a command line to them.
 
 from __future__ import annotations
 
+import importlib.util
 import sys
 import time
 from pathlib import Path
@@ -47,6 +48,20 @@ def open_session(face: Path, *, mesh: str | None = None, landmarks: Path | None 
                        file_mesh_name=named, comment=comment)
 
 
+def detector_for(session: EditSession):
+    """The "detect" button's work on the session's mesh (``landmarks detect``'s detector), or
+    None when the ``[detect]`` extra (mediapipe) is not installed."""
+    if importlib.util.find_spec("mediapipe") is None:
+        return None
+
+    def detect() -> tuple[dict[str, int], tuple[str, ...]]:
+        from ..detect import detect_landmarks
+
+        found = detect_landmarks(session.points, session.triangles)
+        return dict(found.points), tuple(found.missing)
+    return detect
+
+
 def edit_command(args) -> int:
     """Serve the page until interrupted (Ctrl-C); says where it saved, or what is unsaved."""
     from .page import EditorPage
@@ -55,7 +70,7 @@ def edit_command(args) -> int:
                            output=args.output)
     page = EditorPage(session, title=f"{args.face.name}" + (f" ({args.mesh})" if args.mesh
                                                              else ""),
-                      host=args.host, port=args.port)
+                      host=args.host, port=args.port, detector=detector_for(session))
     sys.stdout.write(f"landmark editor for {args.face} at {page.url} (Ctrl-C to stop); "
                      f"saves to {session.output}\n")
     sys.stdout.flush()

@@ -22,6 +22,7 @@ from ..io import REQUIRED_FDPS
 from . import views
 from .session import MIRROR_PAIRS, EditSession, Finding
 
+Proposal = tuple[dict[str, int], tuple[str, ...]]  # detected FDP -> vertex, FDPs not placed
 _GREY = (205, 200, 195)
 _COLOURS = {
     "required": (215, 40, 40),  # placed required FDP
@@ -44,11 +45,12 @@ def _viser():
 class EditorPage:
     """One viser server showing one :class:`EditSession`; ``url`` is where to point a browser.
 
-    detector : None, or a function () -> dict[str, int] proposing points for the whole face.
+    detector : None, or a function () -> (points, missing) proposing FDP -> vertex for the
+        whole face and naming the FDPs it could not place (:func:`.detector_for`).
     """
 
     def __init__(self, session: EditSession, *, title: str, host: str = "127.0.0.1",
-                 port: int = 8080, detector: Callable[[], dict[str, int]] | None = None):
+                 port: int = 8080, detector: Callable[[], Proposal] | None = None):
         viser = _viser()
         self.session = session
         self.detector = detector
@@ -141,11 +143,12 @@ class EditorPage:
         return f"{fdp} removed."
 
     def _detect(self) -> str:
-        self.status.content = "Detecting..."
-        proposal = self.detector()
+        self.status.content = "Detecting (a few seconds)..."
+        proposal, missing = self.detector()
         self.session.replace_all(proposal)
-        return (f"Detected {len(proposal)} points: review them (Undo takes the whole "
-                f"proposal back).")
+        unplaced = f" It could not place {', '.join(missing)}." if missing else ""
+        return (f"Detected {len(proposal)} points: review them; Undo takes the whole proposal "
+                f"back.{unplaced}")
 
     def _save(self) -> str:
         path = self.session.save()
