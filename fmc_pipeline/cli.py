@@ -51,7 +51,13 @@ def _checked(config, args):
 
 
 def _validate(args) -> int:
+    from .batch.spec import is_batch_file
     from .config import load_config
+
+    if is_batch_file(args.config):
+        from .batch.command import validate_batch
+
+        return validate_batch(Path(args.config), args.quiet)
     from .pipeline import prepare
 
     config = _checked(load_config(args.config), args)
@@ -205,6 +211,56 @@ def _add_landmark_commands(commands) -> None:
     edit.set_defaults(handler=_edit_landmarks)
 
 
+def _batch(args) -> int:
+    from .batch import command
+
+    words = args.arguments
+    if args.workers is not None and args.workers < 1:
+        raise _usage("batch --workers N: N must be at least 1")
+    if args.resume and args.force:
+        raise _usage("batch: --resume and --force exclude each other")
+    if words[0] == "plan":
+        if len(words) != 2 or args.output is None:
+            raise _usage("batch plan BATCH.yaml -o DIR")
+        return command.plan_batch(Path(words[1]), args.output, args.json, args.quiet)
+    if len(words) != 1:
+        raise _usage("batch BATCH.yaml [--workers N] [--scheduler ADDRESS] [--resume]")
+    return command.run_batch(Path(words[0]), workers=args.workers, scheduler=args.scheduler,
+                             resume=not args.force, quiet=args.quiet, log_json=args.log_json,
+                             allow_roots=[str(p) for p in args.allow_root or []],
+                             limits=list(args.limit or []))
+
+
+def _usage(text: str):
+    from .errors import ConfigError
+
+    return ConfigError(f"usage: fmc-pipeline {text}", field="arguments")
+
+
+def _add_batch_command(commands) -> None:
+    batch = commands.add_parser(
+        "batch", help="clone one source onto every target of a batch file",
+        description="Run a batch file (schemas/batch.v1.schema.json): one source onto many "
+                    "targets, on a local process pool or a Dask cluster, with a JSON-lines "
+                    "manifest beside the outputs; a re-run skips the items that are up to date. "
+                    "`batch plan BATCH.yaml -o DIR` writes one run config per item instead and "
+                    "prints one `fmc-pipeline run` command per item.")
+    batch.add_argument("arguments", nargs="+", metavar="[plan] BATCH.yaml")
+    batch.add_argument("--workers", type=int, metavar="N",
+                       help="local worker processes (default: the core count)")
+    batch.add_argument("--scheduler", metavar="ADDRESS",
+                       help="run on the Dask scheduler at ADDRESS (tcp://host:8786)")
+    batch.add_argument("--resume", action="store_true",
+                       help="skip items done with the same inputs (the default)")
+    batch.add_argument("--force", action="store_true", help="run every item again")
+    batch.add_argument("--log-json", action="store_true",
+                       help="one JSON object per event on stdout, for log collectors")
+    batch.add_argument("-o", "--output", type=Path, metavar="DIR", help="plan: the folder")
+    batch.add_argument("--json", action="store_true", help="plan: print the plan as JSON")
+    batch.add_argument("-q", "--quiet", action="store_true", help="print errors only")
+    batch.set_defaults(handler=_batch)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="fmc-pipeline", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"fmc-pipeline {__version__}")
@@ -220,6 +276,7 @@ def build_parser() -> argparse.ArgumentParser:
         command.set_defaults(handler=handler)
     _add_more_commands(commands)
     _add_landmark_commands(commands)
+    _add_batch_command(commands)
     _add_safety_flags(commands)
     return parser
 

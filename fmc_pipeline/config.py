@@ -228,6 +228,23 @@ def selected_shape_names(names: list[str], spec: FaceSpec, *,
     return [n for n in names if not any(fnmatch.fnmatchcase(n, p) for p in spec.exclude)]
 
 
+def config_from_data(data: Any, config_path: Path, file: str | None = None) -> Config:
+    """A run config held as data (a batch item's effective config) through the same version,
+    schema and build checks as :func:`load_config`; relative paths resolve beside
+    ``config_path``, and errors name ``file`` (default: ``config_path``)."""
+    doc = _Document(str(config_path) if file is None else file, data, {}, {})
+    _check_version(doc)
+    _check_schema(doc)
+    return _build(doc, config_path)
+
+
+def read_document(path: Path, file: str | None = None) -> _Document:
+    """The YAML at ``path`` parsed with this module's rules and line numbers (for other file
+    kinds that share the config's YAML dialect, such as batch files)."""
+    file = str(path) if file is None else file
+    return _Document.parse(_read_text(path, file), file)
+
+
 @functools.cache
 def config_schema() -> dict[str, Any]:
     """The config JSON Schema (draft 2020-12) shipped inside the package."""
@@ -478,9 +495,10 @@ def _validator() -> jsonschema.Draft202012Validator:
     return jsonschema.Draft202012Validator(config_schema())
 
 
-def _check_schema(doc: _Document) -> None:
+def _check_schema(doc: _Document, validator: jsonschema.protocols.Validator | None = None
+                  ) -> None:
     problems = []
-    for error in _validator().iter_errors(doc.data):
+    for error in (validator or _validator()).iter_errors(doc.data):
         problems.extend(_explain(error, doc))
     if not problems:
         return

@@ -209,11 +209,20 @@ def _within_asset_roots(function):
     return wrapper
 
 
+@dataclass(frozen=True)
+class PreparedSource:
+    """The source face read and checked, its parts' vertices and the warnings of making it: what
+    a batch keeps per worker and reuses for every target with the same source (and parts)."""
+
+    face: LoadedFace
+    parts: dict[str, np.ndarray]
+    warnings: tuple[str, ...] = ()
+    rig_solve: dict | None = None
+
+
 @_within_asset_roots
-def prepare(config: Config) -> Job:
-    """Every check that needs no fitting: outputs first, then both faces and the parts."""
-    check_outputs(config)
-    _check_detected_paths(config)
+def prepare_source(config: Config) -> PreparedSource:
+    """Read and check the source face and its parts (synthesizing its shapes if asked)."""
     source = load_face(config.source, "source",
                        detected_to=detected_landmarks_path(config, config.source, "source"))
     source_parts = _part_vertices(config, source, "source")
@@ -221,6 +230,20 @@ def prepare(config: Config) -> Job:
     rig_solve: dict | None = None
     if config.source.synthesize:
         source, rig_solve = _synthesized(source, source_parts, warnings)
+    return PreparedSource(source, source_parts, tuple(warnings), rig_solve)
+
+
+@_within_asset_roots
+def prepare(config: Config, prepared: PreparedSource | None = None) -> Job:
+    """Every check that needs no fitting: outputs first, then both faces and the parts.
+
+    prepared : the source as :func:`prepare_source` made it for this config (a batch's cache).
+    """
+    check_outputs(config)
+    _check_detected_paths(config)
+    prepared = prepared or prepare_source(config)
+    source, source_parts, warnings = prepared.face, prepared.parts, list(prepared.warnings)
+    rig_solve = prepared.rig_solve
     target = load_face(config.target, "target",
                        detected_to=detected_landmarks_path(config, config.target, "target"))
     for k, output in enumerate(config.outputs):
@@ -343,10 +366,15 @@ def clone_job(config: Config, job: Job, progress: Progress | None = None) -> Clo
 
 
 @_within_asset_roots
-def run(config: Config, progress: Progress | None = None) -> dict:
-    """Run the whole job; returns the report (also written to config.report)."""
+def run(config: Config, progress: Progress | None = None,
+        prepared: PreparedSource | None = None) -> dict:
+    """Run the whole job; returns the report (also written to config.report).
+
+    prepared : the source already read for this config (:func:`prepare_source`), as a batch
+    worker keeps it.
+    """
     started = time.perf_counter()
-    job = prepare(config)
+    job = prepare(config, prepared)
     source, target, names = job.source, job.target, job.names
     read_at = time.perf_counter()
     shapes = {s.name: s for s in source.asset.blendshapes}
