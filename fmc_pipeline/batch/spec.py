@@ -189,8 +189,9 @@ def effective_config(name: str, entry: dict, data: dict, base: Path) -> dict[str
     parts = entry.get("parts", data.get("parts"))
     if parts:
         config["parts"] = copy.deepcopy(parts)
-    if "cloning" in data:
-        config["cloning"] = copy.deepcopy(data["cloning"])
+    for key in ("cloning", "names"):
+        if key in data:
+            config[key] = copy.deepcopy(data[key])
     config["outputs"] = [{**copy.deepcopy(o), "path": str(_resolve(_fill(o["path"], name), base))}
                          for o in data["outputs"]]
     if "report" in data:
