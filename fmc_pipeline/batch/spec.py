@@ -192,6 +192,8 @@ def effective_config(name: str, entry: dict, data: dict, base: Path) -> dict[str
     for key in ("cloning", "names"):
         if key in data:
             config[key] = copy.deepcopy(data[key])
+    if "asset_roots" in data:
+        config["asset_roots"] = [str(_resolve(root, base)) for root in data["asset_roots"]]
     config["outputs"] = [{**copy.deepcopy(o), "path": str(_resolve(_fill(o["path"], name), base))}
                          for o in data["outputs"]]
     if "report" in data:
