@@ -18,6 +18,7 @@ import shutil
 import signal
 import socket
 import tempfile
+import threading
 from collections.abc import Callable
 from pathlib import Path
 
@@ -198,28 +199,19 @@ class _Staging:
         short; a SIGINT/SIGTERM arriving mid-commit is held until the renames are done, so no
         stop can leave outputs of two runs side by side."""
         journal = _write_journal(journal_folder, self.moves) if journal_folder else None
-        interrupted: BaseException | None = None
-        stops = {signal.SIGINT, signal.SIGTERM}
-        masked = signal.pthread_sigmask(signal.SIG_BLOCK, stops)  # delivered when unmasked
-        try:
+        held: list = []
+        with _stops_held(held):
             for staged, destination, field in self.moves:
                 self.current = (destination, field)
-                while staged.exists():
-                    try:
-                        os.replace(staged, destination)
-                    except KeyboardInterrupt as stop:  # finish first, stop after
-                        interrupted = interrupted or stop
+                os.replace(staged, destination)
             self._committed = True
-        finally:
-            try:
-                signal.pthread_sigmask(signal.SIG_SETMASK, masked)
-            except KeyboardInterrupt as stop:  # the held signal, now delivered
-                interrupted = interrupted or stop
         if journal is not None:
             journal.unlink(missing_ok=True)
-        if interrupted is not None:
-            interrupted.committed = self.destinations()
-            raise interrupted
+        try:
+            _deliver(held)
+        except KeyboardInterrupt as stop:  # the held stop: the outputs are all in place
+            stop.committed = self.destinations()
+            raise
 
     def replaced(self) -> list[Path]:
         return [destination for staged, destination, _ in self.moves if not staged.exists()]
@@ -231,6 +223,38 @@ class _Staging:
             for folder in reversed(self._created):
                 with contextlib.suppress(OSError):  # not empty: a file was replaced after all
                     folder.rmdir()
+
+
+@contextlib.contextmanager
+def _stops_held(held: list):
+    """Hold SIGINT/SIGTERM while the block runs; on exit ``held`` lists (signal, handler) pairs.
+
+    Python-level handlers, not ``pthread_sigmask``: a signal sent to the process goes to any
+    thread that does not block it (usd-core's worker threads among them), and Python then runs
+    the handler in the main thread at once, so a mask on the main thread alone holds nothing.
+    Handlers can only be set from the main thread; elsewhere no stop reaches this code anyway.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    stops = (signal.SIGINT, signal.SIGTERM)
+    previous = {stop: signal.signal(stop, lambda signum, _frame: held.append(signum))
+                for stop in stops}
+    try:
+        yield
+    finally:
+        for stop, handler in previous.items():
+            signal.signal(stop, handler)
+        held[:] = [(signum, previous[signum]) for signum in dict.fromkeys(held)]
+
+
+def _deliver(held: list) -> None:
+    """Run the handler each held stop would have run (SIG_DFL: the default action)."""
+    for signum, handler in held:
+        if callable(handler):
+            handler(signum, None)
+        elif handler == signal.SIG_DFL:
+            signal.raise_signal(signum)
 
 
 _JOURNAL = ".fmc-commit-"

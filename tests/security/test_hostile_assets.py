@@ -9,6 +9,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import tracemalloc
 from pathlib import Path
 
@@ -326,10 +327,19 @@ def test_sigterm_during_the_commit_waits_for_it(workspace, capsys, monkeypatch):
 
     def replace(src, dst):
         if ".fmc-staging-" in str(src) and ".fmc-staging-" not in str(dst):
-            os.kill(os.getpid(), signal.SIGTERM)  # masked: delivered after the last rename
+            os.kill(os.getpid(), signal.SIGTERM)  # held: handled after the last rename
         real(src, dst)
     monkeypatch.setattr(outputs.os, "replace", replace)
-    assert main(["run", workspace.small_config()]) == 143
+    # Another live thread, as usd-core's workers are: the kernel may hand the process-directed
+    # signal to it, so holding the stop must not depend on the main thread's signal mask.
+    idle = threading.Event()
+    bystander = threading.Thread(target=idle.wait, daemon=True)
+    bystander.start()
+    try:
+        assert main(["run", workspace.small_config()]) == 143
+    finally:
+        idle.set()
+        bystander.join()
     assert "the commit had begun and was finished: 2 file(s) in place" in one_line(capsys)
     assert written(workspace) == {"out", "out/face.glb", "out/face.report.json"}
 
