@@ -200,14 +200,21 @@ class _Staging:
         stop can leave outputs of two runs side by side."""
         journal = _write_journal(journal_folder, self.moves) if journal_folder else None
         held: list = []
+        interrupted: BaseException | None = None
         with _stops_held(held):
             for staged, destination, field in self.moves:
                 self.current = (destination, field)
-                os.replace(staged, destination)
+                while staged.exists():
+                    try:
+                        os.replace(staged, destination)
+                    except KeyboardInterrupt as stop:  # raised by other code: finish first
+                        interrupted = interrupted or stop
             self._committed = True
         if journal is not None:
             journal.unlink(missing_ok=True)
         try:
+            if interrupted is not None:
+                raise interrupted
             _deliver(held)
         except KeyboardInterrupt as stop:  # the held stop: the outputs are all in place
             stop.committed = self.destinations()
