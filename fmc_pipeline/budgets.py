@@ -38,8 +38,9 @@ class Budgets:
     digits: int = 30
 
 
-_CURRENT: contextvars.ContextVar[Budgets] = contextvars.ContextVar("fmc_budgets",
-                                                                    default=Budgets())
+# Budgets is frozen, so one shared default instance is safe (B039 is about mutable defaults).
+_CURRENT: contextvars.ContextVar[Budgets] = contextvars.ContextVar(
+    "fmc_budgets", default=Budgets())  # noqa: B039
 NAMES = tuple(f.name for f in dataclasses.fields(Budgets))
 
 
@@ -81,8 +82,8 @@ def over(name: str, value: int | float, unit: str = "") -> str | None:
     cap = getattr(current(), name)
     if value <= cap:
         return None
-    return f"{value:g}{unit} exceeds the {name} limit of {cap:g}{unit} (raise it with --limit " \
-           f"{name}=N if the input is trusted)"
+    return (f"{value:g}{unit} exceeds the {name} limit of {cap:g}{unit} (raise it with --limit "
+            f"{name}=N if the input is trusted)")
 
 
 def check(name: str, value: int | float, *, file: str | None, field: str | None,

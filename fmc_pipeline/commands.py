@@ -228,8 +228,8 @@ def inspect(args) -> list[str]:
         from .mpeg4.fapstream import read_fap
 
         stream = read_fap(path)
-        return [f"{clean(path)}: FAP stream {stream.version}, {stream.n_frames} frames at "
-                f"{stream.fps:g} fps"]
+        return [(f"{clean(path)}: FAP stream {stream.version}, {stream.n_frames} frames at "
+                 f"{stream.fps:g} fps")]
     if suffix == ".json":
         landmarks = load_landmarks(path)
         return [f"{clean(path)}: {len(landmarks.points)} feature points"]
@@ -239,5 +239,6 @@ def inspect(args) -> list[str]:
         config = load_config(path)
         return [f"{clean(path)}: config with {len(config.outputs)} output(s)"]
     asset = read_face(path)
-    return [f"{clean(path)}: {asset.mesh.vertex_count} vertices, {len(asset.mesh.face_vertex_counts)} faces, "
-            f"{len(asset.blendshapes)} blendshapes"]
+    mesh = asset.mesh
+    return [(f"{clean(path)}: {mesh.vertex_count} vertices, {len(mesh.face_vertex_counts)} "
+             f"faces, {len(asset.blendshapes)} blendshapes")]

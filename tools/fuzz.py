@@ -433,18 +433,20 @@ def main_cli(argv=None) -> int:
         rows.append({"reader": reader, "examples": stats["ok"] + stats["refused"],
                      "ok": stats["ok"], "refused": stats["refused"], "failed": stats["failed"],
                      "seconds": round(time.perf_counter() - t0, 1)})
-        print(f"{reader:10s} {rows[-1]['examples']:7d} inputs  {stats['ok']:6d} read  "
-              f"{stats['refused']:6d} refused  {stats['failed']:4d} failed  "
-              f"{rows[-1]['seconds']:8.1f} s", flush=True)
+        sys.stdout.write(f"{reader:10s} {rows[-1]['examples']:7d} inputs  {stats['ok']:6d} read  "
+                         f"{stats['refused']:6d} refused  {stats['failed']:4d} failed  "
+                         f"{rows[-1]['seconds']:8.1f} s\n")
+        sys.stdout.flush()
     total = sum(r["examples"] for r in rows)
-    summary = {"readers_arg": args.readers, "examples_per_reader": args.examples, "seed": args.seed, "total": total,
+    summary = {"readers_arg": args.readers, "examples_per_reader": args.examples,
+               "seed": args.seed, "total": total,
                "failed": len(failures), "seconds": round(time.perf_counter() - started, 1),
                "peak_rss_mb": round(_peak_mb()), "readers": rows, "failures": failures[:200]}
     args.json.write_text(json.dumps(summary, indent=2) + "\n")
-    print(f"total {total} inputs, {len(failures)} failed, {summary['seconds']} s; "
-          f"wrote {args.json}")
+    sys.stdout.write(f"total {total} inputs, {len(failures)} failed, {summary['seconds']} s; "
+                     f"wrote {args.json}\n")
     for failure in failures[:20]:
-        print(f"  {failure['reader']}: {failure['problems']} -> {failure['saved']}")
+        sys.stdout.write(f"  {failure['reader']}: {failure['problems']} -> {failure['saved']}\n")
     return 1 if failures else 0
 
 

@@ -1238,7 +1238,6 @@ def _rewrite(doc: GltfDocument, asset: FaceAsset, metadata, path: Path) -> GltfB
     gltf = copy.deepcopy(doc.gltf)
     dec = _Decoder(doc.gltf, doc.buffers, str(doc.source))
     stage = _Stage(gltf)
-    before = _references(gltf)
     names = [s.name for s in asset.blendshapes]
     relaid = {m: (_rewrite_mesh(dec, stage, gltf, m, spans, asset, metadata, path), names)
               for m, spans in _first_instances(doc).items()}
@@ -1301,10 +1300,6 @@ def _view_slots(gltf: GLTF2) -> list[tuple[Any, str]]:
     slots += [(image.__dict__, "bufferView") for image in gltf.images or []
               if image.bufferView is not None]
     return slots
-
-
-def _references(gltf: GLTF2) -> tuple[set[int], set[int]]:
-    return ({h[k] for h, k in _accessor_slots(gltf)}, {h[k] for h, k in _view_slots(gltf)})
 
 
 def _drop_orphans(gltf: GLTF2, before: tuple[set[int], set[int]]) -> None:

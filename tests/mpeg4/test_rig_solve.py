@@ -174,7 +174,8 @@ def test_table_round_trip_and_hand_edit(ict, solved, tmp_path):
     assert edited.report["shapes"]["open_jaw"]["made"] == "table"
     for a, b in zip(edited.shapes, solved.shapes):
         if a.name != "open_jaw":
-            np.testing.assert_allclose(a.deltas, b.deltas, atol=2e-3 * np.abs(b.deltas).max())  # 1e-4 rounding
+            # the table stores weights to 1e-4
+            np.testing.assert_allclose(a.deltas, b.deltas, atol=2e-3 * np.abs(b.deltas).max())
 
 
 @pytest.mark.parametrize(("data", "match"), [
@@ -218,8 +219,8 @@ def test_synthesize_command_from_a_table(tmp_path, capsys):
                  str(SAMPLE / "ict_face.landmarks.json"), "--rigid", "9409:12549",
                  "--fap-table", "preset:ict-arkit", "-o", str(out)]) == 0
     printed = capsys.readouterr().out
-    assert "made 68 MPEG-4 shapes from the rig: 0 rig only, 0 rig with bump corrections, " \
-           "0 synthesized bumps, 68 from the table" in printed
+    assert ("made 68 MPEG-4 shapes from the rig: 0 rig only, 0 rig with bump corrections, "
+            "0 synthesized bumps, 68 from the table") in printed
     table = load_fap_table(tmp_path / "ict_rig.fap-table.json")
     assert table == load_fap_table("preset:ict-arkit")
     report = json.loads((tmp_path / "ict_rig.rig-solve.json").read_text())

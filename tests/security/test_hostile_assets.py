@@ -19,7 +19,6 @@ from fmc_pipeline import outputs
 from fmc_pipeline.cli import main
 from fmc_pipeline.errors import AssetError
 from fmc_pipeline.io import read_face, write_face
-from fmc_pipeline.io.trust import allowed_roots
 from fmc_pipeline.mpeg4.fapstream import parse_fap
 
 SECRET = b"PRIVATE-KEY-0123456789abcdef" * 4
