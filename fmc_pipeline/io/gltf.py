@@ -726,17 +726,23 @@ def _read_primitive(dec, prim, where, world, names, start, shapes, joint_matrice
     linear = world[:3, :3]
     if np.linalg.det(linear) < 0:
         triangles = triangles[:, [0, 2, 1]]
+    _add_targets(dec, prim, where, names, start, shapes, len(points),
+                 lambda deltas: deltas @ linear.T)
+    return points @ linear.T + world[:3, 3], triangles + start, None
+
+
+def _add_targets(dec, prim, where, names, start, shapes, n_points, turn):
+    """Each named POSITION morph target of ``prim``, turned into the scene frame by ``turn``."""
     for t, target in enumerate(prim.targets or []):
         index = _attribute(target, "POSITION")
         if index is None or t >= len(names):
             continue
         deltas = dec.positions(index, f"{where}.targets[{t}].POSITION")
-        if len(deltas) != len(points):
+        if len(deltas) != n_points:
             raise dec.fail(f"accessors[{index}]", f"{where}.targets[{t}].POSITION has "
                                                   f"{len(deltas)} elements, POSITION has "
-                                                  f"{len(points)}")
-        shapes.add(names[t], start, deltas @ linear.T)
-    return points @ linear.T + world[:3, 3], triangles + start, None
+                                                  f"{n_points}")
+        shapes.add(names[t], start, turn(deltas))
 
 
 def _read_skinned(dec, prim, where, names, start, shapes, points, triangles, skin):
@@ -745,16 +751,8 @@ def _read_skinned(dec, prim, where, names, start, shapes, points, triangles, ski
     linear = skin[:, :3, :3]
     mirrored = np.linalg.det(linear)[triangles].mean(axis=1) < 0
     triangles = np.where(mirrored[:, None], triangles[:, [0, 2, 1]], triangles)
-    for t, target in enumerate(prim.targets or []):
-        index = _attribute(target, "POSITION")
-        if index is None or t >= len(names):
-            continue
-        deltas = dec.positions(index, f"{where}.targets[{t}].POSITION")
-        if len(deltas) != len(points):
-            raise dec.fail(f"accessors[{index}]", f"{where}.targets[{t}].POSITION has "
-                                                  f"{len(deltas)} elements, POSITION has "
-                                                  f"{len(points)}")
-        shapes.add(names[t], start, np.einsum("nij,nj->ni", linear, deltas))
+    _add_targets(dec, prim, where, names, start, shapes, len(points),
+                 lambda deltas: np.einsum("nij,nj->ni", linear, deltas))
     placed = np.einsum("nij,nj->ni", linear, points) + skin[:, :3, 3]
     return placed, triangles + start, linear
 
