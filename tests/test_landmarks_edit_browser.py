@@ -55,15 +55,21 @@ def _wait(condition, what: str, timeout: float = 30.0):
         time.sleep(0.1)
 
 
-def _ray(camera: dict, rect: dict, x: float, y: float) -> tuple[np.ndarray, np.ndarray]:
-    """The view ray through CSS pixel (x, y) of a pinhole camera (vertical fov) whose image is
-    the canvas ``rect``: the textbook construction, written here apart from the editor."""
+def _basis(camera: dict) -> tuple[np.ndarray, ...]:
+    """Camera position and its forward, right and up unit vectors (right-handed, up kept)."""
     position, target, up = (np.array(camera[k], dtype=float) for k in ("position", "look_at",
                                                                           "up"))
     forward = (target - position) / np.linalg.norm(target - position)
     right = np.cross(forward, up)
     right /= np.linalg.norm(right)
     true_up = np.cross(right, forward)
+    return position, forward, right, true_up
+
+
+def _ray(camera: dict, rect: dict, x: float, y: float) -> tuple[np.ndarray, np.ndarray]:
+    """The view ray through CSS pixel (x, y) of a pinhole camera (vertical fov) whose image is
+    the canvas ``rect``: the textbook construction, written here apart from the editor."""
+    position, forward, right, true_up = _basis(camera)
     ndc_x = (x - rect["x"]) / rect["width"] * 2 - 1
     ndc_y = 1 - (y - rect["y"]) / rect["height"] * 2
     half = np.tan(camera["fov"] / 2)
@@ -73,12 +79,7 @@ def _ray(camera: dict, rect: dict, x: float, y: float) -> tuple[np.ndarray, np.n
 
 
 def _project(camera: dict, rect: dict, point: np.ndarray) -> tuple[float, float]:
-    position, target, up = (np.array(camera[k], dtype=float) for k in ("position", "look_at",
-                                                                          "up"))
-    forward = (target - position) / np.linalg.norm(target - position)
-    right = np.cross(forward, up)
-    right /= np.linalg.norm(right)
-    true_up = np.cross(right, forward)
+    position, forward, right, true_up = _basis(camera)
     v = point - position
     half = np.tan(camera["fov"] / 2)
     ndc_x = (v @ right) / (v @ forward) / (half * rect["width"] / rect["height"])
