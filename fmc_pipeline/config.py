@@ -238,6 +238,12 @@ def config_from_data(data: Any, config_path: Path, file: str | None = None) -> C
     return _build(doc, config_path)
 
 
+def parse_yaml(text: str, file: str) -> Any:
+    """YAML text under the config's rules and budgets (nesting, alias nodes, digits): for other
+    small YAML files a user names, such as FAP tables."""
+    return _Document.parse(text, file).data
+
+
 def read_document(path: Path, file: str | None = None) -> _Document:
     """The YAML at ``path`` parsed with this module's rules and line numbers (for other file
     kinds that share the config's YAML dialect, such as batch files)."""

@@ -472,12 +472,12 @@ def load_fap_table(spec: str | Path) -> dict[str, dict[str, float]]:
     except (OSError, UnicodeDecodeError) as error:
         raise ConfigError(f"cannot read the FAP table: {error}", file=str(path),
                           field="fap_table") from None
-    import yaml
+    # The same budgets as a config (nesting, YAML alias nodes, digits): a table is user input.
+    from .. import budgets
+    from ..config import parse_yaml
 
-    try:
-        data = yaml.safe_load(text) if path.suffix.lower() in (".yaml", ".yml") \
-            else json.loads(text)
-    except (ValueError, yaml.YAMLError) as error:
-        raise ConfigError(f"not a JSON/YAML FAP table: {str(error).splitlines()[0]}",
-                          file=str(path), field="fap_table") from None
+    if path.suffix.lower() in (".yaml", ".yml"):
+        data = parse_yaml(text, str(path))
+    else:
+        data = budgets.load_json(text, file=str(path), field="fap_table", error=ConfigError)
     return parse_fap_table(data, str(path))

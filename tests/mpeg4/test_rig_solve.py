@@ -208,6 +208,28 @@ def test_the_shipped_preset_is_the_ict_solve(solved):
         load_fap_table("preset:arkit52")
 
 
+HOSTILE_TABLES = {
+    # 9 levels of 9 aliases: a 1 kB file that PyYAML alone expands to 9^9 weights
+    "bomb.yaml": "a: &a [0.5, 0.5, 0.5, 0.5, 0.5, 0.5, 0.5, 0.5, 0.5]\n" + "".join(
+        f"{chr(98 + i)}: &{chr(98 + i)} [" + ", ".join([f"*{chr(97 + i)}"] * 9) + "]\n"
+        for i in range(8)),
+    "deep.json": "[" * 100_000 + "]" * 100_000,
+    "digits.json": '{"version": 1, "shapes": {"open_jaw": {"jawOpen": 1' + "0" * 5000 + "}}}",
+}
+
+
+@pytest.mark.parametrize("name", sorted(HOSTILE_TABLES))
+def test_hostile_tables_are_refused_in_one_line(tmp_path, name):
+    """A FAP table is user input: the config's budgets apply (alias nodes, nesting, digits)."""
+    path = tmp_path / name
+    path.write_text(HOSTILE_TABLES[name])
+    with pytest.raises(ConfigError) as refused:
+        load_fap_table(path)
+    message = str(refused.value)
+    assert str(path) in message and "\n" not in message
+    assert any(word in message for word in ("alias", "nodes", "nest", "digits")), message
+
+
 # ----------------------------------------------------------------------------- commands
 
 
