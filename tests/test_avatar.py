@@ -82,7 +82,8 @@ def write_config(folder: Path, **changes) -> Path:
 def avatar_run(tmp_path_factory):
     folder = tmp_path_factory.mktemp("avatar")
     build_avatar(folder)
-    report = run(load_config(write_config(folder)))
+    report = run(load_config(write_config(folder, outputs=[{"path": "out/avatar.glb"},
+                                                           {"path": "out/avatar.usda"}])))
     return folder, report, read_face(folder / "out" / "avatar.glb")
 
 
@@ -146,6 +147,41 @@ def test_every_mesh_is_written_with_one_consistent_target_list(avatar_run):
     # and each mesh is read on its own, by name, with its own deltas
     hat = read_face(folder / "out" / "avatar.glb", ReadOptions(mesh="hat"))
     assert all(not s.deltas.any() for s in hat.blendshapes)
+
+
+def test_the_usd_output_writes_every_mesh_each_with_its_own_shape_set(avatar_run):
+    """One prim per glTF mesh, at the GLB's place; the face and the brows each carry the whole
+    shape list (bound to one shared Skel/Anim), the static hat none; read back mesh by mesh,
+    every mesh moves exactly as in the GLB."""
+    from pxr import Usd, UsdGeom, UsdSkel
+
+    folder, _, out = avatar_run
+    stage = Usd.Stage.Open(str(folder / "out" / "avatar.usda"))
+    meshes = {p.GetName(): p for p in stage.Traverse() if p.IsA(UsdGeom.Mesh)}
+    assert set(meshes) == {"face", "hat", "brows"}
+    lists = {name: list(UsdSkel.BindingAPI(p).GetBlendShapesAttr().Get() or [])
+             for name, p in meshes.items()}
+    assert lists == {"face": ["eyeBlinkLeft", "jawOpen"], "brows": ["eyeBlinkLeft", "jawOpen"],
+                     "hat": []}
+    assert not meshes["hat"].HasAPI(UsdSkel.BindingAPI)
+    skeletons = {str(UsdSkel.BindingAPI(meshes[n]).GetInheritedSkeleton().GetPath())
+                 for n in ("face", "brows")}
+    assert len(skeletons) == 1
+    animations = [p for p in stage.Traverse() if p.IsA(UsdSkel.Animation)]
+    assert len(animations) == 1
+    assert list(UsdSkel.Animation(animations[0]).GetBlendShapesAttr().Get()) == lists["face"]
+    glb = {s.name: s.deltas for s in out.blendshapes}
+    for name in ("face", "hat", "brows"):
+        part = read_face(folder / "out" / "avatar.usda", ReadOptions(mesh=f"/Face/{name}"))
+        vertices = out.mesh.groups[name]
+        np.testing.assert_allclose(part.mesh.points, out.mesh.points[vertices], rtol=0,
+                                   atol=1e-5)
+        shapes = {s.name: s.deltas for s in part.blendshapes}
+        assert sorted(shapes) == sorted(lists[name])
+        for shape, deltas in shapes.items():
+            np.testing.assert_allclose(deltas, glb[shape][vertices], rtol=0, atol=1e-5)
+    face = read_face(folder / "out" / "avatar.usda", ReadOptions(mesh="/Face/face"))
+    assert len(face.metadata["landmarks"]) > 20  # the feature points go on the skin mesh
 
 
 def test_presets_spell_the_common_conventions():

@@ -52,6 +52,12 @@ Writing (writer options; the pipeline passes ``outputs[k].options``)
     points. Per-shape metadata that is a string, number or boolean goes to the BlendShape's
     ``customData`` (arrays and nested values are left out); ``inbetweens`` and
     ``normal_offsets`` metadata of the mesh's own vertex count are written back as such.
+    A face read from glTF is written as every mesh of the asset: one Mesh prim per node
+    instance, named after its glTF mesh, at its world-space place (:func:`mesh_pieces`). Each
+    mesh some shape moves carries the whole shape list (one consistent set per mesh, as the
+    glTF writer gives every mesh the same targets), all bound to the first mesh's Skeleton and
+    SkelAnimation; a mesh no shape moves (a static hat, hair) gets no shapes and no binding.
+    The feature points go on the mesh that holds them all (the skin).
     A target read from USD keeps its root prim name (the mesh's top-level ancestor, for a mesh at
     the root its defaultPrim) and mesh prim name (``/A/B/Face`` becomes ``/A/Face``), orientation,
     subdivision scheme, doubleSided, primvars (UVs, display colour; not ``normals`` nor
@@ -91,8 +97,9 @@ Writing (writer options; the pipeline passes ``outputs[k].options``)
 
 Not yet: joint skinning (skeletons, joint influences and skel animation other than blendshape
 weights are neither read into the model nor written; in layer mode they are kept as the target
-has them); time-varying topology and animated points; several meshes in one read; normals, UVs
-and materials in the model (which has none: a standalone output of a USD target copies the
+has them); time-varying topology and animated points; several meshes in one read (a
+multi-mesh USD is read one mesh at a time, by ``mesh``); normals, UVs and materials in the
+model (which has none: a standalone output of a USD target copies the
 primvars, but not material bindings nor GeomSubsets, and ``Mesh.groups`` are not written);
 cloning inbetweens and normal offsets (the core clones the full shapes; the writer computes no
 normalOffsets, renderers recompute normals from the deformed points).
@@ -113,7 +120,7 @@ from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdSkel, UsdUtils, Vt
 
 from .. import __version__
 from ..errors import OutputError
-from ..model import FaceAsset
+from ..model import BlendShape, FaceAsset
 from . import Adapter, register
 from .usd_author import (
     ShapeSpec,
@@ -188,11 +195,13 @@ def _stage_settings(asset: FaceAsset, options, path: Path, *,
     return known
 
 
-def _specs_for(asset: FaceAsset, n: int, *, reuse: Mapping[str, str] | None = None,
+def _specs_for(asset: FaceAsset, n: int, shapes: list[BlendShape] | None = None, *,
+               reuse: Mapping[str, str] | None = None,
                digests: Mapping[str, str] | None = None) -> list[ShapeSpec]:
+    """Specs of ``shapes`` (default: the face's own) on a mesh of ``n`` points."""
     defaults = asset.metadata.get("default_weights") or {}
     specs = []
-    for shape in asset.blendshapes:
+    for shape in asset.blendshapes if shapes is None else shapes:
         existing = None
         if reuse and shape.name in reuse and digests and \
                 digests.get(shape.name) == shape_digest(shape):
@@ -236,9 +245,79 @@ def _identifier(name: str | None, fallback: str) -> str:
     return text if text and text != "_" else fallback
 
 
+def mesh_pieces(asset: FaceAsset) -> list[tuple[str, np.ndarray]]:
+    """The meshes a standalone stage holds: one per node instance of a face read from glTF
+    (named after its mesh; every mesh of the avatar stays its own prim, as in the GLB), else the
+    one mesh. (name, sorted vertex indices of ``asset.mesh``) each."""
+    from .gltf import GltfDocument  # the glTF adapter is loaded whenever a face came from it
+
+    document, n = asset.document, asset.mesh.vertex_count
+    if not isinstance(document, GltfDocument) or document.vertex_count != n:
+        return [(asset.mesh.name, np.arange(n))]
+    spans: dict[tuple, list] = {}
+    for span in document.spans:
+        spans.setdefault((span.node, span.mesh), []).append(span)
+    meshes = document.gltf.meshes or []
+    pieces = []
+    for (_, m), group in spans.items():
+        name = meshes[m].name if isinstance(meshes[m].name, str) and meshes[m].name \
+            else f"mesh_{m}"
+        pieces.append((name, np.concatenate([np.arange(s.start, s.stop) for s in group])))
+    return pieces
+
+
+def _piece_faces(mesh_model, indices: np.ndarray, name: str, path: Path
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """The polygons of one piece, as (counts, indices) local to it; a polygon joining two
+    pieces cannot be written and is an error."""
+    counts, flat = mesh_model.face_vertex_counts, mesh_model.face_vertex_indices
+    local = np.full(mesh_model.vertex_count, -1, dtype=np.int64)
+    local[indices] = np.arange(len(indices))
+    polygon = np.repeat(np.arange(len(counts)), counts)
+    inside = local[flat] >= 0
+    whole = np.bincount(polygon, inside, len(counts)) == counts
+    touched = np.bincount(polygon, inside, len(counts)) > 0
+    if (touched & ~whole).any():
+        raise OutputError(f"{int((touched & ~whole).sum())} faces join mesh {name!r} to another "
+                          "mesh", file=str(path), field="mesh")
+    return counts[whole], local[flat[whole[polygon]]]
+
+
+def _shaped_pieces(asset: FaceAsset, pieces) -> list[bool]:
+    """Which meshes get the shape set: each a shape moves, all of them or none (one consistent
+    list per mesh, as glTF writes it); a mesh no shape moves (static: hair, a hat) gets none.
+    A single mesh always gets it, and so does the first when nothing moves anywhere."""
+    if len(pieces) == 1:
+        return [True]
+    shaped = [any(np.any(s.deltas[indices]) for s in asset.blendshapes)
+              for _, indices in pieces]
+    if not any(shaped):
+        shaped[0] = True
+    return shaped
+
+
+def _landmark_piece(landmarks, pieces) -> int | None:
+    """The mesh holding every feature point (the skin), if one does."""
+    if landmarks is None:
+        return None
+    for k, (_, indices) in enumerate(pieces):
+        if np.isin(landmarks[1], indices).all():
+            return k
+    return None
+
+
 def build_standalone(asset: FaceAsset, options: Mapping[str, Any], path: Path
                      ) -> tuple[Usd.Stage, list[Sdf.Path]]:
     """The standalone stage (module doc), in memory."""
+    stage, paths, _ = _build_standalone(asset, options, path)
+    return stage, paths
+
+
+def _build_standalone(asset: FaceAsset, options: Mapping[str, Any], path: Path
+                      ) -> tuple[Usd.Stage, list[Sdf.Path],
+                                 list[tuple[Usd.Prim, np.ndarray, list[Sdf.Path]]]]:
+    """The standalone stage, its shape paths, and per mesh: its prim, its vertices of
+    ``asset.mesh`` and its shape paths."""
     document = asset.document if isinstance(asset.document, UsdDocument) else None
     settings = _stage_settings(asset, options, path)
     mesh_model = asset.mesh
@@ -247,7 +326,6 @@ def build_standalone(asset: FaceAsset, options: Mapping[str, Any], path: Path
     landmarks = _landmark_values(asset, path)
     stage = Usd.Stage.CreateInMemory()
     root_name = _identifier(document.root_name if document else None, "Face")
-    mesh_name = _identifier(document.mesh_name if document else mesh_model.name, "Mesh")
     root = UsdSkel.Root.Define(stage, Sdf.Path.absoluteRootPath.AppendChild(root_name))
     stage.SetDefaultPrim(root.GetPrim())
     UsdGeom.SetStageUpAxis(stage, settings["upAxis"])
@@ -258,35 +336,84 @@ def build_standalone(asset: FaceAsset, options: Mapping[str, Any], path: Path
     layer = stage.GetRootLayer()
     layer.customLayerData = {"fmc_pipeline": __version__}
 
-    mesh = UsdGeom.Mesh.Define(stage, root.GetPath().AppendChild(mesh_name))
-    points = _vec3f(mesh_model.points)
-    mesh.CreatePointsAttr(points)
-    mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(
-        mesh_model.face_vertex_counts.astype(np.int32)))
-    mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(
-        mesh_model.face_vertex_indices.astype(np.int32)))
-    mesh.CreateExtentAttr(UsdGeom.PointBased.ComputeExtent(points))
-    attributes = dict(document.mesh_attributes) if document else {}
-    attributes.setdefault("subdivisionScheme", "none")
-    for name, value in attributes.items():
-        mesh.GetPrim().GetAttribute(name).Set(value)
-    if document is not None:
-        if not np.allclose(document.local_to_world, np.eye(4), rtol=0, atol=1e-12):
-            mesh.AddTransformOp().Set(Gf.Matrix4d(document.local_to_world.tolist()))
-        api = UsdGeom.PrimvarsAPI(mesh.GetPrim())
-        for pv in document.primvars:
-            primvar = api.CreatePrimvar(pv.name, Sdf.ValueTypeNames.Find(pv.type_name),
-                                        pv.interpolation, pv.element_size)
-            primvar.Set(pv.value)
-            if pv.indices is not None:
-                primvar.SetIndices(pv.indices)
-    if landmarks is not None:
-        _author_landmarks(mesh.GetPrim(), landmarks)
-    UsdSkel.BindingAPI.Apply(mesh.GetPrim())
-    paths = author_shapes(stage, mesh.GetPath(), _specs_for(asset, mesh_model.vertex_count),
-                          replace_list=True,
-                          fail=lambda m, f: OutputError(m, file=str(path), field=f))
-    return stage, paths
+    pieces = mesh_pieces(asset) if document is None else [(document.mesh_name,
+                                                            np.arange(mesh_model.vertex_count))]
+    shaped = _shaped_pieces(asset, pieces)
+    landmark_piece = _landmark_piece(landmarks, pieces)
+    taken: set[str] = set()
+    paths: list[Sdf.Path] = []
+    prims: list[tuple[Usd.Prim, np.ndarray, list[Sdf.Path]]] = []
+    skeleton = None
+    for k, (name, indices) in enumerate(pieces):
+        whole = len(pieces) == 1
+        counts, faces = ((mesh_model.face_vertex_counts, mesh_model.face_vertex_indices) if whole
+                         else _piece_faces(mesh_model, indices, name, path))
+        mesh_name = _identifier(name, "Mesh")
+        while mesh_name in taken:
+            mesh_name = f"{mesh_name}_{k}"
+        taken.add(mesh_name)
+        mesh = UsdGeom.Mesh.Define(stage, root.GetPath().AppendChild(mesh_name))
+        points = _vec3f(mesh_model.points[indices])
+        mesh.CreatePointsAttr(points)
+        mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(counts.astype(np.int32)))
+        mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(faces.astype(np.int32)))
+        mesh.CreateExtentAttr(UsdGeom.PointBased.ComputeExtent(points))
+        attributes = dict(document.mesh_attributes) if document else {}
+        attributes.setdefault("subdivisionScheme", "none")
+        for attr_name, value in attributes.items():
+            mesh.GetPrim().GetAttribute(attr_name).Set(value)
+        if document is not None:
+            if not np.allclose(document.local_to_world, np.eye(4), rtol=0, atol=1e-12):
+                mesh.AddTransformOp().Set(Gf.Matrix4d(document.local_to_world.tolist()))
+            api = UsdGeom.PrimvarsAPI(mesh.GetPrim())
+            for pv in document.primvars:
+                primvar = api.CreatePrimvar(pv.name, Sdf.ValueTypeNames.Find(pv.type_name),
+                                            pv.interpolation, pv.element_size)
+                primvar.Set(pv.value)
+                if pv.indices is not None:
+                    primvar.SetIndices(pv.indices)
+        if landmarks is not None and (whole or k == landmark_piece):
+            local = np.searchsorted(indices, landmarks[1])
+            _author_landmarks(mesh.GetPrim(), (landmarks[0], local))
+        if not shaped[k]:
+            prims.append((mesh.GetPrim(), indices, []))
+            continue
+        binding = UsdSkel.BindingAPI.Apply(mesh.GetPrim())
+        if skeleton is not None:  # the later meshes share the first one's Skel and Anim
+            binding.CreateSkeletonRel().SetTargets([skeleton])
+        shapes = None if whole else _sliced_shapes(asset, indices)
+        mesh_paths = author_shapes(stage, mesh.GetPath(),
+                                   _specs_for(asset, len(indices), shapes), replace_list=True,
+                                   fail=lambda m, f: OutputError(m, file=str(path), field=f))
+        paths += mesh_paths
+        prims.append((mesh.GetPrim(), indices, mesh_paths))
+        if skeleton is None:
+            skeleton = UsdSkel.BindingAPI(mesh.GetPrim()).GetInheritedSkeleton().GetPath()
+    return stage, paths, prims
+
+
+def _sliced_shapes(asset: FaceAsset, indices: np.ndarray) -> list[BlendShape]:
+    """The face's shapes on some of its vertices (one mesh of a multi-mesh stage), with their
+    per-vertex normal offsets and inbetweens cut the same way."""
+    n = asset.mesh.vertex_count
+
+    def cut(values):
+        return None if np.shape(values) != (n, 3) else np.asarray(values)[indices]
+
+    shapes = []
+    for shape in asset.blendshapes:
+        metadata = {k: v for k, v in shape.metadata.items()
+                    if k not in ("normal_offsets", "inbetweens")}
+        if cut(shape.metadata.get("normal_offsets")) is not None:
+            metadata["normal_offsets"] = cut(shape.metadata["normal_offsets"])
+        inbetweens = [{**ib, "offsets": cut(ib["offsets"]),
+                       "normal_offsets": cut(ib.get("normal_offsets"))}
+                      for ib in shape.metadata.get("inbetweens") or ()
+                      if cut(ib.get("offsets")) is not None]
+        if inbetweens:
+            metadata["inbetweens"] = inbetweens
+        shapes.append(BlendShape(shape.name, shape.deltas[indices], metadata))
+    return shapes
 
 
 def build_layer(asset: FaceAsset, options: Mapping[str, Any], path: Path
@@ -348,10 +475,15 @@ def _same_path(a: Path, b: Path) -> bool:
         return False
 
 
-def _check_stage(stage: Usd.Stage, paths, n: int, path: Path, baseline: set | None = None):
+def _check_stage(stage: Usd.Stage, groups: list[tuple[list[Sdf.Path], int]], path: Path,
+                 baseline: set | None = None):
+    """Every validator, and each mesh's shapes' pointIndices against that mesh's point count
+    (``groups``: (shape paths, point count) per mesh)."""
     errors = [e for e in validation_errors(stage)
               if baseline is None or _error_key(e) not in baseline]
-    problems = [describe_error(e) for e in errors] + check_blendshapes(stage, paths, n)
+    problems = [describe_error(e) for e in errors]
+    for shapes, n in groups:
+        problems += check_blendshapes(stage, shapes, n)
     if problems:
         raise OutputError(f"the written stage fails validation: {'; '.join(problems[:5])}"
                           + (f" (and {len(problems) - 5} more)" if len(problems) > 5 else ""),
@@ -444,14 +576,14 @@ def write_usd(path: Path, asset: FaceAsset, options: dict[str, Any]) -> list[Pat
             layer, stage, paths, relative = build_layer(asset, options, path)
             target = asset.document.path
             baseline = {_error_key(e) for e in validation_errors(open_stage(target))}
-            _check_stage(stage, paths, n, path, baseline)
+            _check_stage(stage, [(paths, n)], path, baseline)
             if suffix == ".usdz":
                 _package(layer, path)
             else:
                 _export(layer, path, sublayer=relative)
         else:
-            stage, paths = build_standalone(asset, options, path)
-            _check_stage(stage, paths, n, path)
+            stage, _, meshes = _build_standalone(asset, options, path)
+            _check_stage(stage, [(shapes, len(indices)) for _, indices, shapes in meshes], path)
             if suffix == ".usdz":
                 _package(stage.GetRootLayer(), path)
             else:
@@ -465,10 +597,12 @@ register(Adapter("usd", SUFFIXES, read=read_usd, write=write_usd,
                  options={"mode": _MODES, "up_axis": ("Y", "Z"), "meters_per_unit": float}))
 
 
-def _bake_joints(stage: Usd.Stage, animation) -> None:
+def _bake_joints(stage: Usd.Stage, animation,
+                 meshes: list[tuple[Usd.Prim, np.ndarray]]) -> None:
     """Head and eye rotations as joints with rigid skinning (animate.joint_bake): a static
     ``root`` joint, under it ``head`` (about 7.1) and the eyes (about their centres); every
-    vertex weighs 1 on one joint. Nothing is authored when nothing turns."""
+    vertex of every mesh weighs 1 on one joint (a mesh without shapes is bound to the skeleton
+    for this too). Nothing is authored when nothing turns."""
     from ..animate import joint_bake
 
     bake = joint_bake(animation)
@@ -476,7 +610,6 @@ def _bake_joints(stage: Usd.Stage, animation) -> None:
         return
     skel = next(UsdSkel.Skeleton(p) for p in stage.Traverse() if p.IsA(UsdSkel.Skeleton))
     anim = next(UsdSkel.Animation(p) for p in stage.Traverse() if p.IsA(UsdSkel.Animation))
-    mesh = next(p for p in stage.Traverse() if p.IsA(UsdGeom.Mesh))
     joints = Vt.TokenArray(["root", *(f"root/{j}" for j in bake.joints)])
     # Gf matrices act on row vectors: the transpose of the bake's column-vector matrices.
     bind = [Gf.Matrix4d(1.0)] + [Gf.Matrix4d(m.T.tolist()) for m in bake.bind]
@@ -494,12 +627,16 @@ def _bake_joints(stage: Usd.Stage, animation) -> None:
         quats = [Gf.Quatf(1.0)] + [Gf.Quatf(float(q[3]), float(q[0]), float(q[1]), float(q[2]))
                                    for q in bake.rotations[frame]]
         rotations.Set(Vt.QuatfArray(quats), Usd.TimeCode(float(frame)))
-    binding = UsdSkel.BindingAPI(mesh)
-    indices = (np.where(bake.vertex_joint < 0, -1, bake.vertex_joint) + 1).astype(np.int32)
-    binding.CreateJointIndicesPrimvar(False, 1).Set(Vt.IntArray.FromNumpy(indices))
-    binding.CreateJointWeightsPrimvar(False, 1).Set(
-        Vt.FloatArray.FromNumpy(np.ones(len(indices), dtype=np.float32)))
-    binding.CreateGeomBindTransformAttr(Gf.Matrix4d(1.0))
+    joint_of = (np.where(bake.vertex_joint < 0, -1, bake.vertex_joint) + 1).astype(np.int32)
+    for mesh, vertices in meshes:
+        binding = UsdSkel.BindingAPI.Apply(mesh)
+        if not UsdSkel.BindingAPI(mesh).GetInheritedSkeleton():
+            binding.CreateSkeletonRel().SetTargets([skel.GetPath()])
+        indices = joint_of[vertices]
+        binding.CreateJointIndicesPrimvar(False, 1).Set(Vt.IntArray.FromNumpy(indices))
+        binding.CreateJointWeightsPrimvar(False, 1).Set(
+            Vt.FloatArray.FromNumpy(np.ones(len(indices), dtype=np.float32)))
+        binding.CreateGeomBindTransformAttr(Gf.Matrix4d(1.0))
 
 
 def write_animated_usd(path: Path, asset: FaceAsset, animation) -> tuple[list[Path], list[str]]:
@@ -514,8 +651,8 @@ def write_animated_usd(path: Path, asset: FaceAsset, animation) -> tuple[list[Pa
         raise OutputError("animated USD output must end in .usd, .usda or .usdc", file=str(path))
     warnings: list[str] = []
     try:
-        stage, paths = build_standalone(asset, {}, path)
-        _bake_joints(stage, animation)
+        stage, _, meshes = _build_standalone(asset, {}, path)
+        _bake_joints(stage, animation, [(prim, indices) for prim, indices, _ in meshes])
         anims = [UsdSkel.Animation(p) for p in stage.Traverse() if p.IsA(UsdSkel.Animation)]
         if len(anims) != 1:
             raise OutputError(f"expected one SkelAnimation, found {len(anims)}", file=str(path))
@@ -533,7 +670,7 @@ def write_animated_usd(path: Path, asset: FaceAsset, animation) -> tuple[list[Pa
         stage.SetFramesPerSecond(float(animation.fps))
         stage.SetStartTimeCode(0.0)
         stage.SetEndTimeCode(float(max(0, animation.n_frames - 1)))
-        _check_stage(stage, paths, asset.mesh.vertex_count, path)
+        _check_stage(stage, [(shapes, len(indices)) for _, indices, shapes in meshes], path)
         path.parent.mkdir(parents=True, exist_ok=True)
         _export(stage.GetRootLayer(), path)
     except Tf.ErrorException as exc:
