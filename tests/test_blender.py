@@ -255,3 +255,65 @@ def test_gltf_and_usd_outputs_stand_at_the_same_size_and_place_in_blender(bpy_py
         assert np.abs(usd_keys[name]).max() > 1e-3, name  # the shape moves millimetres
         np.testing.assert_allclose(glb_keys[name], usd_keys[name][match], rtol=0, atol=1e-6,
                                    err_msg=name)
+
+
+# ----------------------------------------------------------------------------------------------
+# A whole avatar: ICT FaceKit's parts as a multi-mesh glTF (benchmarks/multimesh.py), one run
+# cloning its skin, follow, rigid and static meshes, written as GLB and USD
+
+
+@pytest.fixture(scope="module")
+def avatar_outputs(tmp_path_factory) -> dict:
+    from benchmarks.multimesh import build_avatar, write_config
+    from fmc_pipeline.config import load_config
+    from fmc_pipeline.pipeline import run
+
+    folder = tmp_path_factory.mktemp("ict_avatar")
+    built = build_avatar(folder)
+    report = run(load_config(write_config(folder, built)))
+    return {"glb": folder / "out" / "avatar.glb", "usd": folder / "out" / "avatar.usda",
+            "built": built, "report": report}
+
+
+def _meshes(report: dict, path: Path) -> dict[str, dict]:
+    entry = report[str(path)]
+    assert entry["result"] == ["FINISHED"], entry["result"]
+    return {m["name"]: m for m in entry["meshes"]}
+
+
+def test_blender_opens_the_whole_avatar_mesh_by_mesh_at_one_size_and_place(bpy_python,
+                                                                           avatar_outputs):
+    """Every mesh of the avatar comes in from both files with one shape-key set (the GLB gives
+    every mesh the run's list; the USD each mesh a shape moves, the static hat none), the hat
+    moves exactly 0, and each mesh's world-space box and motion agree between GLB and USD."""
+    paths = avatar_outputs
+    assert paths["report"]["replaced_target_blendshapes"] == ["jawOpen"]
+    names = sorted(paths["report"]["blendshapes"])
+    report = blender_import(bpy_python, "import_shape_keys.py", paths["glb"], paths["usd"])
+    glb, usd = _meshes(report, paths["glb"]), _meshes(report, paths["usd"])
+    assert set(glb) == set(usd) == set(paths["built"]["meshes"])
+    for name, count in paths["built"]["meshes"].items():
+        assert usd[name]["vertices"] == count, name
+        glb_basis, glb_keys = _world(glb[name])
+        usd_basis, usd_keys = _world(usd[name])
+        # same size and place: metres, the head 1.6 m up (Z-up in Blender), per mesh
+        for corner in (np.min, np.max):
+            np.testing.assert_allclose(corner(glb_basis, axis=0), corner(usd_basis, axis=0),
+                                       rtol=0, atol=1e-6, err_msg=name)
+        assert sorted(glb_keys) == names, name  # no second jawOpen: the avatar's own replaced
+        moved = any(np.abs(d).max() > 0 for d in glb_keys.values())
+        assert sorted(usd_keys) == (names if moved else []), name
+        distance, match = cKDTree(usd_basis).query(glb_basis)
+        assert distance.max() < 1e-6, name
+        for key, deltas in usd_keys.items():
+            np.testing.assert_allclose(glb_keys[key], deltas[match], rtol=0, atol=1e-6,
+                                       err_msg=f"{name} {key}")
+    skin, _ = _world(usd["skin"])
+    assert 1.5 < np.median(skin[:, 2]) < 1.7 and 0.1 < np.ptp(skin[:, 0]) < 0.3
+    # the static hat: exactly still in every key; the others move as their roles say
+    assert all(np.abs(d).max() == 0.0 for d in _world(glb["hat"])[1].values())
+    motion = {name: {k: np.linalg.norm(d, axis=1).max() for k, d in _world(glb[name])[1].items()}
+              for name in glb}
+    assert motion["skin"]["jawOpen"] > 0.01  # the chin drops centimetres
+    assert motion["teeth"]["jawOpen"] > 0.005  # the lower teeth go with it, rigidly
+    assert motion["occlusion"]["eyeBlink_L"] > 0.002  # the lid's shadow rides the lid
