@@ -36,7 +36,6 @@ import numpy as np
 import yaml
 
 from fmc_pipeline.io import ReadOptions, read_face, write_face
-
 from fmc_pipeline.landmarks.io import write_landmarks
 from fmc_pipeline.model import BlendShape, FaceAsset, Landmarks, Mesh
 
