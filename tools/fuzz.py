@@ -7,10 +7,11 @@ Each reader has a hypothesis generator that builds a file *almost* right (valid 
 hostile values: counts, lengths, frame numbers, nesting, aliases, control characters, files named
 outside the folder, devices) and runs ``fmc-pipeline inspect`` on it in-process. Every example
 must: exit 0 or 2; print at most one stderr line, ``error: ...``, printable, no traceback and
-no ``internal error``; stay within the time and memory bounds; open no file under the decoy
-folder ``outside/`` or under /dev, /proc, /etc (``sys.addaudithook`` on ``open``); and write
-nothing. An input that breaks a rule is saved under tests/security/corpus/<reader>/, which CI
-replays (tests/security/test_fuzz_corpus.py). Prints a table and writes JSON.
+no ``internal error``; stay within the time and memory bounds; open no file outside the allowed
+set (``sys.addaudithook`` on ``open``: the example's own folder, symlinks in it followed, its
+output folder, and the Python installation, site-packages and this package that imports read);
+and write nothing. An input that breaks a rule is saved under tests/security/corpus/<reader>/,
+which CI replays (tests/security/test_fuzz_corpus.py). Prints a table and writes JSON.
 """
 
 from __future__ import annotations
@@ -47,7 +48,6 @@ from fmc_pipeline.cli import main  # noqa: E402
 cli.build_parser = functools.cache(cli.build_parser)
 
 SECRET = b"FUZZ-SECRET-" + b"s" * 52
-FORBIDDEN_PREFIXES = ("/dev/", "/proc/", "/etc/")
 TIME_LIMIT_S = 20.0
 MEMORY_LIMIT_MB = 768  # growth of the peak RSS in one example
 
@@ -303,16 +303,55 @@ READERS = {"gltf": gltf_files, "usd": usd_files, "obj": obj_files, "fap": fap_fi
 
 # --------------------------------------------------------------------------- one example
 
+def _python_folders() -> tuple[tuple[str, ...], frozenset[str]]:
+    """Where imports legitimately read: the standard library, site-packages (usd-core's
+    plugInfo.json files among them), this repository's package (its schemas) and the
+    distribution metadata beside sys.path entries (entry points); and the sys.path entries
+    themselves, exactly (the import system probes a .zip entry or an editable-install hook)."""
+    import glob
+    import site
+    import sysconfig
+    entries = [os.path.abspath(e or os.curdir) for e in sys.path]
+    folders = {*sysconfig.get_paths().values(), *site.getsitepackages(),
+               site.getusersitepackages(), str(REPO / "fmc_pipeline")}
+    folders |= {m for e in entries for m in glob.glob(os.path.join(glob.escape(e), "*.*-info"))}
+    prefixes = tuple(os.path.join(os.path.realpath(f), "") for f in folders if f)
+    return prefixes, frozenset(entries)
+
+
 class _Opened:
+    """Every ``open`` while active must be inside ``allowed`` (folder prefixes ending in a
+    separator). Cheap: string prefixes on the absolute path, realpath (symlinks followed) only
+    inside the example's own folders, where a hostile symlink may point out."""
+
     forbidden: list[str] = []
-    decoy: str = ""
+    active: bool = False
+    python: tuple[str, ...] = ()
+    path_entries: frozenset[str] = frozenset()
+    example: tuple[str, ...] = ()
+    _for_path: tuple[str, ...] = ()
+
+    @classmethod
+    def watch(cls, *folders: Path) -> None:
+        if cls._for_path != tuple(sys.path):
+            cls.python, cls.path_entries = _python_folders()
+            cls._for_path = tuple(sys.path)
+        cls.example = tuple(os.path.join(os.path.realpath(f), "") for f in folders)
+        cls.forbidden, cls.active = [], True
 
     @classmethod
     def hook(cls, event, args):
-        if event != "open" or not args or not isinstance(args[0], str | bytes | os.PathLike):
+        if not cls.active or event != "open" or not args:
             return
-        path = os.fsdecode(args[0])
-        if (cls.decoy and cls.decoy in path) or path.startswith(FORBIDDEN_PREFIXES):
+        name = args[0]
+        if not isinstance(name, str | bytes | os.PathLike):
+            return  # a descriptor (os.fdopen): its open was checked
+        path = os.path.abspath(os.fsdecode(name))
+        if path.startswith(cls.example):
+            path = os.path.realpath(path)
+            if path.startswith(cls.example):
+                return
+        if not path.startswith(cls.python) and path not in cls.path_entries:
             cls.forbidden.append(path)
 
 
@@ -352,7 +391,7 @@ def check(files: dict[str, bytes]) -> tuple[str, list[str]]:
     try:
         main_file = materialise(files, folder)
         before = sorted(str(p) for p in main_file.parent.rglob("*"))
-        _Opened.decoy, _Opened.forbidden = str(folder / "outside"), []
+        _Opened.watch(main_file.parent, folder / "out")
         err, out = io.StringIO(), io.StringIO()
         started, peak = time.perf_counter(), _peak_mb()
         with contextlib.redirect_stderr(err), contextlib.redirect_stdout(out):
@@ -361,7 +400,7 @@ def check(files: dict[str, bytes]) -> tuple[str, list[str]]:
             except BaseException as exc:  # noqa: BLE001 - everything escaping main is a finding
                 code = f"raised {type(exc).__name__}: {exc}"[:300]
         elapsed, grown = time.perf_counter() - started, _peak_mb() - peak
-        _Opened.decoy = ""
+        _Opened.active = False
         problems = []
         lines = err.getvalue().splitlines()
         if code not in (0, 2):

@@ -5,6 +5,7 @@ roots, nothing written). Fast: a few dozen small files."""
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 
@@ -32,3 +33,22 @@ def test_the_corpus_covers_every_reader():
 def test_corpus_case(case):
     _, problems = fuzz.check(_files(case))  # read within the bounds (10,000 targets), or refused
     assert problems == []
+
+
+def test_the_audit_hook_refuses_any_open_outside_the_allowed_set(tmp_path):
+    """Not a list of forbidden places: anything outside the example's folders and the Python
+    installation is a finding, also when reached through a symlink inside the example."""
+    asset, elsewhere = tmp_path / "asset", tmp_path / "elsewhere"
+    asset.mkdir()
+    elsewhere.mkdir()
+    (asset / "face.bin").write_bytes(b"ok")
+    (elsewhere / "other.bin").write_bytes(b"private")
+    (asset / "link.bin").symlink_to(elsewhere / "other.bin")
+    fuzz._Opened.watch(asset, tmp_path / "out")
+    try:
+        for path in (asset / "face.bin", asset / "link.bin", elsewhere / "other.bin",
+                     Path(json.__file__), Path(fuzz.__file__)):
+            path.read_bytes()
+    finally:
+        fuzz._Opened.active = False
+    assert fuzz._Opened.forbidden == [str(elsewhere / "other.bin")] * 2 + [str(fuzz.__file__)]
