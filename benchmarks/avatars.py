@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from fmc_pipeline.cloning.clone import CloneSettings, Face, PartPair, clone
-from fmc_pipeline.evaluate import closure, edges_of, stretch
+from fmc_pipeline.evaluate import closure, edges_of, largest_openings, stretch
 from fmc_pipeline.io import ReadOptions, read_face
 from fmc_pipeline.landmarks import fitting_fdps, load_landmarks
 
@@ -112,17 +112,157 @@ def table(runs: list[dict], parts=("Face", "BackHead", "GumsTongue", "Teeth")) -
     return "\n".join(lines)
 
 
+# The production case (benchmarks/head.py): remeshed parts, warped head, known answers. The
+# knobs were chosen on TUNING and are reported on HELD_OUT (decision 014).
+TUNING = {"name": "head_60_warp1", "share": 0.6, "seed": 9, "warp": "smooth_warp"}
+HELD_OUT = {"name": "head_40_warp2", "share": 0.4, "seed": 21, "warp": "second_warp"}
+COMBINED = "jawOpen+mouthClose"  # ARKit's mouthClose closes the lips of an open jaw
+KEY_PARTS = ("Face", "HeadNeck", "MouthSocket", "GumsTongue", "Teeth", "EyeSocketLeft",
+             "EyeSocketRight")
+
+
+def _combine(deltas: dict, name: str) -> np.ndarray:
+    return sum(deltas[n] for n in name.split("+"))
+
+
+def production(spec: dict, settings: CloneSettings | None = None, remeshed=None,
+               shapes=None) -> dict:
+    """Clone ICT's face onto one production case; per shape (and jawOpen + mouthClose): motion
+    error per part, worst stretch per part (clone, the known answer, ICT's own on its original
+    head), closure per opening (clone, source, known answer), the static hat's largest motion;
+    and the issue's targets checked."""
+    from . import cases, head
+
+    if remeshed is None:
+        remeshed = head.remesh_parts(spec["share"], spec["seed"])
+    case = head.build(remeshed, shapes or head.SHAPES, getattr(cases, spec["warp"]))
+    settings = settings or CloneSettings()
+    started = time.perf_counter()
+    result = clone(case.source, case.target, case.shapes, case.fit_fdps, settings, case.parts)
+    seconds = time.perf_counter() - started
+    points = case.target.points
+    edges = edges_of(case.target.triangles)
+    head_points, head_triangles = head.full_head()
+    head_edges = edges_of(head_triangles)
+    head_parts = {n: np.arange(a, b) for n, (a, b) in head.PARTS.items()}
+    source_shapes = dict(case.shapes)
+    openings = {"source": largest_openings(case.source.points, source_shapes,
+                                           case.source.landmarks)}
+    shut = list(openings["source"])  # the target's openings are measured as the source's
+    openings["clone"] = largest_openings(points, result.deltas, case.target.landmarks, shut)
+    openings["reference"] = largest_openings(points, case.reference, case.target.landmarks, shut)
+    rows = {}
+    combined = [COMBINED] if all(n in case.reference for n in COMBINED.split("+")) else []
+    for name in [*case.reference, *combined]:
+        reference, cloned = _combine(case.reference, name), _combine(result.deltas, name)
+        errors = {}
+        largest = np.linalg.norm(reference, axis=1).max()
+        for part, indices in case.groups.items():
+            size = np.linalg.norm(reference[indices], axis=1)
+            moving = indices[size > MOVING]
+            # a part the answer barely moves (< 5 % of the shape's largest motion) has no
+            # meaningful relative error; its stretch still shows what the clone did there
+            if len(moving) and size.max() >= 0.05 * largest:
+                errors[part] = float(np.linalg.norm(reference[moving] - cloned[moving], axis=1)
+                                     .sum() / np.linalg.norm(reference[moving], axis=1).sum())
+        ict_own = sum(head.head_shape(n) for n in name.split("+"))
+        rows[name] = {
+            "motion_error": errors,
+            "stretch": stretch(points, edges, cloned, case.groups),
+            "stretch_reference": stretch(points, edges, reference, case.groups),
+            "stretch_source": stretch(head_points, head_edges, ict_own, head_parts),
+            "closure": closure(points, cloned, case.target.landmarks, openings["clone"]),
+            "closure_source": closure(case.source.points, _combine(source_shapes, name),
+                                      case.source.landmarks, openings["source"]),
+            "closure_reference": closure(points, reference, case.target.landmarks,
+                                         openings["reference"]),
+            "static_motion": float(np.abs(cloned[case.groups["Hat"]]).max()),
+        }
+    return {"case": spec, "settings": {"interior": settings.interior,
+                                       "contact": settings.contact},
+            "target_vertices": len(points), "parts": {n: len(v) for n, v in case.groups.items()},
+            "seconds": seconds, "interior_vertices": result.report.get("interior_vertices", 0),
+            "closed_like_the_source": result.report.get("closed_like_the_source", {}),
+            "shapes": rows, "targets": targets(rows)}
+
+
+def targets(rows: dict) -> dict:
+    """The issue's "Done when" on the production case, each with its figures and whether met."""
+    out = {}
+    if "jawOpen" in rows:
+        jaw = rows["jawOpen"]
+        ratio = jaw["stretch"]["MouthSocket"] / jaw["stretch_source"]["MouthSocket"]
+        out["jawOpen mouth-socket stretch / ICT's own (<= 1.25)"] = {"value": ratio,
+                                                                     "met": ratio <= 1.25}
+    for shape, opening in (("eyeBlink_L", "eye_left"), ("eyeBlink_R", "eye_right"),
+                           (COMBINED, "mouth")):
+        if shape not in rows:
+            continue
+        residual = abs(rows[shape]["closure"][opening] - rows[shape]["closure_source"][opening])
+        out[f"{shape} {opening} closure - source's (<= 0.02)"] = {"value": residual,
+                                                                   "met": residual <= 0.02}
+    still = max(row["static_motion"] for row in rows.values())
+    out["static hat's largest motion, cm (0)"] = {"value": still, "met": still == 0.0}
+    return out
+
+
+def production_tables(run: dict) -> str:
+    rows = run["shapes"]
+    title = (f"### {run['case']['name']} (interior {run['settings']['interior']}, contact "
+             f"{run['settings']['contact']}): {run['target_vertices']:,} vertices, "
+             f"{run['interior_vertices']:,} interior, clone {run['seconds']:.1f} s")
+    lines = [title, "",
+             "| target | value | met |", "|---|---|---|"]
+    lines += [f"| {k} | {v['value']:.3f} | {'yes' if v['met'] else 'NO'} |"
+              for k, v in run["targets"].items()]
+    parts = sorted({p for row in rows.values() for p in row["motion_error"]},
+                   key=list(run["parts"]).index)
+    lines += ["", "| motion error | " + " | ".join(parts) + " |", "|---" * (1 + len(parts)) + "|"]
+    for name, row in rows.items():
+        lines.append(f"| {name} | " + " | ".join(
+            f"{100 * row['motion_error'][p]:.1f} %" if p in row["motion_error"] else "-"
+            for p in parts) + " |")
+    lines += ["", "| worst stretch: clone (answer, ICT's own) | " + " | ".join(KEY_PARTS)
+              + " | closure eye_left / eye_right / mouth: clone (source, answer) | hat |",
+              "|---" * (3 + len(KEY_PARTS)) + "|"]
+    for name, row in rows.items():
+        cells = [f"{row['stretch'][p]:.2f} ({row['stretch_reference'][p]:.2f}, "
+                 f"{row['stretch_source'][p]:.2f})" for p in KEY_PARTS]
+        c, s_, r = row["closure"], row["closure_source"], row["closure_reference"]
+        cells.append(" / ".join(f"{c[o]:.3f} ({s_[o]:.3f}, {r[o]:.3f})"
+                                for o in ("eye_left", "eye_right", "mouth")))
+        cells.append(f"{row['static_motion']:g}")
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", type=Path)
+    parser.add_argument("--production-only", action="store_true",
+                        help="only the production cases (remeshed, warped heads)")
     args = parser.parse_args(argv)
-    runs = [run(False), run(True)]
-    print(table(runs))
-    for result in runs:
-        print(f"{'avatar' if result['interior'] else 'paper'}: "
-              f"{result['interior_vertices']} interior vertices, clone {result['seconds']:.1f} s")
+    out = {}
+    if not args.production_only:
+        runs = [run(False), run(True)]
+        print(table(runs))
+        for result in runs:
+            print(f"{'avatar' if result['interior'] else 'paper'}: "
+                  f"{result['interior_vertices']} interior vertices, clone "
+                  f"{result['seconds']:.1f} s")
+        out["full_head"] = runs
+    from . import head
+
+    out["production"] = []
+    for spec in (TUNING, HELD_OUT):
+        remeshed = head.remesh_parts(spec["share"], spec["seed"])
+        for settings in (CloneSettings(interior=False, contact=False), CloneSettings()):
+            result = production(spec, settings, remeshed)
+            print()
+            print(production_tables(result))
+            out["production"].append(result)
     if args.json:
-        args.json.write_text(json.dumps(runs, indent=1) + "\n")
+        args.json.write_text(json.dumps(out, indent=1) + "\n")
     return 0
 
 

@@ -174,6 +174,8 @@ def remesh(points: np.ndarray, triangles: np.ndarray, vertex_count: int, seed: i
     neighbour = np.arange(len(new_points))
     for pairs, mask in ((both, ~boundary), (both_boundary, boundary)):
         pairs = pairs[mask[pairs[:, 0]]]
+        if not len(pairs):  # a closed part (an eyeball) has no boundary
+            continue
         order = np.lexsort((rng.random(len(pairs)), pairs[:, 0]))
         pairs = pairs[order]
         first = np.concatenate([[True], pairs[1:, 0] != pairs[:-1, 0]])

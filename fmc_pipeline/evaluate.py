@@ -424,12 +424,92 @@ def stretch(points: np.ndarray, edges: np.ndarray, deltas: np.ndarray,
     return out
 
 
-def closure(points: np.ndarray, deltas: np.ndarray,
-            landmarks: Mapping[str, int]) -> dict[str, float]:
+# An opening whose neutral gap is below this fraction of its width is shut at rest (ICT's lips
+# touch): its closure is the gap as a fraction of the width instead (cloning/contact.py).
+SHUT_AT_REST = 0.05
+
+
+def opening_width(points: np.ndarray, landmarks: Mapping[str, int], name: str) -> float | None:
+    """Corner to corner of an opening, or None without its corner FDPs."""
+    from .cloning.contours import OPENINGS as CONTOURS
+
+    a, b = CONTOURS[name]["corners"]
+    if a not in landmarks or b not in landmarks:
+        return None
+    return float(np.linalg.norm(points[landmarks[a]] - points[landmarks[b]]))
+
+
+def _shut_direction(points: np.ndarray, landmarks: Mapping[str, int], name: str,
+                    gap: np.ndarray) -> np.ndarray:
+    """Unit direction a shut-at-rest opening's gap is measured along: for the mouth the normal
+    of its plane (towards the eyes, as cloning/interior.py's mouth frame), since the lips' own
+    rest gap points anywhere; else the rest gap's direction."""
+    from .cloning.interior import mouth_frame
+
+    needed = ("2.2", "2.3", "8.3", "8.4", "3.1", "3.2", "3.3", "3.4")
+    if name == "mouth" and all(f in landmarks for f in needed):
+        return mouth_frame(points, dict(landmarks), 1.0).up
+    return gap / np.linalg.norm(gap)
+
+
+def shut_openings(points: np.ndarray, landmarks: Mapping[str, int]) -> dict[str, np.ndarray]:
+    """Openings shut at rest (neutral gap below ``SHUT_AT_REST`` of the width) -> the unit
+    direction their gap is measured along."""
+    out = {}
+    for name, (upper, lower) in OPENINGS.items():
+        if upper not in landmarks or lower not in landmarks:
+            continue
+        gap = points[landmarks[upper]] - points[landmarks[lower]]
+        width = opening_width(points, landmarks, name)
+        if width is not None and 0 < np.linalg.norm(gap) < SHUT_AT_REST * width:
+            out[name] = _shut_direction(points, landmarks, name, gap)
+    return out
+
+
+def largest_openings(points: np.ndarray, shapes: Mapping[str, np.ndarray],
+                     landmarks: Mapping[str, int],
+                     names: Sequence[str] | None = None) -> dict[str, float]:
+    """Per opening shut at rest (or per one of ``names``: the source's shut openings, so that
+    a target whose remesh leaves its lips a little apart is measured the same way), the widest
+    gap any of ``shapes`` opens it to (ICT's jawOpen for the lips): the length its closures
+    are fractions of."""
+    shut = shut_openings(points, landmarks)
+    for name in names or ():
+        if name not in shut and all(f in landmarks for f in OPENINGS[name]):
+            a, b = (landmarks[f] for f in OPENINGS[name])
+            gap = points[a] - points[b]
+            if np.linalg.norm(gap) > 0:
+                shut[name] = _shut_direction(points, landmarks, name, gap)
+    out = {}
+    for name, up in shut.items():
+        if names is not None and name not in names:
+            continue
+        a, b = (landmarks[f] for f in OPENINGS[name])
+        gaps = [float((points[a] + d[a] - points[b] - d[b]) @ up) for d in shapes.values()]
+        if gaps and max(gaps) > 0:
+            out[name] = max(gaps)
+    return out
+
+
+def closure(points: np.ndarray, deltas: np.ndarray, landmarks: Mapping[str, int],
+            openings: Mapping[str, float] | None = None) -> dict[str, float]:
     """Per opening, the gap between its contour mid-points in the shape as a fraction of the
     neutral gap (1 = as open as at rest, 0 = closed, below 0 = crossed over): measured along the
-    neutral gap's direction, so lids that meet read 0 even when they slide past each other."""
+    neutral gap's direction, so lids that meet read 0 even when they slide past each other.
+
+    An opening shut at rest (neutral gap below ``SHUT_AT_REST`` of its corner-to-corner width:
+    ICT's lips touch) has no gap to take a fraction of: its closure is the gap (along the mouth
+    plane's normal) as a fraction of ``openings[name]``, the widest the face's shapes open it
+    (:func:`largest_openings`; 1 for ICT's jawOpen, ~0 at rest, -0.23 for jawOpen +
+    mouthClose), or of the width when not given. An opening named in ``openings`` is measured
+    so even where this face's own rest gap is wider (a remesh whose mid-points sit apart)."""
     out = {}
+    shut = shut_openings(points, landmarks)
+    for name in openings or {}:
+        if name not in shut and all(f in landmarks for f in OPENINGS[name]):
+            gap = points[landmarks[OPENINGS[name][0]]] - points[landmarks[OPENINGS[name][1]]]
+            if np.linalg.norm(gap) > 0:
+                shut[name] = _shut_direction(points, landmarks, name, gap)
     for name, (upper, lower) in OPENINGS.items():
         if upper not in landmarks or lower not in landmarks:
             continue
@@ -439,7 +519,11 @@ def closure(points: np.ndarray, deltas: np.ndarray,
         if length == 0:
             continue
         moved = (points[a] + deltas[a]) - (points[b] + deltas[b])
-        out[name] = float(moved @ gap / length ** 2)
+        if name in shut:
+            scale = (openings or {}).get(name) or opening_width(points, landmarks, name)
+            out[name] = float(moved @ shut[name] / scale)
+        else:
+            out[name] = float(moved @ gap / length ** 2)
     return out
 
 
@@ -450,12 +534,16 @@ def avatar_scores(points: np.ndarray, triangles: np.ndarray, groups: Mapping[str
     whole mesh) and closure per opening, the clone beside the reference."""
     edges = edges_of(triangles)
     parts = dict(groups) or {"mesh": np.arange(len(points))}
+    shapes = [name for name in reference if name in cloned]
+    opened = {side: largest_openings(points, {n: deltas[n] for n in shapes}, landmarks)
+              for side, deltas in (("clone", cloned), ("reference", reference))}
     out = {}
     for name in reference:
         if name not in cloned:
             continue
         out[name] = {"stretch": stretch(points, edges, cloned[name], parts),
                      "stretch_reference": stretch(points, edges, reference[name], parts),
-                     "closure": closure(points, cloned[name], landmarks),
-                     "closure_reference": closure(points, reference[name], landmarks)}
+                     "closure": closure(points, cloned[name], landmarks, opened["clone"]),
+                     "closure_reference": closure(points, reference[name], landmarks,
+                                                  opened["reference"])}
     return out

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import scipy.sparse
@@ -207,11 +207,13 @@ def _interior(target: Face, target_vertices: np.ndarray, normals: np.ndarray,
     if good.all() or not good.any():
         return np.zeros(0, dtype=np.int64), None
     honest_vertices, interior_vertices = target_vertices[good], target_vertices[~good]
-    frame = interior.mouth_frame(target.points, target.landmarks, radius=fapu.mw0)
+    frames = interior.slit_frames(target.points, target.landmarks, mouth_radius=fapu.mw0)
+    interior_side, strength = interior.sides(frames, target.points[interior_vertices])
     matrix = interior.extension_weights(
-        target.points[interior_vertices], target.points[honest_vertices],
-        frame.side(target.points[interior_vertices]), frame.side(target.points[honest_vertices]),
-        width=settings.interior_width * fapu.ens0, fade=settings.interior_fade * fapu.ens0)
+        target.points[interior_vertices], target.points[honest_vertices], interior_side,
+        interior.sides(frames, target.points[honest_vertices])[0],
+        width=settings.interior_width * fapu.ens0, fade=settings.interior_fade * fapu.ens0,
+        strength=strength)
     return interior_vertices, (honest_vertices, matrix)
 
 
@@ -371,6 +373,23 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
                  "eye_right": source_fapu.irisd0}
         lid_handles = contact.handles(source.points, source.landmarks, target_in_source_frame,
                                       target.landmarks, target_openings, target_labels, bands)
+    shut_handles = []
+    for handle in [h for h in lid_handles if contact.shut_at_rest(h, source.points)]:
+        lid_handles.remove(handle)
+        if handle.name != "mouth" or not all(f in face.landmarks for face in (source, target)
+                                             for f in interior.MOUTH_FRAME_FDPS):
+            continue
+        shut = contact.shut_opening(
+            handle, source.points,
+            interior.mouth_frame(source.points, source.landmarks, source_fapu.mw0).up,
+            interior.mouth_frame(target.points, target.landmarks, target_fapu.mw0).up,
+            [deltas for _, deltas in shapes])
+        if shut is not None:
+            # the target's widest opening: the same shape cloned (its mid-points are skin)
+            at = np.searchsorted(target_vertices, shut.handle.target_mids)
+            moved = transfer(shapes[shut.opening_shape][1])[at]
+            shut_handles.append(replace(
+                shut, target_opening=float((moved[0] - moved[1]) @ shut.target_up)))
     closures: dict[str, dict] = {}
 
     # Rigid parts the source has no counterpart of ride the cloned motion around them.
@@ -393,14 +412,19 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
         # dropping small motions here would show as error in every shape.
         # (the transfer reads only vertices of skin triangles, so rigid parts never leak in)
         target_deltas[target_vertices] = transfer(deltas)
-        if extension is not None:
-            honest_vertices, matrix = extension
-            target_deltas[interior_vertices] = matrix @ target_deltas[honest_vertices]
+        # contact first, so that what has no honest surface follows the lids and lips it moved
         for handle in lid_handles:
             done = contact.close_like_the_source(handle, source.points, deltas, target.points,
                                                  target_deltas)
             if done is not None:
                 closures.setdefault(name, {})[handle.name] = done
+        for shut in shut_handles:
+            done = contact.close_shut_like_the_source(shut, deltas, target_deltas)
+            if done is not None:
+                closures.setdefault(name, {})[shut.handle.name] = done
+        if extension is not None:
+            honest_vertices, matrix = extension
+            target_deltas[interior_vertices] = matrix @ target_deltas[honest_vertices]
         for part in parts:
             if part.role != "rigid" or part.name in carried:
                 continue

@@ -27,6 +27,9 @@ CLOSING = 0.5
 MIN_GAP = 0.05
 # Closure residuals smaller than this (of the neutral gap) are left alone (close_like_the_source).
 TOLERANCE = 1e-3
+# Lips shut at rest: a shape that moves them together by more than this fraction of the widest
+# opening the source's shapes make (mouthClose: -1.09 of jawOpen's) is a contact to match.
+SHUT_CLOSING = -0.25
 
 
 @dataclass(frozen=True)
@@ -124,3 +127,63 @@ def close_like_the_source(handle: Handle, source_points: np.ndarray, source_delt
     for (vertices, weight), part in ((handle.upper, share), (handle.lower, share - 1.0)):
         target_deltas[vertices] += part * weight[:, None] * missing
     return {"source": fraction, "before": before, "after": fraction}
+
+
+@dataclass(frozen=True)
+class ShutOpening:
+    """An opening shut at rest (ICT's lips): its gap is measured along each face's mouth-plane
+    normal, as a fraction of the widest opening the source's shapes make (``source_opening``;
+    the target's, ``target_opening``, is the same shape cloned). A fraction of the neutral gap
+    would be a fraction of nothing."""
+
+    handle: Handle
+    source_up: np.ndarray
+    target_up: np.ndarray
+    opening_shape: int  # index of the source shape that opens it widest
+    source_opening: float
+    target_opening: float = 0.0
+
+
+def shut_at_rest(handle: Handle, source_points: np.ndarray) -> bool:
+    neutral, _ = handle.gap(source_points, None, handle.source_mids)
+    return float(neutral @ neutral) <= (MIN_GAP * handle.source_width) ** 2
+
+
+def shut_opening(handle: Handle, source_points: np.ndarray, source_up: np.ndarray,
+                 target_up: np.ndarray, shapes: list[np.ndarray]) -> ShutOpening | None:
+    """The shut opening's setup, or None when no source shape opens it by ``MIN_GAP`` of its
+    width (nothing to take fractions of)."""
+    upper, lower = handle.source_mids
+    gaps = [float((d[upper] - d[lower]) @ source_up) for d in shapes]
+    if not gaps or max(gaps) <= MIN_GAP * handle.source_width:
+        return None
+    widest = int(np.argmax(gaps))
+    return ShutOpening(handle, source_up, target_up, widest, gaps[widest])
+
+
+def close_shut_like_the_source(shut: ShutOpening, source_deltas: np.ndarray,
+                               target_deltas: np.ndarray,
+                               closing: float = SHUT_CLOSING) -> dict | None:
+    """Correct ``target_deltas`` in place for a shut-at-rest opening: a shape that moves the
+    source's lips together by a fraction f (below ``closing``) of the source's widest opening
+    moves the target's by f of the target's own widest opening (so jawOpen + mouthClose meets on
+    both). Returns what was done, or None."""
+    handle = shut.handle
+    su, sl = handle.source_mids
+    fraction = float((source_deltas[su] - source_deltas[sl]) @ shut.source_up) / \
+        shut.source_opening
+    if fraction >= closing or shut.target_opening <= 0:
+        return None
+    tu, tl = handle.target_mids
+    before = float((target_deltas[tu] - target_deltas[tl]) @ shut.target_up) / \
+        shut.target_opening
+    if abs(fraction - before) < TOLERANCE:
+        return None
+    missing = (fraction - before) * shut.target_opening * shut.target_up
+    upper_move = max(float(source_deltas[su] @ -shut.source_up), 0.0)
+    lower_move = max(float(source_deltas[sl] @ shut.source_up), 0.0)
+    total = upper_move + lower_move
+    share = 0.5 if total <= 0 else upper_move / total
+    for (vertices, weight), part in ((handle.upper, share), (handle.lower, share - 1.0)):
+        target_deltas[vertices] += part * weight[:, None] * missing
+    return {"source": fraction, "before": before, "after": fraction, "of": "widest opening"}

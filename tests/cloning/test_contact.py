@@ -9,7 +9,7 @@ import pytest
 
 from benchmarks.cases import case_warp
 from fmc_pipeline.cloning.clone import CloneSettings, clone
-from fmc_pipeline.evaluate import closure
+from fmc_pipeline.evaluate import closure, largest_openings
 
 SHAPES = ["eyeBlink_L", "eyeBlink_R", "jawOpen", "mouthClose"]
 
@@ -54,11 +54,32 @@ def test_the_correction_is_smooth_and_stays_on_the_lid(warp_clones):
     assert 0 < moved.max() < 0.05 * np.linalg.norm(case.reference["eyeBlink_L"], axis=1).max()
 
 
-def test_lips_that_meet_at_rest_are_left_alone(warp_clones):
-    """ICT's lips touch in the neutral pose: a fraction of that gap means nothing, so mouthClose
-    and jawOpen are not corrected."""
-    _, results = warp_clones
+def test_lips_that_meet_at_rest_close_by_the_fraction_of_their_widest_opening(warp_clones):
+    """ICT's lips touch in the neutral pose (gap 0.08 cm): a fraction of that gap means
+    nothing, so a shut opening is measured along the mouth plane's normal as a fraction of the
+    widest opening the shapes make (jawOpen's). mouthClose moves the source's lips together by
+    1.26 of that; the target's are made to do the same of its own, so jawOpen + mouthClose
+    meets on both; jawOpen itself (an opening, not a contact) is left as G carried it."""
+    case, results = warp_clones
     report = results[True].report["closed_like_the_source"]
-    assert "mouthClose" not in report and "jawOpen" not in report
-    np.testing.assert_array_equal(results[True].deltas["mouthClose"],
-                                  results[False].deltas["mouthClose"])
+    assert "jawOpen" not in report
+    np.testing.assert_array_equal(results[True].deltas["jawOpen"],
+                                  results[False].deltas["jawOpen"])
+    done = report["mouthClose"]["mouth"]
+    assert done["source"] == pytest.approx(-1.26, abs=0.01)
+    assert done["after"] == done["source"] and done["before"] != done["source"]
+    source_shapes = dict(case.shapes)
+    both = {"source": closure(case.source.points,
+                              source_shapes["jawOpen"] + source_shapes["mouthClose"],
+                              case.source.landmarks,
+                              largest_openings(case.source.points, source_shapes,
+                                               case.source.landmarks))}
+    for on in (False, True):
+        deltas = results[on].deltas
+        both[on] = closure(case.target.points, deltas["jawOpen"] + deltas["mouthClose"],
+                           case.target.landmarks,
+                           largest_openings(case.target.points, deltas, case.target.landmarks))
+    assert both["source"]["mouth"] == pytest.approx(-0.23, abs=0.01)  # ICT's lips cross a little
+    assert abs(both[True]["mouth"] - both["source"]["mouth"]) < 0.005
+    assert abs(both[True]["mouth"] - both["source"]["mouth"]) < \
+        abs(both[False]["mouth"] - both["source"]["mouth"])

@@ -11,7 +11,7 @@ import pytest
 from scipy.spatial import cKDTree
 
 from fmc_pipeline.cloning.clone import CloneSettings, Face, PartPair, clone
-from fmc_pipeline.cloning.interior import MouthFrame, extension_weights, honest
+from fmc_pipeline.cloning.interior import MouthFrame, extension_weights, honest, sides
 from fmc_pipeline.evaluate import edges_of, stretch
 from fmc_pipeline.io import ReadOptions, read_face
 from fmc_pipeline.landmarks import fitting_fdps, load_landmarks
@@ -55,6 +55,29 @@ def test_each_side_of_the_mouth_takes_its_own_sides_motion():
     np.testing.assert_allclose(moved[1, 1], -1.0 * fade[1], rtol=1e-9)  # only the lower side
     # outside the radius both sides lend
     assert frame.side(np.array([[0.0, 9.0, 0.0]]))[0] == 0
+
+
+def test_an_eye_socket_is_split_by_lid_side_and_the_sides_join_at_the_corners():
+    """An eye (label 2) beside the mouth: socket vertices behind the upper lid take the upper
+    lid's motion (a blink: down), behind the lower lid the lower's (still); past the corners
+    the side rule fades out (strength 0) and both lids lend."""
+    corners = np.array([[-1.5, 0.0, 0.0], [1.5, 0.0, 0.0]])
+    eye = MouthFrame(np.zeros(3), np.array([0.0, 1.0, 0.0]), 3.0, corners, label=2)
+    mouth = MouthFrame(np.array([0.0, -8.0, 0.0]), np.array([0.0, 1.0, 0.0]), 4.0)
+    lids = np.array([[x, y, 0.0] for x in np.linspace(-1.4, 1.4, 8) for y in (0.3, -0.3)])
+    motion = np.where(lids[:, 1:2] > 0, [0.0, -0.8, 0.0], [0.0, 0.0, 0.0])
+    socket = np.array([[0.0, 0.1, -0.6], [0.0, -0.1, -0.6], [2.2, 0.1, -0.6]])
+    label, strength = sides([eye, mouth], socket)
+    assert label.tolist() == [2, -2, 2]
+    np.testing.assert_allclose(strength, [1.0, 1.0, 0.0])
+    honest_label, _ = sides([eye, mouth], lids)
+    weights = extension_weights(socket, lids, label, honest_label, width=0.3, fade=2.0,
+                                strength=strength)
+    moved = weights @ motion
+    assert moved[0, 1] < -0.5 and moved[1, 1] == 0.0  # each lid's own side
+    assert -0.8 < moved[2, 1] < 0  # beyond the corner: both lids lend
+    # the mouth's frame labels its own side (+-1), the eye's never reach it
+    assert sides([eye, mouth], np.array([[0.0, -7.5, 0.0]]))[0].tolist() == [1]
 
 
 def test_on_the_surface_a_vertex_is_honest_whatever_its_normal():
