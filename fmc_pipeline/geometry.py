@@ -7,16 +7,39 @@ import numpy as np
 
 def face_normals(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     """(T, 3) un-normalised triangle normals; their length is twice the triangle's area."""
-    a, b, c = (points[triangles[:, k]] for k in range(3))
-    return np.cross(b - a, c - a)
+    # np.take is points[triangles[:, k]], several times faster on big meshes; the cross
+    # product is np.cross's own formula (the same bits) without its copies
+    a, b, c = (np.take(points, triangles[:, k], axis=0) for k in range(3))
+    u, v = b - a, c - a
+    return np.stack([u[:, 1] * v[:, 2] - u[:, 2] * v[:, 1], u[:, 2] * v[:, 0] - u[:, 0] * v[:, 2],
+                     u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]], axis=1)
 
 
 def vertex_normals(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     """(N, 3) unit area-weighted vertex normals; vertices on no triangle get (0, 0, 0)."""
-    weighted = face_normals(points, triangles)
-    normals = np.zeros_like(points, dtype=np.float64)
-    for k in range(3):
-        np.add.at(normals, triangles[:, k], weighted)
+    return unit_rows(corner_sums(face_normals(points, triangles), triangles, len(points)))
+
+
+def corner_sums(weighted: np.ndarray, triangles: np.ndarray, n: int,
+                corners: np.ndarray | None = None) -> np.ndarray:
+    """(n, 3) sum of the (T, 3) ``weighted`` rows at each vertex's triangle corners, corner 0 of
+    every triangle first, then corner 1, then corner 2: the order ``np.add.at`` once used, so
+    the sums, and the files written from them, are bit for bit the same (``bincount`` adds in
+    input order, 5-10x faster than ``add.at``). ``corners``: a subset of the 3T corners
+    (indices into ``triangles.T.ravel()``, ascending): only those are summed."""
+    vertex = triangles.T.reshape(-1)
+    if corners is not None:
+        vertex, face = vertex[corners], corners % len(triangles)
+    normals = np.zeros((n, 3))
+    for c in range(3):
+        column = np.ascontiguousarray(weighted[:, c])
+        weights = np.tile(column, 3) if corners is None else np.take(column, face)
+        normals[:, c] = np.bincount(vertex, weights=weights, minlength=n)
+    return normals
+
+
+def unit_rows(normals: np.ndarray) -> np.ndarray:
+    """Rows scaled to length 1; zero rows stay zero."""
     length = np.linalg.norm(normals, axis=1, keepdims=True)
     return np.divide(normals, length, out=np.zeros_like(normals), where=length > 0)
 

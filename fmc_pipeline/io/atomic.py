@@ -9,6 +9,9 @@ import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+# A file's bytes, or its bytes in chunks written one after another.
+Data = bytes | bytearray | memoryview | Sequence[bytes | bytearray | memoryview]
+
 
 def _refuse(path: Path) -> None:
     """Destinations a rename cannot or must not replace, found before anything is written."""
@@ -29,7 +32,7 @@ def _mode_for(path: Path) -> int:
     return 0o666 & ~umask
 
 
-def _staged(path: Path, data: bytes, prefix: str) -> Path:
+def _staged(path: Path, data: Data, prefix: str) -> Path:
     """A new temp file beside ``path`` holding ``data``, fsynced, with the mode ``path`` should
     end with (mkstemp creates files 0600)."""
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -37,7 +40,10 @@ def _staged(path: Path, data: bytes, prefix: str) -> Path:
     try:
         os.fchmod(fd, _mode_for(path))
         with os.fdopen(fd, "wb") as handle:
-            handle.write(data)
+            # a list of chunks is written one after another, so a big file (a GLB of hundreds
+            # of morph targets) is never joined into one more copy in memory
+            for chunk in (data,) if isinstance(data, bytes | bytearray | memoryview) else data:
+                handle.write(chunk)
             handle.flush()
             os.fsync(handle.fileno())
     except BaseException:
@@ -46,7 +52,7 @@ def _staged(path: Path, data: bytes, prefix: str) -> Path:
     return Path(tmp)
 
 
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
+def atomic_write_bytes(path: str | os.PathLike, data: Data) -> None:
     """Write ``data`` to a temp file beside ``path``, fsync it, then rename it over ``path``."""
     atomic_write_files([(path, data)])
 
@@ -55,7 +61,7 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> None:
     atomic_write_bytes(path, text.encode("utf-8"))
 
 
-def atomic_write_files(files: Sequence[tuple[str | os.PathLike, bytes | Callable[[], bytes]]]
+def atomic_write_files(files: Sequence[tuple[str | os.PathLike, Data | Callable[[], Data]]]
                        ) -> None:
     """Write several files that belong together (a .gltf and its .bin, an OBJ and its shapes):
     every file is staged beside its destination first, and only when all are staged are they

@@ -71,7 +71,7 @@ from pygltflib import (
 
 from .. import __version__, budgets
 from ..errors import AssetError, OutputError
-from ..geometry import vertex_normals
+from ..geometry import corner_sums, face_normals, unit_rows, vertex_normals
 from ..model import BlendShape, FaceAsset, Mesh
 from . import Adapter, ReadOptions, register, trust
 from .atomic import atomic_write_bytes, atomic_write_files
@@ -335,10 +335,17 @@ def _load(path: Path) -> tuple[GLTF2, dict[str, Any], tuple[bytes, ...]]:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             if raw[:4] == b"glTF":
-                gltf = GLTF2.load_from_bytes(raw)
-                blob = gltf.binary_blob()
+                chunks = _glb_chunks(raw, file)
+                if [kind for kind, _ in chunks].count(b"JSON") == 1:
+                    # pygltflib keeps the last BIN chunk (load_from_bytes): so do we
+                    gltf = _decoded(document, text)
+                    blob = next((data for kind, data in reversed(chunks) if kind == b"BIN\0"),
+                                None)
+                else:
+                    gltf = GLTF2.load_from_bytes(raw)
+                    blob = gltf.binary_blob()
             else:
-                gltf, blob = GLTF2.gltf_from_json(text), None
+                gltf, blob = _decoded(document, text), None
     except Exception as exc:  # pygltflib raises whatever dataclasses-json hits on odd types
         raise AssetError(f"not a glTF 2.0 document ({type(exc).__name__}: {exc})", file=file,
                          field=_unparsable(document)) from exc
@@ -347,6 +354,69 @@ def _load(path: Path) -> tuple[GLTF2, dict[str, Any], tuple[bytes, ...]]:
         if isinstance(image.uri, str) and not image.uri.startswith("data:"):
             trust.named_file(image.uri, path, f"images[{i}].uri")
     return gltf, document, _buffers(gltf, blob, path)
+
+
+# The fields of the objects a rig has one or more of per shape (an accessor and a bufferView per
+# morph target attribute): JSON type -> how pygltflib's decoder (dataclasses-json) stores it.
+_PLAIN_FIELDS: dict[type, dict[str, Any]] = {
+    AccessorSparseIndices: {"bufferView": int, "byteOffset": int, "componentType": int},
+    AccessorSparseValues: {"bufferView": int, "byteOffset": int},
+}
+_PLAIN_FIELDS[Sparse] = {"count": int, "indices": AccessorSparseIndices,
+                         "values": AccessorSparseValues}
+_PLAIN_FIELDS[Accessor] = {"bufferView": int, "byteOffset": int, "componentType": int,
+                           "normalized": bool, "count": int, "type": str, "sparse": Sparse,
+                           "max": list, "min": list, "name": str}
+_PLAIN_FIELDS[BufferView] = {"buffer": int, "byteOffset": int, "byteLength": int,
+                             "byteStride": int, "target": int, "name": str}
+_PLAIN_LISTS = {"accessors": Accessor, "bufferViews": BufferView}
+
+
+def _plain(kind: type, item) -> Any:
+    """``item`` as pygltflib would decode it into ``kind``, when every key is one ``kind`` has
+    and every value has the JSON type it declares (else None: the caller lets pygltflib decode,
+    with its coercions, whatever is unusual)."""
+    if type(item) is not dict:
+        return None
+    fields = _PLAIN_FIELDS[kind]
+    values: dict[str, Any] = {}
+    for key, value in item.items():
+        want = dict if key in ("extensions", "extras") else fields.get(key)
+        if want is list:  # min/max: List[float]
+            if type(value) is not list or not all(type(x) in (int, float) for x in value):
+                return None
+            value = [float(x) for x in value]
+        elif want in _PLAIN_FIELDS:
+            value = _plain(want, value)
+            if value is None:
+                return None
+        elif want is None or type(value) is not want:
+            return None
+        elif want is dict:
+            value = dict(value)
+        values[key] = value
+    return kind(**values)
+
+
+def _decoded(document: dict[str, Any], text: str) -> GLTF2:
+    """pygltflib's ``GLTF2`` of the document. Its decoder spends milliseconds on each object:
+    minutes on a rig of hundreds of shapes (an accessor and a view per morph target
+    attribute), so plain accessors and bufferViews are built here directly (the same objects,
+    checked by the tests against pygltflib's own); the rest is pygltflib's."""
+    plain = {}
+    for key, kind in _PLAIN_LISTS.items():
+        items = document.get(key, [])
+        made = [_plain(kind, item) for item in items] if type(items) is list else [None]
+        if any(item is None for item in made):
+            return GLTF2.gltf_from_json(text)
+        plain[key] = made
+    if not any(plain.values()):
+        return GLTF2.gltf_from_json(text)
+    gltf = GLTF2.gltf_from_json(json.dumps({k: v for k, v in document.items()
+                                            if k not in plain}))
+    for key, made in plain.items():
+        setattr(gltf, key, made)
+    return gltf
 
 
 def _parses(fragment: dict[str, Any]) -> bool:
@@ -377,6 +447,16 @@ def _glb_json(raw: bytes, file: str) -> str:
     pygltflib parses GLB but trusts every length in it, so truncation would surface as
     struct.error or silently short data: the lengths are checked here first.
     """
+    chunks = _glb_chunks(raw, file)
+    try:
+        return bytes(chunks[0][1]).decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise AssetError(f"JSON chunk is not UTF-8 ({exc.reason})", file=file,
+                         field="chunks[0]") from exc
+
+
+def _glb_chunks(raw: bytes, file: str) -> list[tuple[bytes, memoryview]]:
+    """The GLB container's (type, data) chunks, every length checked; the first is JSON."""
     def fail(field, message):
         return AssetError(message, file=file, field=field)
 
@@ -398,14 +478,11 @@ def _glb_json(raw: bytes, file: str) -> str:
         if offset + 8 + size > length:
             raise fail(f"chunks[{len(chunks)}]", f"truncated GLB: a {size}-byte chunk runs past "
                                                  f"the end of the file ({length} bytes)")
-        chunks.append((kind, raw[offset + 8:offset + 8 + size]))
+        chunks.append((kind, memoryview(raw)[offset + 8:offset + 8 + size]))
         offset += 8 + size
     if not chunks or chunks[0][0] != b"JSON":
         raise fail("chunks[0]", "the first GLB chunk must be JSON")
-    try:
-        return chunks[0][1].decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise fail("chunks[0]", f"JSON chunk is not UTF-8 ({exc.reason})") from exc
+    return chunks
 
 
 def _check_json(text: str, file: str) -> dict[str, Any]:
@@ -939,28 +1016,72 @@ def _bounds(values: np.ndarray) -> dict[str, list[float]]:
             "max": [float(v) for v in values.max(axis=0)]}
 
 
-def _pack(gltf: GLTF2, sources: tuple[bytes, ...], stage: _Stage) -> bytes:
-    """Copy every bufferView (old or staged) into one buffer, 4-byte aligned, and point at it."""
+def _pack(gltf: GLTF2, sources: tuple[bytes, ...], stage: _Stage) -> list[bytes | memoryview]:
+    """Lay every bufferView (old or staged) into one buffer, 4-byte aligned, and point at it;
+    returns the buffer as its chunks in order (joined only by the file write: one copy fewer of
+    hundreds of MB for a rig of hundreds of shapes)."""
     align = gltf.required_alignment()
-    blob = bytearray()
+    chunks: list[bytes | memoryview] = []
+    length = 0
     for view in gltf.bufferViews:
         data = stage.data.get(id(view))
         if data is None:
             start = view.byteOffset or 0
-            data = sources[view.buffer][start:start + view.byteLength]
-        blob += b"\0" * (-len(blob) % align)
-        view.buffer, view.byteOffset = 0, len(blob)
-        blob += data
-    blob += b"\0" * (-len(blob) % 4)
-    return bytes(blob)
+            data = memoryview(sources[view.buffer])[start:start + view.byteLength]
+        if -length % align:
+            chunks.append(b"\0" * (-length % align))
+            length += len(chunks[-1])
+        view.buffer, view.byteOffset = 0, length
+        chunks.append(data)
+        length += len(data)
+    if -length % 4:
+        chunks.append(b"\0" * (-length % 4))
+    return chunks
 
 
-def _target(stage: _Stage, deltas, points, triangles, base_normals) -> dict[str, int]:
+class _MorphNormals:
+    """The NORMAL deltas of a piece's morph targets: the unit vertex normals of the moved piece
+    minus the base's, exactly as ``vertex_normals(points + deltas) - base`` (the same sums in the
+    same order, so the same bytes), but only where they can change: a vertex's normal moves
+    only when a triangle at it has a moving corner. Most shapes of a rig move a part of the
+    face, and this was 4/5 of writing a rig of hundreds of shapes."""
+
+    def __init__(self, points: np.ndarray, triangles: np.ndarray):
+        self.points, self.triangles = points, triangles
+        self.face = face_normals(points, triangles)
+        self.base = unit_rows(corner_sums(self.face, triangles, len(points)))
+        self.corner_vertex = triangles.T.reshape(-1)
+        self.columns = [np.ascontiguousarray(triangles[:, k]) for k in range(3)]
+
+    def __call__(self, deltas: np.ndarray) -> np.ndarray:
+        out = np.zeros_like(self.base)
+        moving = deltas.any(axis=1)
+        touched = np.flatnonzero(np.logical_or.reduce([np.take(moving, column)
+                                                      for column in self.columns]))
+        if not len(touched):
+            return out
+        moved = self.points + deltas
+        if 2 * len(touched) > len(self.triangles):  # most of the mesh: the plain sums
+            # (a vertex no moving corner reaches gets its base normal back, bit for bit: 0)
+            return unit_rows(corner_sums(face_normals(moved, self.triangles), self.triangles,
+                                         len(self.points))) - self.base
+        face = self.face.copy()
+        corners = np.take(self.triangles, touched, axis=0)
+        face[touched] = face_normals(moved, corners)
+        changed = np.zeros(len(self.points), dtype=bool)
+        changed[corners] = True
+        # every corner at a changed vertex, in their order: the same sums as the whole mesh's
+        summed = corner_sums(face, self.triangles, len(self.points),
+                             np.flatnonzero(changed[self.corner_vertex]))
+        out[changed] = unit_rows(summed[changed]) - self.base[changed]
+        return out
+
+
+def _target(stage: _Stage, deltas, normals: _MorphNormals | None) -> dict[str, int]:
     """POSITION (+ NORMAL when the base has normals) accessors of one morph target."""
     target = {"POSITION": stage.delta(deltas, bounds=True)}
-    if base_normals is not None:
-        moved = vertex_normals(points + deltas, triangles) - base_normals
-        target["NORMAL"] = stage.delta(moved, bounds=False)
+    if normals is not None:
+        target["NORMAL"] = stage.delta(normals(deltas), bounds=False)
     return target
 
 
@@ -1062,15 +1183,21 @@ def _fresh(asset: FaceAsset, metadata, path: Path, options: dict[str, Any]) -> G
         if not len(tris):
             raise OutputError(f"piece '{name}' has no triangles", file=str(path),
                               field="options.pieces")
-        pts = points[indices]
-        deltas = [s.deltas[indices] for s in asset.blendshapes]
-        shaped = k == 0 or any(d.any() for d in deltas)
+        whole = len(pieces) == 1
+        pts = points if whole else points[indices]
+
+        def deltas(shape, indices=indices, whole=whole):  # no copy of every shape at once
+            return shape.deltas if whole else shape.deltas[indices]
+
+        shaped = k == 0 or any(deltas(s).any() for s in asset.blendshapes)
         # Option normal_deltas=False leaves NORMAL out of the targets (a source-only asset
         # needs none).
-        base = vertex_normals(pts, tris) if options.get("normal_deltas", True) else None
+        normals = _MorphNormals(pts, tris) if options.get("normal_deltas", True) and shaped \
+            else None
         attributes = Attributes(POSITION=stage.dense(pts, "VEC3", bounds=True),
                                 NORMAL=stage.dense(_unit_normals(pts, tris), "VEC3"))
-        targets = [_target(stage, d, pts, tris, base) for d in deltas] if shaped else []
+        targets = [_target(stage, deltas(s), normals) for s in asset.blendshapes] \
+            if shaped else []
         mesh = pygltflib.Mesh(name=name, primitives=[Primitive(
             attributes=attributes, indices=stage.indices(tris, len(pts)), mode=_TRIANGLES,
             targets=targets)])
@@ -1131,11 +1258,11 @@ def _rewrite_mesh(dec, stage, gltf, m, spans, asset, metadata, path) -> list[str
         points = dec.positions(_attribute(prim.attributes, "POSITION"),
                                f"{where}.attributes.POSITION")
         triangles = dec.triangles(prim, where, len(points))
-        base = None
+        normals = None
         if _attribute(prim.attributes, "NORMAL") is not None:
-            base = vertex_normals(points, triangles)
+            normals = _MorphNormals(points, triangles)
         prim.targets = [_target(stage, _to_mesh_space(span, s.deltas[span.start:span.stop],
-                                                      path), points, triangles, base)
+                                                      path), normals)
                         for s in asset.blendshapes]
     names = [s.name for s in asset.blendshapes]
     mesh.weights = _relaid(mesh.weights, old, names)
@@ -1377,21 +1504,23 @@ def _json_text(gltf: GLTF2, patches: dict[tuple, Any]) -> str:
     return json.dumps(document, allow_nan=False, separators=(",", ":"))
 
 
-def _glb(text: str, blob: bytes) -> bytes:
+def _glb(text: str, blob: list[bytes | memoryview]) -> list[bytes | memoryview]:
     """The GLB container, written here because pygltflib's own would drop the patched JSON."""
     data = text.encode("utf-8")
     data += b" " * (-len(data) % 4)
-    chunks = struct.pack("<I4s", len(data), b"JSON") + data
-    chunks += struct.pack("<I4s", len(blob), b"BIN\0") + blob
-    return struct.pack("<4sII", b"glTF", 2, 12 + len(chunks)) + chunks
+    size = sum(len(chunk) for chunk in blob)
+    head = struct.pack("<4sII", b"glTF", 2, 12 + 8 + len(data) + 8 + size)
+    return [head, struct.pack("<I4s", len(data), b"JSON"), data,
+            struct.pack("<I4s", size, b"BIN\0"), *blob]
 
 
-def _save(gltf: GLTF2, blob: bytes, patches: dict[tuple, Any], path: Path) -> list[Path]:
+def _save(gltf: GLTF2, blob: list[bytes | memoryview], patches: dict[tuple, Any],
+          path: Path) -> list[Path]:
     """Serialise fully in memory first, so a failure leaves every existing file untouched."""
     glb = path.suffix.lower() == ".glb"
     bin_path = path.with_name(f"{path.stem}.bin")
     uri = None if glb else urllib.parse.quote(bin_path.name)
-    gltf.buffers = [Buffer(uri=uri, byteLength=len(blob))]
+    gltf.buffers = [Buffer(uri=uri, byteLength=sum(len(chunk) for chunk in blob))]
     try:
         text = _json_text(gltf, patches)
     except (TypeError, ValueError) as exc:
