@@ -4,11 +4,16 @@
    eye-corner distance |3.7 - 3.12| (median and worst over the required FDPs, median over all),
    on the ICT sample face, the full ICT head (../shared/data/ict-facekit) and the MediaPipe
    canonical face, upright (512 px views, the default, and 256 px), in metres instead of
-   centimetres, turned 90 degrees and lying on its back.
+   centimetres, turned 90 degrees and lying on its back; and upright on the six ICT FaceKit
+   identities (other people in ICT's topology, so the sample's points are their known points).
+   The brow offsets (detect.BIAS) were chosen on the ICT sample face and identities 1001-1003:
+   the rows say so; identities 1004-1006, the full head and the MediaPipe face are held out.
 2. What it costs the clone: benchmark cases (benchmarks/cases.py) cloned with the known
-   feature points and with points detected on both faces; motion error side by side.
-3. Time: detection of a ~10k-vertex head (ICT remeshed to 10,000 skin vertices plus its eyes),
-   median of 3 runs after a first one that loads MediaPipe.
+   feature points, with points detected on both faces, and with the source's known points and
+   the target's detected ones (a rigged source, a new target); motion error side by side.
+3. Time: ``import mediapipe`` on its own, then detection of a ~10k-vertex head (ICT remeshed
+   to 10,000 skin vertices plus its eyes), median of 3 runs after a first one that builds the
+   model; wall clock and CPU time.
 
 Prints tables and writes benchmarks/results/landmarks-latest.json.
 """
@@ -52,6 +57,8 @@ POSES = {  # name: (rotation, scale, render size)
     "turned 90 deg": (Rotation.from_euler("y", 90, degrees=True), 1.0, 512),
     "lying on its back": (Rotation.from_euler("x", -90, degrees=True), 1.0, 512),
 }
+PEOPLE = tuple(range(1001, 1007))
+CHOSEN_ON = ("ict_face", "person_1001", "person_1002", "person_1003")  # detect.BIAS
 MOTION_CASES = ("self_mediapipe", "warp", "remesh_50", "remesh_200", "paper_size")
 QUICK_POSES = ("upright", "lying on its back")
 QUICK_CASES = ("self_mediapipe", "warp")
@@ -83,15 +90,30 @@ def accuracy(poses: list[str]) -> list[dict]:
             started = time.perf_counter()
             found = detect_landmarks(posed * scale, triangles, size=size)
             seconds = time.perf_counter() - started
-            error = errors(vertices, known, found.points)
-            rows.append({"face": name, "vertices": len(vertices), "pose": pose,
-                         "seconds": seconds, "views_searched": found.views_searched,
-                         **summary(error), "per_fdp": error})
-            row = rows[-1]
-            print(f"  {name} / {pose}: {100 * row['required_median']:.2f} % median, "
-                  f"{100 * row['required_worst']:.2f} % worst ({row['required_worst_fdp']}), "
-                  f"{seconds:.1f} s", flush=True)
+            rows.append(_accuracy_row(name, vertices, pose, seconds, found, known))
+    if "upright" in poses:
+        from .cases import ict, identity_points
+
+        data = ict()
+        for person in PEOPLE:
+            vertices = identity_points(person)
+            started = time.perf_counter()
+            found = detect_landmarks(vertices, data.triangles)
+            rows.append(_accuracy_row(f"person_{person}", vertices, "upright",
+                                      time.perf_counter() - started, found,
+                                      dict(data.landmarks)))
     return rows
+
+
+def _accuracy_row(name, vertices, pose, seconds, found, known) -> dict:
+    error = errors(vertices, known, found.points)
+    row = {"face": name, "vertices": len(vertices), "pose": pose, "seconds": seconds,
+           "views_searched": found.views_searched, "chosen_on": name in CHOSEN_ON,
+           **summary(error), "per_fdp": error}
+    print(f"  {name} / {pose}: {100 * row['required_median']:.2f} % median, "
+          f"{100 * row['required_worst']:.2f} % worst ({row['required_worst_fdp']}), "
+          f"{seconds:.1f} s", flush=True)
+    return row
 
 
 def _motion(case, source_points: dict, target_points: dict) -> float:
@@ -112,21 +134,37 @@ def motion(names: list[str]) -> list[dict]:
         detected_source = detect_landmarks(case.source.points, case.source.triangles).points
         detected_target = detect_landmarks(case.target.points, case.target.triangles).points
         known = _motion(case, dict(case.source.landmarks), dict(case.target.landmarks))
-        missing = sorted(set(REQUIRED_FDPS) - set(detected_source) - set(detected_target))
+        missing = sorted(set(REQUIRED_FDPS) - (set(detected_source) & set(detected_target)))
         detected = None if missing else _motion(case, detected_source, detected_target)
+        target_missing = sorted(set(REQUIRED_FDPS) - set(detected_target))
+        target_only = (None if target_missing
+                       else _motion(case, dict(case.source.landmarks), detected_target))
         error = errors(case.target.points, dict(case.target.landmarks), detected_target)
         rows.append({"case": name, "known_motion": known, "detected_motion": detected,
                      "ratio": detected / known if detected is not None and known > 1e-9
                      else None, "missing": missing,
+                     "target_detected_motion": target_only,
+                     "target_ratio": target_only / known
+                     if target_only is not None and known > 1e-9 else None,
                      "target_required_median": summary(error)["required_median"]})
         shown = f"{detected:.2f} %" if detected is not None else f"not placed: {missing}"
-        print(f"  {name}: motion {known:.2f} % known, {shown} detected", flush=True)
+        print(f"  {name}: motion {known:.2f} % known, {shown} detected on both, "
+              f"{target_only if target_only is None else round(target_only, 2)} % detected "
+              f"on the target", flush=True)
     return rows
 
 
 def timing(runs: int = 3) -> dict:
     remeshed = remeshed_ict(10000, 3)
     points, triangles, _ = _with_eyes(remeshed)
+    # MediaPipe's import on its own (loads TensorFlow Lite, protobuf, OpenCV): fresh only when
+    # no earlier part of this run imported it; -1 if one did
+    fresh = "mediapipe" not in sys.modules
+    started, started_cpu = time.perf_counter(), time.process_time()
+    import mediapipe  # noqa: F401
+
+    import_s = time.perf_counter() - started if fresh else -1.0
+    import_cpu = time.process_time() - started_cpu if fresh else -1.0
     started = time.perf_counter()
     detect_landmarks(points, triangles)
     first = time.perf_counter() - started
@@ -138,7 +176,8 @@ def timing(runs: int = 3) -> dict:
         cpu.append(time.process_time() - started_cpu)
     # CPU time beside the wall clock: on a shared machine the wall clock counts other jobs too
     return {"vertices": len(points), "skin_vertices": len(remeshed.remeshed.points),
-            "first_s": first, "median_s": statistics.median(times), "runs_s": times,
+            "import_s": import_s, "import_cpu_s": import_cpu, "first_s": first,
+            "median_s": statistics.median(times), "runs_s": times,
             "cpu_s": statistics.median(cpu)}
 
 
@@ -146,24 +185,33 @@ def print_tables(record: dict) -> None:
     print("\n| face | vertices | pose | required median | required worst | all median | s |")
     print("|---|---|---|---|---|---|---|")
     for r in record["accuracy"]:
-        print(f"| {r['face']} | {r['vertices']:,} | {r['pose']} | "
+        chosen = " (offsets chosen on it)" if r.get("chosen_on") else ""
+        print(f"| {r['face']}{chosen} | {r['vertices']:,} | {r['pose']} | "
               f"{100 * r['required_median']:.2f} % | {100 * r['required_worst']:.2f} % "
               f"({r['required_worst_fdp']}) | {100 * r['all_median']:.2f} % | "
               f"{r['seconds']:.1f} |")
     if record["motion"]:
-        print("\n| case | motion error, known points | detected on both faces | ratio |")
-        print("|---|---|---|---|")
+        print("\n| case | motion error, known points | detected on both faces | ratio | "
+              "known on the source, detected on the target | ratio |")
+        print("|---|---|---|---|---|---|")
         for r in record["motion"]:
             ratio = "-" if r["ratio"] is None else f"{r['ratio']:.2f}x"
             shown = (f"{r['detected_motion']:.2f} %" if r["detected_motion"] is not None
                      else f"{', '.join(r['missing'])} not placed")
-            print(f"| {r['case']} | {r['known_motion']:.2f} % | {shown} | {ratio} |")
+            target = r.get("target_detected_motion")
+            target_shown = "-" if target is None else f"{target:.2f} %"
+            target_ratio = ("-" if r.get("target_ratio") is None
+                            else f"{r['target_ratio']:.2f}x")
+            print(f"| {r['case']} | {r['known_motion']:.2f} % | {shown} | {ratio} | "
+                  f"{target_shown} | {target_ratio} |")
     t = record["timing"]
     if t:
         cpu = f", {t['cpu_s']:.2f} s of CPU" if "cpu_s" in t else ""
+        imported = ("" if t.get("import_s", -1) < 0 else
+                    f"; import mediapipe {t['import_s']:.2f} s ({t['import_cpu_s']:.2f} s CPU)")
         print(f"\ndetection of a {t['vertices']:,}-vertex head ({t['skin_vertices']:,} skin + "
               f"eyes): {t['median_s']:.2f} s median of {len(t['runs_s'])}{cpu} "
-              f"(first call, loading MediaPipe: {t['first_s']:.2f} s)")
+              f"(first call, building the model: {t['first_s']:.2f} s{imported})")
 
 
 def main(argv=None) -> int:
@@ -181,15 +229,15 @@ def main(argv=None) -> int:
     record.setdefault("accuracy", [])
     record.setdefault("motion", [])
     record.setdefault("timing", {})
+    if "timing" in parts:  # first, while MediaPipe is not imported yet
+        print("timing:", flush=True)
+        record["timing"] = timing()
     if "accuracy" in parts:
         print("accuracy (x eye-corner distance):", flush=True)
         record["accuracy"] = accuracy(list(QUICK_POSES if args.quick else POSES))
     if "motion" in parts:
         print("motion error:", flush=True)
         record["motion"] = motion(list(QUICK_CASES if args.quick else MOTION_CASES))
-    if "timing" in parts:
-        print("timing:", flush=True)
-        record["timing"] = timing()
     print_tables(record)
     RESULTS.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(record, indent=2) + "\n")

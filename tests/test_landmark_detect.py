@@ -20,7 +20,7 @@ from fmc_pipeline.errors import AssetError
 from fmc_pipeline.io import read_face
 from fmc_pipeline.landmarks import REQUIRED_FDPS, load_landmarks
 from fmc_pipeline.landmarks.checks import check_landmarks
-from fmc_pipeline.landmarks.detect import MEDIAPIPE_INDEX, detect_landmarks
+from fmc_pipeline.landmarks.detect import MEDIAPIPE_INDEX, OUTLINE_FDPS, detect_landmarks
 
 MP = SAMPLE / "mediapipe_face.obj"
 KNOWN = load_landmarks(SAMPLE / "mediapipe_face.landmarks.json").points
@@ -50,7 +50,8 @@ def test_the_mapping_is_the_sample_files(face):
 
 def test_the_canonical_face_gets_every_fdp_near_its_own_landmark(face, upright):
     vertices, triangles = face
-    assert set(upright.points) == set(KNOWN)  # no eye meshes: no pupils, nothing else missing
+    # no eye meshes: no pupils; the jaw corners on the outline are left out; nothing else missing
+    assert set(upright.points) == set(KNOWN) - OUTLINE_FDPS
     assert len(set(upright.points.values())) == len(upright.points)
     error = errors_in_eye_corner_distances(vertices, upright.points)
     required = [error[f] for f in REQUIRED_FDPS]
@@ -102,9 +103,9 @@ def test_detect_command_writes_a_file_that_passes_its_checks_and_a_preview(tmp_p
     out, picture = tmp_path / "face.landmarks.json", tmp_path / "face.png"
     assert main(["landmarks", "detect", str(MP), "-o", str(out), "--preview", str(picture)]) == 0
     lines = capsys.readouterr().out.splitlines()
-    assert lines[0].startswith("detected 57 feature points on mediapipe_face (468 vertices)")
+    assert lines[0].startswith("detected 55 feature points on mediapipe_face (468 vertices)")
     document = json.loads(out.read_text())
-    assert document["mesh"] == "mediapipe_face" and len(document["points"]) == 57
+    assert document["mesh"] == "mediapipe_face" and len(document["points"]) == 55
     assert main(["landmarks", "check", str(MP), str(out)]) == 0
     assert picture.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
@@ -158,3 +159,62 @@ def test_landmarks_auto_detects_writes_beside_the_report_and_repeats(workspace, 
     again = workspace.small_config("again.yaml", target={
         "path": "in/mediapipe_face.obj", "landmarks": "out/mediapipe_face.target.landmarks.json"})
     assert main(["validate", "-q", again]) == 0
+
+
+def _face_behind_a_box():
+    """The MediaPipe face and, first in the file, a box in front of it that hides it: a detector
+    that saw both meshes would find no face, and indices counted over both would be off by 8."""
+    import trimesh
+
+    face = read_face(MP).mesh
+    points, triangles = face.points, face.triangles()
+    low, high = points.min(axis=0), points.max(axis=0)
+    box = trimesh.creation.box(bounds=[[low[0] - 1, low[1] - 1, high[2] + 1],
+                                       [high[0] + 1, high[1] + 1, high[2] + 3]])
+    return (np.asarray(box.vertices), np.asarray(box.faces)), (points, triangles)
+
+
+def test_detect_chooses_one_mesh_of_a_multi_mesh_gltf(tmp_path):
+    import trimesh
+
+    (box_v, box_f), (face_v, face_f) = _face_behind_a_box()
+    scene = trimesh.Scene()
+    scene.add_geometry(trimesh.Trimesh(box_v, box_f, process=False), geom_name="box",
+                       node_name="box")
+    scene.add_geometry(trimesh.Trimesh(face_v, face_f, process=False), geom_name="face",
+                       node_name="face")
+    glb = tmp_path / "two.glb"
+    glb.write_bytes(scene.export(file_type="glb"))
+    out = tmp_path / "two.landmarks.json"
+    assert main(["landmarks", "detect", str(glb), "--mesh", "face", "-o", str(out), "-q"]) == 0
+    document = json.loads(out.read_text())
+    assert document["mesh"] == "face"
+    error = errors_in_eye_corner_distances(face_v, document["points"])
+    assert np.median([error[f] for f in REQUIRED_FDPS]) < 0.08
+
+
+def test_detect_chooses_one_mesh_of_a_multi_mesh_usd_stage(tmp_path, capsys):
+    from pxr import Usd, UsdGeom
+
+    (box_v, box_f), (face_v, face_f) = _face_behind_a_box()
+    path = tmp_path / "two.usda"
+    stage = Usd.Stage.CreateNew(str(path))
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    UsdGeom.SetStageMetersPerUnit(stage, 0.01)
+    stage.SetDefaultPrim(UsdGeom.Xform.Define(stage, "/Head").GetPrim())
+    for name, (v, f) in (("Box", (box_v, box_f)), ("Face", (face_v, face_f))):
+        mesh = UsdGeom.Mesh.Define(stage, f"/Head/{name}")
+        mesh.CreatePointsAttr([tuple(map(float, p)) for p in v])
+        mesh.CreateFaceVertexCountsAttr([3] * len(f))
+        mesh.CreateFaceVertexIndicesAttr([int(i) for i in np.asarray(f).ravel()])
+    stage.Save()
+    out = tmp_path / "two.landmarks.json"
+    # two meshes and no --mesh: the reader asks which, before any detection
+    assert main(["landmarks", "detect", str(path), "-o", str(out), "-q"]) == 2
+    assert "choose one by prim path" in capsys.readouterr().err and not out.exists()
+    assert main(["landmarks", "detect", str(path), "--mesh", "/Head/Face", "-o", str(out),
+                 "-q"]) == 0
+    document = json.loads(out.read_text())
+    error = errors_in_eye_corner_distances(face_v, document["points"])
+    assert np.median([error[f] for f in REQUIRED_FDPS]) < 0.08
+    assert main(["landmarks", "check", str(path), str(out), "--mesh", "/Head/Face"]) == 0

@@ -76,6 +76,26 @@ UPPER_FDPS = frozenset({"2.2", "2.6", "2.7", "3.1", "3.2"})
 LOWER_FDPS = frozenset({"2.3", "2.8", "2.9", "3.3", "3.4"})
 _OPPOSITE = {"2.2": "2.3", "2.6": "2.8", "2.7": "2.9", "3.1": "3.3", "3.2": "3.4"}
 _OPPOSITE.update({lower: upper for upper, lower in list(_OPPOSITE.items())})
+# The jaw corners (MediaPipe 397/172) lie on the face's outline, seen edge-on in every view: on
+# the ICT face and its remeshes they landed 14-27 % of the eye-corner distance off, and leaving
+# them out cut the warp benchmark's motion error with detected points from 8.1 to 4.9 %
+# (decision 017). They are not detected; a user adds them by hand if a rig needs them.
+OUTLINE_FDPS = frozenset({"2.13", "2.14"})
+# FDP -> (left, up) offset in the image, x the eye-corner distance in that view: the FDP's ray
+# starts this far from its MediaPipe landmark's and is cast like the others, so the point lands
+# on the surface. On untextured renders MediaPipe puts the brows 4-10 % low, and its
+# "uppermost" brow points (334/105) about 9 % lateral of MPEG-4's 4.3/4.4. The offsets are the
+# median over the ICT sample face and ICT FaceKit identities 1001-1003, each component kept only
+# where all four agree in sign and it is at least 2 %; identities 1004-1006, the full ICT head
+# and MediaPipe's own face are where it is reported (decision 017).
+BIAS: dict[str, tuple[float, float]] = {
+    "4.1": (-0.032, 0.057), "4.2": (0.0, 0.052), "4.3": (-0.098, 0.058),
+    "4.4": (0.078, 0.082), "4.5": (0.0, 0.045), "4.6": (0.0, 0.059),
+}
+# Where each FDP's ray comes from in a view's rays: its landmark, or a shifted copy after the
+# 478 landmarks (BIAS).
+_RAY = {**{f: i for f, i in MEDIAPIPE_INDEX.items() if f not in BIAS},
+        **{f: 478 + k for k, f in enumerate(BIAS)}}
 OPENING_FDPS = frozenset({"2.2", "2.3", "2.4", "2.5", "2.6", "2.7", "2.8", "2.9",
                           "3.1", "3.2", "3.3", "3.4", "3.7", "3.8", "3.11", "3.12"})
 # Landmarks that give the face's frame: eye corners, chin (152) and forehead top (10).
@@ -90,10 +110,13 @@ GRAZING = 0.3               # |n . ray| below this: the view sees the point edge
 HIDDEN = 0.04               # x eye-corner distance: a hit this far from the median is another
 #                             surface in front of the point (or a bad detection)
 SLIT_REACH = 0.03           # x eye-corner distance: how near a ray an opening's edge must be
+SLIT_DEPTH = 0.1            # x eye-corner distance: how far behind the ray's hit it may be
 GOOD_DEPTH = 0.9            # depth agreement of a view that surely shows the face upright
 FAIR_DEPTH = 0.8            # the least agreement of a view accepted after trying all 24
 FRONTAL = 0.7              # a face found in a view must look at it within ~45 degrees
 FACE_MARGIN = 0.25          # framing around the detected face, of its extent
+NOSE_REACH = 0.25           # x eye-corner distance: the nose tip is the most frontal skin
+#                             vertex this near the detected one (decision 017)
 
 
 @dataclass(frozen=True)
@@ -106,7 +129,8 @@ class PointDiagnostics:
     views: int          # views whose hit was used
     spread: float       # median distance of those hits from their median, x eye-corner dist.
     offset: float       # from the combined point to the chosen vertex, x eye-corner distance
-    snapped: str        # "nearest vertex" | "opening boundary" | "eye front pole"
+    snapped: str        # "nearest vertex" | "opening boundary" | "eye front pole" |
+    #                     "most frontal" (the nose tip)
 
 
 @dataclass(frozen=True)
@@ -141,7 +165,7 @@ def detect_landmarks(vertices: np.ndarray, faces: np.ndarray, *, up: np.ndarray 
         frame_up, frame_gaze, scale, centre, half = found
         hits, used = _placement_hits(scene, model, frame_up, frame_gaze, centre, half, size,
                                      scale, step)
-    points, diagnostics, missing = _place(scene, hits, scale, frame_up)
+    points, diagnostics, missing = _place(scene, hits, scale, frame_up, frame_gaze)
     return Detection(points, diagnostics, frame_up, frame_gaze, scale, searched, used,
                      time.perf_counter() - started, missing)
 
@@ -386,6 +410,7 @@ def _placement_hits(scene: Scene, model: _FaceMesh, up, gaze, centre, half, size
             continue
         used += 1
         origins, directions = camera.rays(marks[:, 0], marks[:, 1])
+        origins, directions = _shifted_rays(camera, origins, directions)
         cast = scene.cast(origins, directions)
         hits.points.append(cast.point)
         hits.triangles.append(cast.triangle)
@@ -398,6 +423,18 @@ def _placement_hits(scene: Scene, model: _FaceMesh, up, gaze, centre, half, size
     return hits, used
 
 
+def _shifted_rays(camera: Camera, origins: np.ndarray, directions: np.ndarray):
+    """The 478 landmark rays and after them one per BIAS entry, moved across the image from its
+    landmark's by the offset times this view's eye-corner distance."""
+    if not BIAS:
+        return origins, directions
+    span = float(np.linalg.norm(origins[263] - origins[33]))
+    moved = np.array([origins[MEDIAPIPE_INDEX[f]] + span * (x * camera.right + y * camera.up)
+                      for f, (x, y) in BIAS.items()])
+    return (np.concatenate([origins, moved]),
+            np.concatenate([directions, np.tile(directions[0], (len(moved), 1))]))
+
+
 def _components(scene: Scene) -> np.ndarray:
     """(N,) connected-component label per vertex (edges of the triangles)."""
     f = scene.faces
@@ -408,7 +445,8 @@ def _components(scene: Scene) -> np.ndarray:
     return connected_components(graph, directed=False)[1]
 
 
-def _place(scene: Scene, hits: _Hits, scale: float, up: np.ndarray):
+def _place(scene: Scene, hits: _Hits, scale: float, up: np.ndarray,
+           gaze: np.ndarray | None = None):
     component = _components(scene)
     tri_component = component[scene.faces[:, 0]]
     points = np.stack(hits.points)                      # (V, 478, 3)
@@ -421,7 +459,7 @@ def _place(scene: Scene, hits: _Hits, scale: float, up: np.ndarray):
     # seen through an opening, never the point itself.
     outside = 1.0 if (facing[on_mesh] >= 0).mean() >= 0.5 else -1.0
     facing = facing * outside
-    mapped = [i for i in MEDIAPIPE_INDEX.values()]
+    mapped = [_RAY[f] for f in MEDIAPIPE_INDEX]
     labels = tri_component[triangles[:, mapped][on_mesh[:, mapped]]]
     skin = int(np.bincount(labels).argmax())
     used_vertices = np.unique(scene.faces)
@@ -429,7 +467,9 @@ def _place(scene: Scene, hits: _Hits, scale: float, up: np.ndarray):
     skin_tree = cKDTree(scene.vertices[skin_vertices])
 
     combined: dict[str, tuple[np.ndarray, int, float, str, int]] = {}
-    for fdp, index in {**MEDIAPIPE_INDEX, **PUPIL_INDEX}.items():
+    for fdp, index in {**_RAY, **PUPIL_INDEX}.items():
+        if fdp in OUTLINE_FDPS:
+            continue
         is_pupil = fdp in PUPIL_INDEX
         tri = triangles[:, index]
         hit_component = np.where(tri >= 0, tri_component[np.maximum(tri, 0)], -1)
@@ -449,27 +489,61 @@ def _place(scene: Scene, hits: _Hits, scale: float, up: np.ndarray):
                 # Most rays pass through the opening (a slit or a hole): take the front-most
                 # skin vertex beside each ray, on the side of the opening the FDP belongs to.
                 side = 1.0 if fdp in UPPER_FDPS else -1.0 if fdp in LOWER_FDPS else 0.0
-                snapped = [_beside_ray(scene.vertices, skin_vertices, origins[v, index],
-                                       directions[v, index], up, side, SLIT_REACH * scale)
-                           for v in np.flatnonzero(through)]
-                snapped = [i for i in snapped if i is not None]
+                snapped = []
+                for reach in (1, 2, 4):  # a coarse mesh's edge may sit further from the ray
+                    snapped = [_beside_ray(scene.vertices, skin_vertices, origins[v, index],
+                                           directions[v, index], up, side,
+                                           reach * SLIT_REACH * scale,
+                                           _stop(points[v, index], origins[v, index],
+                                                 directions[v, index], SLIT_DEPTH * scale))
+                               for v in np.flatnonzero(through)]
+                    snapped = [i for i in snapped if i is not None]
+                    if snapped:
+                        break
                 candidates = scene.vertices[snapped] if snapped else candidates
                 how = "opening boundary"
         if not len(candidates):
             continue
         centre, spread, count = _robust_median(candidates, HIDDEN * scale)
-        combined[fdp] = (centre, count, spread / scale, how, index)
+        combined[fdp] = (centre, count, spread / scale, how, MEDIAPIPE_INDEX.get(fdp, index))
+    if gaze is not None and "9.3" in combined:
+        combined["9.3"] = _nose_tip(scene.vertices, skin_vertices, combined["9.3"], gaze,
+                                    NOSE_REACH * scale)
     return _assign(scene, combined, component, skin_vertices, skin_tree, scale, up)
 
 
+def _nose_tip(vertices: np.ndarray, skin: np.ndarray, placed: tuple, gaze: np.ndarray,
+              reach: float) -> tuple:
+    """9.3 is defined by the geometry (MPEG-4: the nose tip): the most frontal skin vertex
+    within ``reach`` of the detected point. MediaPipe's landmark 4 sits a few per cent of the
+    eye-corner distance above it and wanders with the view; the extremum does not."""
+    centre, count, spread, _, index = placed
+    near = skin[np.linalg.norm(vertices[skin] - centre, axis=1) <= reach]
+    if not len(near):
+        return placed
+    tip = vertices[near[np.argmax(vertices[near] @ gaze)]]
+    return tip, count, spread, "most frontal", index
+
+
+def _stop(hit: np.ndarray, origin: np.ndarray, direction: np.ndarray, depth: float) -> float:
+    """How far along a ray an opening's edge may lie: ``depth`` past what the ray hit (an
+    eyeball, teeth, the inside of the head), anywhere if it hit nothing."""
+    if np.isnan(hit).any():
+        return np.inf
+    return float((hit - origin) @ direction) + depth
+
+
 def _beside_ray(vertices: np.ndarray, pool: np.ndarray, origin: np.ndarray,
-                direction: np.ndarray, up: np.ndarray, side: float, reach: float) -> int | None:
+                direction: np.ndarray, up: np.ndarray, side: float, reach: float,
+                stop: float = np.inf) -> int | None:
     """The front-most vertex of ``pool`` within ``reach`` of the ray (the edge of the opening
-    the ray passes through), above the ray for side +1, below for -1; None if none is near."""
+    the ray passes through) and no further along it than ``stop`` (not the back of the head
+    behind the eyeball it hit), above the ray for side +1, below for -1; None if none is
+    near."""
     rel = vertices[pool] - origin
     along = rel @ direction
     off = rel - along[:, None] * direction
-    near = np.einsum("ij,ij->i", off, off) <= reach * reach
+    near = (np.einsum("ij,ij->i", off, off) <= reach * reach) & (along <= stop)
     if side:
         near &= side * (off @ up) >= 0
     if not near.any():
@@ -521,7 +595,8 @@ def _assign(scene: Scene, combined, component, skin_vertices, skin_tree, scale, 
     from ..mpeg4.fdps import standard_order
 
     ordered = {f: points[f] for f in standard_order(points)}
-    missing = tuple(f for f in standard_order([*MEDIAPIPE_INDEX]) if f not in points)
+    missing = tuple(f for f in standard_order([*MEDIAPIPE_INDEX])
+                    if f not in points and f not in OUTLINE_FDPS)
     return ordered, {f: diagnostics[f] for f in ordered}, missing
 
 
