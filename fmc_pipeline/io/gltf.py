@@ -92,6 +92,10 @@ _ELEMENT_ARRAY_BUFFER = 34963
 # glTF 2.0 spec, "Coordinate System and Units": metres, +Y up.
 GLTF_UNITS = {"meters_per_unit": 1.0, "up_axis": "Y"}
 _MAX_ELEMENTS = 1 << 28  # more than any face mesh; stops a hostile count from allocating terabytes
+# An accessor with no bufferView whose count nothing else fixes (a base POSITION, indices, an
+# animation's times) may hold this many zero elements per sparse value it stores, plus a few.
+_ZERO_FILL_RATIO = 4
+_ZERO_FILL_SLACK = 64
 
 _COMPRESSION = ("EXT_meshopt_compression", "KHR_meshopt_compression",
                 "KHR_draco_mesh_compression")
@@ -182,8 +186,12 @@ class _Decoder:
                                       f"{len(items)} {kind}")
         return items[index]
 
-    def accessor(self, index, referrer: str, *, finite: bool = False) -> np.ndarray:
-        """(count, width) float64 (floats, normalized ints) or int64 (plain ints)."""
+    def accessor(self, index, referrer: str, *, finite: bool = False,
+                 count: int | None = None) -> np.ndarray:
+        """(count, width) float64 (floats, normalized ints) or int64 (plain ints). ``count``:
+        the element count the mesh needs (a morph target's or a skin attribute's is
+        POSITION's), checked before anything is allocated."""
+        expected = count
         acc = self.item("accessors", index, referrer)
         where = f"accessors[{index}]"
         if acc.componentType not in _DTYPES:
@@ -196,8 +204,12 @@ class _Decoder:
         count = self.integer(acc.count, f"{where}.count", 1)
         if count * width > _MAX_ELEMENTS:
             raise self.fail(f"{where}.count", f"count {count} is implausibly large")
+        if expected is not None and count != expected:
+            raise self.fail(f"{where}.count", f"{referrer} has {count} elements, the mesh "
+                                              f"needs {expected}")
         dtype = np.dtype(_DTYPES[acc.componentType])
         if acc.bufferView is None:
+            self._check_zero_fill(acc, count, where, referrer, fixed=expected is not None)
             values = np.zeros((count, width), dtype)
         else:
             values = self._strided(acc.bufferView, acc.byteOffset, count, width, dtype, where)
@@ -207,6 +219,26 @@ class _Decoder:
         if finite:
             self._check_finite(out, where)
         return out
+
+    def _check_zero_fill(self, acc, count: int, where: str, referrer: str, *,
+                         fixed: bool) -> None:
+        """An accessor with no bufferView is zeros (plus its sparse values) made from no bytes
+        of the file: a 1 KB file could declare a 10-million-element one. Its count is charged
+        to the vertex budget; and unless the mesh fixes it (a morph target has POSITION's
+        count), it may not exceed ``_ZERO_FILL_RATIO`` x its sparse values, which are bytes
+        present."""
+        budgets.check("vertices", count, file=self.file, field=f"{where}.count")
+        if fixed:
+            return
+        sparse = acc.sparse.count if acc.sparse is not None else 0
+        stored = sparse if isinstance(sparse, int) and not isinstance(sparse, bool) else 0
+        allowed = _ZERO_FILL_RATIO * stored + _ZERO_FILL_SLACK
+        if count > allowed:
+            raise self.fail(f"{where}.count",
+                            f"{referrer} has no bufferView: its {count} elements would be "
+                            f"zeros made from {stored} stored sparse values (at most "
+                            f"{_ZERO_FILL_RATIO} per stored value + {_ZERO_FILL_SLACK} "
+                            "without a bufferView)")
 
     def _view_bytes(self, view_index, referrer: str) -> memoryview:
         view = self.item("bufferViews", view_index, referrer)
@@ -280,8 +312,8 @@ class _Decoder:
             raise self.fail(where, f"has {int(bad.sum())} non-finite (NaN/inf) elements "
                                    f"(first: element {int(np.flatnonzero(bad)[0])})")
 
-    def positions(self, index, referrer: str) -> np.ndarray:
-        points = self.accessor(index, referrer, finite=True)
+    def positions(self, index, referrer: str, count: int | None = None) -> np.ndarray:
+        points = self.accessor(index, referrer, finite=True, count=count)
         if points.shape[1] != 3:
             raise self.fail(f"accessors[{index}].type", f"{referrer} must be VEC3")
         return points.astype(np.float64)
@@ -680,7 +712,7 @@ def _joint_matrices(dec: _Decoder, skin_index, node_index: int,
         inverse = np.broadcast_to(np.eye(4), (len(joints), 4, 4))
     else:
         values = dec.accessor(skin.inverseBindMatrices, f"{where}.inverseBindMatrices",
-                              finite=True)
+                              finite=True, count=len(joints))
         acc = dec.gltf.accessors[skin.inverseBindMatrices]
         if acc.type != "MAT4" or len(values) != len(joints):
             raise dec.fail(f"{where}.inverseBindMatrices",
@@ -698,11 +730,12 @@ def _skinning(dec: _Decoder, prim, where: str, n: int, joint_matrices: np.ndarra
     k = 0
     while _attribute(prim.attributes, f"JOINTS_{k}") is not None:
         joints_at = f"{where}.attributes.JOINTS_{k}"
-        joints = dec.accessor(_attribute(prim.attributes, f"JOINTS_{k}"), joints_at)
+        joints = dec.accessor(_attribute(prim.attributes, f"JOINTS_{k}"), joints_at, count=n)
         weights_index = _attribute(prim.attributes, f"WEIGHTS_{k}")
         if weights_index is None:
             raise dec.fail(joints_at, f"has no WEIGHTS_{k} beside it")
-        weights = dec.accessor(weights_index, f"{where}.attributes.WEIGHTS_{k}", finite=True)
+        weights = dec.accessor(weights_index, f"{where}.attributes.WEIGHTS_{k}", finite=True,
+                               count=n)
         if len(joints) != n or len(weights) != n or joints.shape[1] != 4 or \
                 weights.shape[1] != 4:
             raise dec.fail(joints_at, f"JOINTS_{k} / WEIGHTS_{k} must be {n} VEC4s")
@@ -814,11 +847,7 @@ def _add_targets(dec, prim, where, names, start, shapes, n_points, turn):
         index = _attribute(target, "POSITION")
         if index is None or t >= len(names):
             continue
-        deltas = dec.positions(index, f"{where}.targets[{t}].POSITION")
-        if len(deltas) != n_points:
-            raise dec.fail(f"accessors[{index}]", f"{where}.targets[{t}].POSITION has "
-                                                  f"{len(deltas)} elements, POSITION has "
-                                                  f"{n_points}")
+        deltas = dec.positions(index, f"{where}.targets[{t}].POSITION", count=n_points)
         shapes.add(names[t], start, turn(deltas))
 
 
