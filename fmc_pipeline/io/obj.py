@@ -16,13 +16,15 @@ from __future__ import annotations
 
 import os
 import re
-from collections.abc import Callable, Sequence
+from array import array
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from .. import budgets
 from ..errors import AssetError, OutputError
 from ..model import BlendShape, FaceAsset, Mesh
 from . import Adapter, ReadOptions, register, trust
@@ -31,12 +33,12 @@ from .atomic import atomic_write_files
 # surrogateescape: names in legacy 8-bit encodings survive a read/write round trip byte for byte.
 _ENCODING = ("utf-8", "surrogateescape")
 _GROUPING = ("o", "g", "usemtl", "s")
-_V_XYZ = re.compile(r"^[ \t]*v[ \t]+(\S+)[ \t]+(\S+)[ \t]+(\S+)", re.M)
-_V_ANY = re.compile(r"^[ \t]*v(?:[ \t\r]|$)", re.M)
 _TWO_SLASHES = re.compile(r"/[^\s/]*/")
 _THREE_SLASHES = re.compile(r"/[^\s/]*/[^\s/]*/")
 _INT = re.compile(r"[+-]?[0-9]{1,18}")  # 18 digits: no int64 overflow
 _UNSAFE = re.compile(r"[^A-Za-z0-9._-]")
+_CHUNK = 16_384  # statements parsed per bulk call: an error surfaces within this many
+_BLOCK = 2**20  # bytes read and decoded at a time
 
 
 @dataclass(frozen=True, eq=False)
@@ -74,17 +76,22 @@ class ObjDocument:
 
 @dataclass
 class _Scan:
+    """What one streamed pass keeps: the statements (for the writer's template), where each
+    kind of statement sits, and the numbers parsed chunk by chunk (the tokens are dropped)."""
+
     lines: list[str]
     numbers: list[int] | None
-    v_rows: list[list[str]]
-    v_pos: list[int]
-    vt_pos: list[int]
-    vn_pos: list[int]
-    f_rows: list[list[str]]
-    f_pos: list[int]
-    f_state: list[int]
+    points: np.ndarray            # (N, 3) of the ``v`` statements
+    tails: dict[int, str]
+    v_pos: array
+    vt_pos: array
+    vn_pos: array
+    f_counts: np.ndarray          # corners per ``f``
+    f_corners: list               # (values, present) per v / vt / vn, as _corner_fields
+    f_pos: array
+    f_state: array
     states: list[tuple]
-    mtllib_pos: list[int]
+    mtllib_pos: array
     first_object: str | None
 
     def line_no(self, pos: int) -> int:
@@ -97,8 +104,8 @@ class _Scan:
 def read_obj(path: Path, options: ReadOptions) -> FaceAsset:
     """Read a neutral OBJ (and its blendshape OBJs) keeping the file's vertex order."""
     path = Path(path)
-    scan = _scan(_read_text(path))
-    points = _vertex_points(scan, path)
+    scan = _scan(path)
+    points = scan.points
     counts, v, vt, vn = _faces(scan, path)
     group_faces = _group_faces(scan.states, np.asarray(scan.f_state, dtype=np.int64))
     face_sel, kept, mesh_counts, indices = _select(options.mesh, group_faces, counts, v,
@@ -112,7 +119,7 @@ def read_obj(path: Path, options: ReadOptions) -> FaceAsset:
                 str(path))
     shapes = _read_blendshapes(options.blendshapes or {}, points, kept, path)
     doc = ObjDocument(
-        str(path), scan.lines, np.asarray(scan.v_pos, dtype=np.int64), _tails(scan.v_rows),
+        str(path), scan.lines, np.asarray(scan.v_pos, dtype=np.int64), scan.tails,
         [scan.lines[i].strip() for i in scan.vt_pos], [scan.lines[i].strip() for i in scan.vn_pos],
         [scan.lines[i].strip() for i in scan.mtllib_pos], scan.states,
         np.asarray(scan.f_state, dtype=np.int64), counts, v, vt, vn, kept, face_sel,
@@ -121,43 +128,108 @@ def read_obj(path: Path, options: ReadOptions) -> FaceAsset:
     return FaceAsset(mesh, shapes, str(path), "obj", doc)
 
 
-def _read_text(path: Path) -> str:
-    data = trust.read_bytes(path)
-    text = data.decode(*_ENCODING)
-    return text[1:] if text.startswith("\ufeff") else text
+def _line_blocks(path: Path) -> Iterator[tuple[list[str], bool]]:
+    """The file's lines in blocks of about 1 MB, streamed (split on ``\\n`` only, as
+    ``str.split``: form feeds etc. must not shift line numbers; the last line is what follows
+    the final newline, often ''), each block with whether it holds a backslash."""
+    with trust.open_regular(path) as handle:
+        left = os.fstat(handle.fileno()).st_size  # a file growing while read: no further
+        carry, first = b"", True
+        while left > 0:
+            block = handle.read(min(_BLOCK, left))
+            if not block:
+                break
+            left -= len(block)
+            cut = block.rfind(b"\n") + 1
+            if cut == 0:  # no line ends in this block
+                carry += block
+                continue
+            text = (carry + block[:cut]).decode(*_ENCODING)
+            carry = block[cut:]
+            if first and text.startswith("\ufeff"):
+                text = text[1:]
+            first = False
+            yield text.split("\n")[:-1], "\\" in text
+        text = carry.decode(*_ENCODING)
+        yield [text[1:] if first and text.startswith("\ufeff") else text], "\\" in text
 
 
-def _logical_lines(text: str) -> tuple[list[str], list[int] | None]:
-    """Statements with ``\\`` continuations joined; line numbers only when they differ from i+1."""
-    lines = text.split("\n")  # not splitlines(): form feeds etc. must not shift line numbers
-    if "\\" not in text:
-        return lines, None
-    out, numbers, pending, start = [], [], None, 0
-    for i, line in enumerate(lines):
-        if pending is None:
-            start = i
-        stripped = line.rstrip()
-        if stripped.endswith("\\"):
-            pending = (pending or "") + stripped[:-1] + " "
+def _statements(path: Path, numbers: list[int]) -> Iterator[str]:
+    """Statements with ``\\`` continuations joined; ``numbers`` gets each one's first line
+    number once the file has had a continuation (before that, statement i is line i + 1)."""
+    pending, start, joined, count, i = None, 0, False, 0, -1
+    for block, backslash in _line_blocks(path):
+        if pending is None and not joined and not backslash:
+            count += len(block)
+            i += len(block)
+            yield from block
             continue
-        out.append(line if pending is None else pending + line)
-        numbers.append(start + 1)
-        pending = None
+        for line in block:
+            i += 1
+            if pending is None:
+                start = i
+            stripped = line.rstrip()
+            if stripped.endswith("\\"):
+                if not joined:
+                    numbers.extend(range(1, count + 1))
+                    joined = True
+                pending = (pending or "") + stripped[:-1] + " "
+                continue
+            if joined:
+                numbers.append(start + 1)
+            count += 1
+            yield line if pending is None else pending + line
+            pending = None
     if pending is not None:
-        out.append(pending)
         numbers.append(start + 1)
-    return out, numbers
+        yield pending
 
 
-def _scan(text: str) -> _Scan:
-    """One pass over the statements, sorting them by keyword; numbers are parsed later in bulk."""
-    lines, numbers = _logical_lines(text)
-    v_rows, v_pos, vt_pos, vn_pos, f_rows, f_pos, f_state, mtllib_pos = ([] for _ in range(8))
+class _Chunks:
+    """Statements of one kind gathered ``_CHUNK`` at a time and parsed in bulk at C speed, so a
+    broken statement is reported as soon as its chunk is full (not after the whole file) and
+    no token list outlives its chunk."""
+
+    def __init__(self, parse):
+        self.parse, self.rows, self.pos, self.done = parse, [], [], []
+
+    def add(self, tokens: list[str], pos: int) -> None:
+        self.rows.append(tokens)
+        self.pos.append(pos)
+        if len(self.rows) >= _CHUNK:
+            self.flush()
+
+    def flush(self) -> None:
+        if self.rows:
+            self.done.append(self.parse(self.rows, self.pos))
+            self.rows, self.pos = [], []
+
+
+def _scan(path: Path, *, only_vertices: bool = False) -> _Scan:
+    """One streamed pass over the statements, sorting them by keyword and parsing v and f
+    chunk by chunk; the vertex budget is checked as ``v`` lines arrive. ``only_vertices``: a
+    blendshape OBJ, whose other statements are neither kept nor checked."""
+    file = str(path)
+    numbers: list[int] = []
+    lines: list[str] = []
+    positions = {key: array("q") for key in ("v", "vt", "vn", "f", "f_state", "mtllib")}
+    tails: dict[int, str] = {}
+    counts = array("q")
     state_ids: dict[tuple, int] = {}
     obj = mtl = smooth = first_object = None
     grp: tuple[str, ...] = ()
     current = state_ids.setdefault((obj, grp, mtl, smooth), 0)
-    for i, line in enumerate(lines):
+    cap = budgets.current().vertices
+
+    def line_no(pos: int) -> int:
+        return numbers[pos] if numbers else pos + 1
+
+    vertices = _Chunks(lambda rows, pos: _vertex_points(rows, pos, line_no, path))
+    faces = _Chunks(lambda rows, pos: _face_corners(rows, pos, line_no, path))
+    v_pos, f_pos = positions["v"], positions["f"]
+    for i, line in enumerate(_statements(path, numbers)):
+        if not only_vertices:
+            lines.append(line)
         if "#" in line:
             line = line[: line.index("#")]
         tokens = line.split()
@@ -165,16 +237,26 @@ def _scan(text: str) -> _Scan:
             continue
         key = tokens[0]
         if key == "v":
-            v_rows.append(tokens)
+            if len(v_pos) >= cap:
+                raise AssetError(f"line {line_no(i)}: more than {cap} vertices exceeds the "
+                                 f"vertices limit (raise it with --limit vertices=N if the "
+                                 f"input is trusted)", file=file)
+            if len(tokens) > 4:
+                tails[len(v_pos)] = " ".join(tokens[4:])
+            vertices.add(tokens, i)
             v_pos.append(i)
+        elif only_vertices:
+            continue
         elif key == "f":
-            f_rows.append(tokens)
+            if len(tokens) < 4:
+                raise AssetError(f"line {line_no(i)}: face has {len(tokens) - 1} vertices, "
+                                 f"a polygon needs at least 3", file=file)
+            faces.add(tokens, i)
             f_pos.append(i)
-            f_state.append(current)
-        elif key == "vt":
-            vt_pos.append(i)
-        elif key == "vn":
-            vn_pos.append(i)
+            counts.append(len(tokens) - 1)
+            positions["f_state"].append(current)
+        elif key in ("vt", "vn", "mtllib"):
+            positions[key].append(i)
         elif key in _GROUPING:
             rest = line.split(None, 1)[1].strip() if len(tokens) > 1 else None
             if key == "o":
@@ -187,10 +269,17 @@ def _scan(text: str) -> _Scan:
             else:
                 smooth = rest
             current = state_ids.setdefault((obj, grp, mtl, smooth), len(state_ids))
-        elif key == "mtllib":
-            mtllib_pos.append(i)
-    return _Scan(lines, numbers, v_rows, v_pos, vt_pos, vn_pos, f_rows, f_pos, f_state,
-                 list(state_ids), mtllib_pos, first_object)
+    vertices.flush()
+    faces.flush()
+    if not v_pos:
+        raise AssetError("no vertices ('v' lines): empty or not an OBJ file", file=file)
+    points = np.concatenate(vertices.done)
+    corners = [tuple(np.concatenate([chunk[j][k] for chunk in faces.done]) if faces.done
+                     else np.zeros(0, dtype=np.int64 if k == 0 else bool) for k in (0, 1))
+               for j in range(3)]
+    return _Scan(lines, numbers or None, points, tails, v_pos, positions["vt"], positions["vn"],
+                 np.frombuffer(counts, dtype=np.int64).copy(), corners, f_pos,
+                 positions["f_state"], list(state_ids), positions["mtllib"], first_object)
 
 
 def _floats(text: str) -> np.ndarray:
@@ -198,29 +287,26 @@ def _floats(text: str) -> np.ndarray:
     return np.fromstring(text, dtype=np.float64, sep=" ")
 
 
-def _vertex_points(scan: _Scan, path: Path) -> np.ndarray:
-    """(N, 3) positions of the ``v`` statements; errors name the offending line."""
-    rows = scan.v_rows
-    if not rows:
-        raise AssetError("no vertices ('v' lines): empty or not an OBJ file", file=str(path))
+def _vertex_points(rows: list[list[str]], pos: list[int], line_no, path: Path) -> np.ndarray:
+    """(n, 3) positions of a chunk of ``v`` statements; errors name the offending line."""
     try:
         points = _floats(" ".join([t for row in rows for t in row[1:4]]))
     except ValueError:
         points = None
     if points is None or points.size != 3 * len(rows):
-        _raise_bad_vertex(scan, path)
+        _raise_bad_vertex(rows, pos, line_no, path)
     points = points.reshape(-1, 3)
     bad = ~np.isfinite(points).all(axis=1)
     if bad.any():
         k = int(np.flatnonzero(bad)[0])
-        raise AssetError(f"line {scan.line_no(scan.v_pos[k])}: non-finite vertex coordinate "
+        raise AssetError(f"line {line_no(pos[k])}: non-finite vertex coordinate "
                          f"'{' '.join(rows[k][1:4])}'", file=str(path))
     return points
 
 
-def _raise_bad_vertex(scan: _Scan, path: Path) -> None:
-    for row, pos in zip(scan.v_rows, scan.v_pos):
-        where = f"line {scan.line_no(pos)}"
+def _raise_bad_vertex(rows, pos, line_no, path: Path) -> None:
+    for row, at in zip(rows, pos):
+        where = f"line {line_no(at)}"
         if len(row) < 4:
             raise AssetError(f"{where}: 'v' needs x y z, got {len(row) - 1} numbers",
                              file=str(path))
@@ -232,31 +318,26 @@ def _raise_bad_vertex(scan: _Scan, path: Path) -> None:
     raise AssetError("unreadable vertex coordinates", file=str(path))  # pragma: no cover
 
 
-def _tails(rows: list[list[str]]) -> dict[int, str]:
-    """w / vertex colours after x y z, kept verbatim so a rewrite does not drop them."""
-    return {k: " ".join(row[4:]) for k, row in enumerate(rows) if len(row) > 4}
+def _face_corners(rows: list[list[str]], pos: list[int], line_no, path: Path):
+    """Per corner (raw v, vt, vn) as (values, present) pairs of a chunk of ``f`` statements."""
+    flat = [c for row in rows for c in row[1:]]
+    try:
+        return _corner_fields(flat)
+    except _BadCorner as bad:
+        ends = np.cumsum([len(row) - 1 for row in rows])
+        face = int(np.searchsorted(ends, bad.corner, side="right"))
+        raise AssetError(f"line {line_no(pos[face])}: bad face vertex "
+                         f"'{flat[bad.corner]}' (expected v, v/vt, v//vn or v/vt/vn)",
+                         file=str(path)) from None
 
 
 def _faces(scan: _Scan, path: Path):
     """counts and 0-based v / vt / vn index per corner (-1 = none), all checked against the file."""
-    rows = scan.f_rows
-    counts = np.fromiter(map(len, rows), dtype=np.int64, count=len(rows)) - 1
-    if (counts < 3).any():
-        k = int(np.flatnonzero(counts < 3)[0])
-        raise AssetError(f"line {scan.line_no(scan.f_pos[k])}: face has {counts[k]} vertices, "
-                         f"a polygon needs at least 3", file=str(path))
-    flat = [c for row in rows for c in row[1:]]
-    try:
-        raw = _corner_fields(flat)
-    except _BadCorner as bad:
-        face = int(np.searchsorted(np.cumsum(counts), bad.corner, side="right"))
-        raise AssetError(f"line {scan.line_no(scan.f_pos[face])}: bad face vertex "
-                         f"'{flat[bad.corner]}' (expected v, v/vt, v//vn or v/vt/vn)",
-                         file=str(path)) from None
+    counts = scan.f_counts
     elements = (("vertex", scan.v_pos), ("texture coordinate", scan.vt_pos),
                 ("normal", scan.vn_pos))
     resolved = [_resolve(field, present, what, pos, counts, scan, path)
-                for (field, present), (what, pos) in zip(raw, elements)]
+                for (field, present), (what, pos) in zip(scan.f_corners, elements)]
     if (resolved[0] < 0).any():  # pragma: no cover  (v is never optional)
         raise AssetError("face without a vertex index", file=str(path))
     return (counts, *resolved)
@@ -395,22 +476,20 @@ def _read_blendshapes(shapes: dict, neutral: np.ndarray, kept: np.ndarray,
 
 
 def _shape_points(path: Path, expected: int, neutral_path: Path) -> np.ndarray:
-    """Only the ``v`` lines of a blendshape OBJ (regex fast path; full scan to explain errors)."""
+    """Only the ``v`` lines of a blendshape OBJ (streamed like the neutral, statements not
+    kept); stops at the first vertex over the neutral's count."""
     if not path.is_file():
         raise AssetError("blendshape file not found", file=str(path))
-    text = _read_text(path)
-    flat = "\n".join(_logical_lines(text)[0]) if "\\" in text else text
-    xyz = _V_XYZ.findall(flat)
-    points = None
-    if len(xyz) == len(_V_ANY.findall(flat)):
+    with budgets.using(replace(budgets.current(), vertices=expected + 1)):
         try:
-            points = _floats(" ".join(map(" ".join, xyz))).reshape(-1, 3)
-        except ValueError:
-            points = None
-    if points is None or not np.isfinite(points).all():
-        points = _vertex_points(_scan(text), path)  # raises with a line number
-    if len(points) != expected:
-        raise AssetError(f"blendshape has {len(points)} vertices but the neutral {neutral_path} "
+            points = _scan(path, only_vertices=True).points
+            shown = str(len(points))
+        except AssetError as exc:
+            if "vertices limit" not in str(exc):
+                raise
+            points, shown = None, f"more than {expected + 1}"
+    if points is None or len(points) != expected:
+        raise AssetError(f"blendshape has {shown} vertices but the neutral {neutral_path} "
                          f"has {expected}; shape OBJs must list the same vertices in the same "
                          f"order", file=str(path))
     return points

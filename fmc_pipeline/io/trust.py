@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import contextvars
+import io
 import os
 import stat
 import urllib.parse
@@ -136,6 +137,38 @@ def read_bytes(path: str | os.PathLike[str], *, file: str | None = None,
     if len(data) > info.st_size:  # grew while read: take no more than was checked
         data = data[:info.st_size]
     return data
+
+
+@contextlib.contextmanager
+def open_regular(path: str | os.PathLike[str], *, file: str | None = None,
+                 field: str | None = None, error: type[FmcError] = AssetError
+                 ) -> Iterator[io.BufferedReader]:
+    """``path`` opened for streaming (binary), under the same checks as :func:`read_bytes`: a
+    regular file, checked on its descriptor, within the ``file_mb`` budget."""
+    file = str(path) if file is None else file
+    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0)
+    try:
+        fd = os.open(path, flags)
+    except FileNotFoundError:
+        raise error("file not found", file=file, field=field) from None
+    except OSError as exc:
+        raise error(f"cannot read: {exc.strerror or exc}", file=file, field=field) from None
+    try:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            raise error(f"is {_kind(info.st_mode)}, not a regular file; refused", file=file,
+                        field=field)
+        budgets.check("file_mb", round(info.st_size / 2**20, 1), file=file, field=field,
+                      error=error, unit=" MB")
+        handle = os.fdopen(fd, "rb", buffering=2**20)
+    except BaseException:
+        os.close(fd)
+        raise
+    with handle:
+        try:
+            yield handle
+        except OSError as exc:
+            raise error(f"cannot read: {exc.strerror or exc}", file=file, field=field) from None
 
 
 def read_named(reference: str, asset: str | os.PathLike[str], field: str, *,

@@ -16,6 +16,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
+
 CHILD = """
 import re, sys
 from fmc_pipeline.cli import main
@@ -93,3 +95,49 @@ def test_a_morph_target_without_bytes_is_zeros_of_the_meshs_count(tmp_path):
     code, err, _ = peak_of("inspect", ok)
     assert code == 2 and "accessors[2].count: " in refused(err) and "needs 3" in err
 
+
+# ------------------------------------------------------------------- OBJ: streamed, chunked
+
+def _big_obj(path: Path, rows: int, broken_line: int | None = None) -> float:
+    """A grid OBJ of ``rows`` x 100 vertices and its quads (tens of MB); ``broken_line`` holds a
+    non-numeric coordinate. Returns the file's size in MB."""
+    x, y = np.meshgrid(np.arange(100) * 0.01, np.arange(rows) * 0.01)
+    vertices = [f"v {a:.6f} {b:.6f} 0.000000" for a, b in zip(x.ravel(), y.ravel())]
+    base = (np.arange(rows - 1)[:, None] * 100 + np.arange(99)[None, :]).ravel() + 1
+    faces = [f"f {a} {a + 1} {a + 101} {a + 100}" for a in base.tolist()]
+    lines = ["# grid", "o grid", *vertices, *faces]
+    if broken_line is not None:
+        lines[broken_line - 1] = "v 0.5 0.5 zero"
+    path.write_text("\n".join(lines) + "\n")
+    return path.stat().st_size / MB
+
+
+def test_an_obj_is_streamed_and_its_early_error_reads_no_further(tmp_path):
+    small = tmp_path / "small.obj"
+    small.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    code, err, base_mb = peak_of("inspect", small)
+    assert code == 0, err
+    hostile = tmp_path / "big.obj"
+    size_mb = _big_obj(hostile, 4000, broken_line=1835)  # 400k vertices, ~27 MB
+    code, err, peak_mb = peak_of("inspect", hostile)
+    assert code == 2
+    assert "big.obj: line 1835: non-numeric vertex coordinate in '0.5 0.5 zero'" in refused(err)
+    # read whole, the file was decoded, split and tokenised: 10+ x its size
+    assert peak_mb - base_mb < 0.75 * size_mb, (peak_mb, base_mb, size_mb)
+
+
+def test_a_large_obj_reads_within_a_small_multiple_of_its_size(tmp_path):
+    small = tmp_path / "small.obj"
+    small.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    _, _, base_mb = peak_of("inspect", small)
+    big = tmp_path / "big.obj"
+    size_mb = _big_obj(big, 3000)
+    code, err, peak_mb = peak_of("inspect", big)
+    assert code == 0, err
+    # kept: every statement as a str (the writer's template: ~3 x the file for 28-byte lines)
+    # and the parsed numbers (corners, resolved indices); read whole and tokenised it was 23 x
+    assert peak_mb - base_mb < 12 * size_mb, (peak_mb, base_mb, size_mb)
+    # and the vertex budget is checked while the v lines stream in
+    code, err, peak_mb = peak_of("inspect", big, "--limit", "vertices=20000")
+    assert code == 2 and "line 20003: more than 20000 vertices" in refused(err)
+    assert peak_mb - base_mb < 0.75 * size_mb, (peak_mb, base_mb, size_mb)
