@@ -163,7 +163,7 @@ def test_blender_imports_every_cloned_usd_shape_as_a_shape_key(bpy_python, outpu
 
 
 def test_blender_imports_every_cloned_gltf_shape_as_a_shape_key(bpy_python, outputs):
-    report = blender_import(bpy_python, "import_shape_keys.py", outputs["glb"])
+    report = blender_import(bpy_python, "import_shape_keys.py", outputs["glb"], outputs["usd"])
     mesh = _one_mesh(report, outputs["glb"])
     glb = read_face(outputs["glb"])
     assert list(mesh["shape_keys"]) == [s.name for s in glb.blendshapes]
@@ -181,10 +181,17 @@ def test_blender_imports_every_cloned_gltf_shape_as_a_shape_key(bpy_python, outp
         np.testing.assert_allclose(np.array(mesh["shape_keys"][shape.name]),
                                    to_blender(shape.deltas)[match], rtol=0, atol=1e-5,
                                    err_msg=shape.name)
-    # And the glTF run cloned what the USD run did.
+    # And the glTF run cloned what the USD run did, in metres: the target is a centimetre USD
+    # asset, and the GLB stands where its USD does in Blender, at the same size (io/units.py).
     usd = {s.name: s.deltas for s in outputs["asset"].blendshapes}
     for shape in glb.blendshapes:
-        np.testing.assert_allclose(shape.deltas, usd[shape.name], rtol=0, atol=1e-5)
+        np.testing.assert_allclose(shape.deltas, 0.01 * usd[shape.name], rtol=0, atol=1e-7)
+    glb_world, _ = _world(mesh)
+    usd_world, _ = _world(_one_mesh(report, outputs["usd"]))
+    for corner in (np.min, np.max):
+        np.testing.assert_allclose(corner(glb_world, axis=0), corner(usd_world, axis=0), rtol=0,
+                                   atol=1e-6)
+    assert 0.1 < np.ptp(glb_world[:, 0]) < 0.3  # a face's width in metres, not 100x
 
 
 def test_the_bpy_environment_is_kept_out_of_the_project(bpy_python):

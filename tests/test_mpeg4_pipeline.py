@@ -27,7 +27,8 @@ def mpeg4_face(tmp_path_factory) -> Path:
 
 
 def test_sample_writes_fap_named_shapes_with_their_fap(mpeg4_face):
-    for name in ("mediapipe_mpeg4.glb", "mediapipe_mpeg4.usda"):
+    # the target is a centimetre stage: its USD keeps centimetres, glTF is metres
+    for name, centimetre in (("mediapipe_mpeg4.glb", 0.01), ("mediapipe_mpeg4.usda", 1.0)):
         asset = read_face(mpeg4_face / name)
         by_name = {s.name: s for s in asset.blendshapes}
         assert {"open_jaw", "raise_b_midlip", "close_t_l_eyelid", "viseme_PP", "viseme_ou",
@@ -37,7 +38,7 @@ def test_sample_writes_fap_named_shapes_with_their_fap(mpeg4_face):
         assert by_name["viseme_PP"].metadata["viseme"] == 1
         assert by_name["expression_joy"].metadata["expression"] == 1
         # open_jaw drops the target's chin (FDP 2.1 = MediaPipe landmark 152)
-        assert by_name["open_jaw"].deltas[152, 1] < -0.1
+        assert by_name["open_jaw"].deltas[152, 1] < -0.1 * centimetre
     # ICT has a rig, so the config's `synthesize: {from: auto}` solved the shapes from it.
     report = json.loads((mpeg4_face / "mediapipe_mpeg4.report.json").read_text())
     jaw = report["rig_solve"]["shapes"]["open_jaw"]

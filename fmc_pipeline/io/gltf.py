@@ -28,7 +28,8 @@ Writing
     (float32 POSITION deltas, sparse when few vertices move, and NORMAL deltas recomputed from the
     geometry), and all binary data goes in one buffer: the GLB's binary chunk, or ``<stem>.bin``
     next to a ``.gltf``. External images are embedded in that buffer so the output is
-    self-contained.
+    self-contained. A new document is in glTF's frame: a face whose units say otherwise (a USD
+    asset in centimetres, Z-up, under a transform) is scaled, turned and placed (io/units.py).
 
     Writer option ``pieces`` (new documents only): ``[(name, vertex indices), ...]`` partitioning
     the face into one mesh and node each (an eye that must turn by its node, say); the first
@@ -75,6 +76,7 @@ from ..geometry import corner_sums, face_normals, unit_rows, vertex_normals
 from ..model import BlendShape, FaceAsset, Mesh
 from . import Adapter, ReadOptions, register, trust
 from .atomic import atomic_write_bytes, atomic_write_files
+from .units import GLTF_UNITS, to_gltf_frame, transformed
 
 _DTYPES = {5120: "<i1", 5121: "<u1", 5122: "<i2", 5123: "<u2", 5124: "<i4", 5125: "<u4",
            5126: "<f4"}
@@ -89,8 +91,6 @@ _TRIANGLES = 4
 _FLOAT = 5126
 _ARRAY_BUFFER = 34962
 _ELEMENT_ARRAY_BUFFER = 34963
-# glTF 2.0 spec, "Coordinate System and Units": metres, +Y up.
-GLTF_UNITS = {"meters_per_unit": 1.0, "up_axis": "Y"}
 _MAX_ELEMENTS = 1 << 28  # more than any face mesh; stops a hostile count from allocating terabytes
 # An accessor with no bufferView whose count nothing else fixes (a base POSITION, indices, an
 # animation's times) may hold this many zero elements per sparse value it stores, plus a few.
@@ -1513,6 +1513,9 @@ def build_gltf(path: Path, asset: FaceAsset, options: dict[str, Any]) -> GltfBui
             # The reader checked what it read; parts it never touched may still be broken.
             raise OutputError(f"the source glTF {asset.document.source} is malformed outside "
                               f"its meshes ({type(exc).__name__}: {exc})", file=str(path)) from exc
+    frame = to_gltf_frame(asset)
+    if frame is not None:  # e.g. a USD asset in centimetres: written in metres, Y-up (units.py)
+        asset = transformed(asset, frame)
     return _fresh(asset, metadata, path, options)
 
 

@@ -45,6 +45,7 @@ from ..animate import PARTS, Animation, check_matches, matrix_to_quaternion
 from ..errors import OutputError
 from ..model import FaceAsset
 from .gltf import GltfBuild, GltfDocument, _Decoder, _node_worlds, build_gltf
+from .units import to_gltf_frame, transformed, transformed_animation
 
 
 def write_animated_gltf(path: str | Path, asset: FaceAsset, animation: Animation,
@@ -57,6 +58,9 @@ def write_animated_gltf(path: str | Path, asset: FaceAsset, animation: Animation
     check_matches(animation, asset)
     options = dict(options or {})
     warnings: list[str] = []
+    frame = None if isinstance(asset.document, GltfDocument) else to_gltf_frame(asset)
+    if frame is not None:  # glTF is metres, Y-up: the face and its turns go there together
+        asset, animation = transformed(asset, frame), transformed_animation(animation, frame)
     parts = dict(animation.parts) if animation.rotations else {}
     if not isinstance(asset.document, GltfDocument) and parts:
         parts = _separable(asset, parts, warnings)

@@ -956,8 +956,10 @@ def test_usd_to_usd_and_gltf_outputs_hold_the_same_cloned_shapes(round_trips):
     names = [s.name for s in source.blendshapes]
     assert len(names) == 53 and report["blendshapes"] == names
     assert [s.name for s in usd_out.blendshapes] == names == [s.name for s in glb_out.blendshapes]
+    # the target is a centimetre stage (from OBJ); glTF is metres (io/units.py)
+    assert usd_out.metadata["units"]["meters_per_unit"] == 0.01
     for name, deltas in deltas_by_name(usd_out).items():
-        assert_f32_close(deltas, deltas_by_name(glb_out)[name], scale=1.0)
+        assert_f32_close(0.01 * deltas, deltas_by_name(glb_out)[name], scale=0.01)
     shape = usd_out.blendshapes[names.index("jawOpen")]
     assert shape.metadata["cloned_from"] == "ict_face.usdc"
     assert shape.metadata["source_shape"] == "jawOpen"
@@ -977,8 +979,8 @@ def test_gltf_to_usd_matches_gltf_to_gltf(round_trips):
     usdz = read_face(folder / "out/gltf/face.usdz")
     glb = read_face(folder / "out/gltf/face.glb")
     assert [s.name for s in usdz.blendshapes] == [s.name for s in glb.blendshapes]
-    for name, deltas in deltas_by_name(usdz).items():
-        assert_f32_close(deltas, deltas_by_name(glb)[name], scale=1.0)
+    for name, deltas in deltas_by_name(usdz).items():  # centimetres in the stage, metres in glTF
+        assert_f32_close(0.01 * deltas, deltas_by_name(glb)[name], scale=0.01)
     # The USD source (float32 copy of the GLB) clones what the GLB clones.
     usd_run = deltas_by_name(read_face(folder / "out/usd/face.glb"))
     for name, deltas in deltas_by_name(glb).items():
