@@ -69,6 +69,7 @@ class FaceSpec:
     fap_table: Path | None = None  # hand-edited FAP table (file) or "preset:NAME" for the rig
     landmark_checks: bool = True  # the geometric plausibility checks (landmarks/checks.py)
     landmarks_auto: bool = False  # landmarks: auto - detect them (landmarks/detect.py)
+    auto_roles: bool = True  # target: meshes no part names get a role from their geometry
 
 
 @dataclass(frozen=True)
@@ -625,6 +626,7 @@ class _Builder:
             **self.synthesize_how(data.get("synthesize"), key),
             landmark_checks=bool(data.get("landmark_checks", True)),
             landmarks_auto=data.get("landmarks") == "auto",
+            auto_roles=bool(data.get("auto_roles", True)),
         )
 
     def synthesize_how(self, value, key: str) -> dict:

@@ -51,6 +51,9 @@ class Job:
     warnings: tuple[str, ...] = ()
     renamed: dict[str, str] = field(default_factory=dict)  # source name -> output name
     rig_solve: dict | None = None  # source.synthesize from the rig: table and per-shape measures
+    # target meshes' roles: mesh -> {"role", "why", "from"}; the geometry's picks are parts too
+    mesh_roles: dict[str, dict] = field(default_factory=dict)
+    auto_parts: tuple[tuple[str, str], ...] = ()  # (part name, role) chosen from the geometry
 
     def output_name(self, name: str) -> str:
         return self.renamed.get(name, name)
@@ -242,7 +245,7 @@ def prepare(config: Config, prepared: PreparedSource | None = None) -> Job:
     check_outputs(config)
     _check_detected_paths(config)
     prepared = prepared or prepare_source(config)
-    source, source_parts, warnings = prepared.face, prepared.parts, list(prepared.warnings)
+    source, source_parts, warnings = prepared.face, dict(prepared.parts), list(prepared.warnings)
     rig_solve = prepared.rig_solve
     target = load_face(config.target, "target",
                        detected_to=detected_landmarks_path(config, config.target, "target"))
@@ -260,8 +263,93 @@ def prepare(config: Config, prepared: PreparedSource | None = None) -> Job:
     check_planned(config, list(dict.fromkeys([*(s.name for s in target.asset.blendshapes),
                                               *(output_names.get(n, n) for n in names)])))
     warnings = [*source.warnings, *target.warnings, *warnings]
-    return Job(source, target, names, source_parts, _part_vertices(config, target, "target"),
-               tuple(warnings), output_names, rig_solve)
+    target_parts = _part_vertices(config, target, "target")
+    mesh_roles, auto_parts = _mesh_roles(config, target, target_parts, source, source_parts)
+    return Job(source, target, names, source_parts, target_parts, tuple(warnings), output_names,
+               rig_solve, mesh_roles, auto_parts)
+
+
+def _mesh_roles(config: Config, target: LoadedFace, parts: dict[str, np.ndarray],
+                source: LoadedFace, source_parts: dict[str, np.ndarray]
+                ) -> tuple[dict[str, dict], tuple[tuple[str, str], ...]]:
+    """Each mesh of a multi-mesh glTF target with its role and why: the config's part when one
+    covers it, else (``target.auto_roles``) the geometry's choice (cloning/roles.py), added to
+    ``parts`` as a target part named after the mesh (skin needs no part). An eye is paired
+    with the source's eye in its socket (added to ``source_parts`` under the same name), or
+    held still when the source has none."""
+    from .io.gltf import GltfDocument
+
+    document = target.asset.document
+    if not isinstance(document, GltfDocument) or \
+            document.vertex_count != target.asset.mesh.vertex_count:
+        return {}, ()
+    meshes = dict(document.mesh_pieces())
+    if len(meshes) < 2:
+        return {}, ()
+    owner: dict[int, str] = {}
+    for part in config.parts:
+        if part.name in parts:
+            owner.update(dict.fromkeys(parts[part.name].tolist(), part.name))
+    roles = {p.name: p.role for p in config.parts}
+    out: dict[str, dict] = {}
+    free: dict[str, np.ndarray] = {}
+    for name, vertices in meshes.items():
+        named = {owner[v] for v in vertices.tolist() if v in owner}
+        if named:
+            out[name] = {"role": "/".join(sorted({roles[n] for n in named})),
+                         "why": f"the config's part {', '.join(sorted(named))}",
+                         "from": "config"}
+        else:
+            free[name] = vertices
+    if not free:
+        return out, ()
+    if not config.target.auto_roles:
+        out.update({n: {"role": "skin", "why": "no part names it (target.auto_roles: false)",
+                        "from": "config"} for n in free})
+        return out, ()
+    from .cloning.roles import default_roles
+
+    mesh = target.asset.mesh
+    # every mesh is measured (the skin is the one with the feature points, whoever names it);
+    # the choices are taken for the meshes no part names
+    chosen = default_roles(mesh.points, mesh.triangles(), meshes, dict(target.landmarks.points))
+    source_eyes = _source_eyes(source, source_parts)
+    auto = []
+    for name in free:
+        choice = chosen[name]
+        role, why = choice.role, choice.reason
+        part = name if name not in parts and name not in source_parts else f"{name}_mesh"
+        if choice.eye is not None:
+            if choice.eye in source_eyes:
+                source_parts[part] = source_eyes[choice.eye]
+                why += f"; turns with the source's {choice.eye.replace('_', ' ')}"
+            else:
+                role = "static"
+                why += "; the source has no eye part there to turn it with, so it is held still"
+        out[name] = {"role": role, "why": why, "from": "geometry"}
+        if role != "skin":
+            parts[part] = free[name]
+            auto.append((part, role))
+    return {n: out[n] for n in meshes}, tuple(auto)
+
+
+def _source_eyes(source: LoadedFace, source_parts: dict[str, np.ndarray]
+                 ) -> dict[str, np.ndarray]:
+    """eye_left / eye_right -> the source's vertices in that socket: the connected pieces of
+    its parts (an eyeball, an iris) that the eye rule of cloning/roles.py places there."""
+    from .cloning.interior import pieces
+    from .cloning.roles import eye_of
+
+    mesh = source.asset.mesh
+    triangles = mesh.triangles()
+    marks = dict(source.landmarks.points)
+    found: dict[str, list[np.ndarray]] = {}
+    for vertices in source_parts.values():
+        for piece in pieces(vertices, triangles, mesh.vertex_count):
+            eye = eye_of(mesh.points, marks, piece)
+            if eye is not None:
+                found.setdefault(eye, []).append(piece)
+    return {eye: np.unique(np.concatenate(p)) for eye, p in found.items()}
 
 
 def _renames(config: Config, names: list[str]) -> dict[str, str]:
@@ -362,7 +450,8 @@ def clone_job(config: Config, job: Job, progress: Progress | None = None) -> Clo
             _core_face(job.target, job.target_parts, "target"),
             [(n, shapes[n].deltas) for n in job.names],
             fitting_fdps(job.source.landmarks), settings_from(config),
-            [PartPair(p.name, p.motion, p.role) for p in config.parts if p.target], progress)
+            [*(PartPair(p.name, p.motion, p.role) for p in config.parts if p.target),
+             *(PartPair(name, "rigid", role) for name, role in job.auto_parts)], progress)
 
 
 @_within_asset_roots
@@ -407,6 +496,7 @@ def run(config: Config, progress: Progress | None = None,
         "blendshapes": [job.output_name(n) for n in names],
         "renamed": dict(job.renamed),
         "replaced_target_blendshapes": replaced,
+        **({"mesh_roles": job.mesh_roles} if job.mesh_roles else {}),
         "kept_target_blendshapes": [s.name for s in kept],
         "outputs": [],
         "warnings": [*job.warnings, *result.warnings],

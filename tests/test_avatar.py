@@ -99,12 +99,14 @@ def test_static_parts_stay_exactly_still_and_the_rest_moves(avatar_run):
 
 
 def test_without_roles_the_hat_is_deformed_by_the_clone(tmp_path):
-    """The failure the roles exist for: cloned as skin, the hat moves with jawOpen."""
+    """The failure the roles exist for: cloned as skin, the hat moves with jawOpen (role
+    defaults from the geometry off: tests/test_mesh_roles.py has them on)."""
     build_avatar(tmp_path)
     config = write_config(tmp_path, parts=[{"name": "eyes", "source": ["9409:12549"]}],
                           names=None)
     config_text = yaml.safe_load(config.read_text())
     config_text.pop("names")
+    config_text["target"]["auto_roles"] = False
     config.write_text(yaml.safe_dump(config_text))
     run(load_config(config))
     out = read_face(tmp_path / "out" / "avatar.glb")

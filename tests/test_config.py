@@ -447,7 +447,8 @@ def test_unknown_target_key_blendshapes(folder):
                            "  landmarks: target.landmarks.json\n  blendshapes: shapes/*.obj")
     path = write(folder, text)
     with config_error(path, "target.blendshapes", "unknown key 'blendshapes'; allowed: path, "
-                      "mesh, landmarks, landmark_checks$", line_of(text, "blendshapes")):
+                      "mesh, landmarks, auto_roles, landmark_checks$",
+                      line_of(text, "blendshapes")):
         load_config(path)
 
 

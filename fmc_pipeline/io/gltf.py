@@ -158,6 +158,24 @@ class GltfDocument:
     def vertex_count(self) -> int:
         return self.spans[-1].stop if self.spans else 0
 
+    def mesh_pieces(self) -> list[tuple[str, np.ndarray]]:
+        """(mesh name, vertex indices) per node instance of a mesh: the avatar's meshes as a
+        writer of another format or the role defaults (cloning/roles.py) see them; a mesh
+        used by two nodes is two pieces (``name``, ``name_2``)."""
+        spans: dict[tuple, list[PrimitiveSpan]] = {}
+        for span in self.spans:
+            spans.setdefault((span.node, span.mesh), []).append(span)
+        pieces, taken = [], set()
+        for (_, m), group in spans.items():
+            name = base = _mesh_name(self.gltf.meshes[m], m)
+            k = 1
+            while name in taken:
+                k += 1
+                name = f"{base}_{k}"
+            taken.add(name)
+            pieces.append((name, np.concatenate([np.arange(s.start, s.stop) for s in group])))
+        return pieces
+
 
 # ----------------------------------------------------------------------------------------------
 # Accessor decoding (pygltflib parses the JSON and GLB container but decodes no accessor data)

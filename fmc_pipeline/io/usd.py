@@ -254,16 +254,7 @@ def mesh_pieces(asset: FaceAsset) -> list[tuple[str, np.ndarray]]:
     document, n = asset.document, asset.mesh.vertex_count
     if not isinstance(document, GltfDocument) or document.vertex_count != n:
         return [(asset.mesh.name, np.arange(n))]
-    spans: dict[tuple, list] = {}
-    for span in document.spans:
-        spans.setdefault((span.node, span.mesh), []).append(span)
-    meshes = document.gltf.meshes or []
-    pieces = []
-    for (_, m), group in spans.items():
-        name = meshes[m].name if isinstance(meshes[m].name, str) and meshes[m].name \
-            else f"mesh_{m}"
-        pieces.append((name, np.concatenate([np.arange(s.start, s.stop) for s in group])))
-    return pieces
+    return document.mesh_pieces()
 
 
 def _piece_faces(mesh_model, indices: np.ndarray, name: str, path: Path

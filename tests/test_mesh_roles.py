@@ -1,0 +1,95 @@
+"""Role defaults from the geometry (cloning/roles.py, decision 015): every mesh of a multi-mesh
+glTF target that no part names gets a role, and the report says which and why.
+
+Chosen on ICT's parts as one avatar (benchmarks/multimesh.py): the run with no target parts must
+give each mesh the role the hand-written config gives it, and clone exactly what that config
+clones. Checked on the MediaPipe avatar of tests/test_avatar.py (a hat, brow strips 1 mm off the
+skin), which the rules were not tuned on.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from benchmarks.multimesh import build_avatar, write_config
+from fmc_pipeline.config import load_config
+from fmc_pipeline.io import read_face
+from fmc_pipeline.pipeline import run
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import test_avatar  # noqa: E402  (the MediaPipe avatar's builder)
+
+SOURCE_EYES = [{"name": "eyes", "source": ["9409:12549"]}]
+
+
+def _deltas(path: Path) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    face = read_face(path)
+    return {s.name: s.deltas for s in face.blendshapes}, face.mesh.groups
+
+
+@pytest.fixture(scope="module")
+def ict_runs(tmp_path_factory):
+    """The ICT avatar run twice: with the hand-written parts, and with only the source's eyes."""
+    runs = {}
+    for label in ("config", "geometry"):
+        folder = tmp_path_factory.mktemp(label)
+        built = build_avatar(folder)
+        config = write_config(folder, built, outputs=("out/avatar.glb",))
+        if label == "geometry":
+            document = yaml.safe_load(config.read_text())
+            document["parts"] = SOURCE_EYES
+            config.write_text(yaml.safe_dump(document))
+        runs[label] = (run(load_config(config)), *_deltas(folder / "out" / "avatar.glb"))
+    return runs
+
+
+def test_the_geometry_gives_each_ict_part_the_role_a_td_would(ict_runs):
+    roles = ict_runs["geometry"][0]["mesh_roles"]
+    assert {name: entry["role"] for name, entry in roles.items()} == {
+        "skin": "skin", "eyeLeft": "rigid", "eyeRight": "rigid", "teeth": "rigid",
+        "occlusion": "follow", "hat": "static"}
+    assert all(entry["from"] == "geometry" for entry in roles.values())
+    assert "feature points" in roles["skin"]["why"]
+    assert "socket" in roles["eyeLeft"]["why"] and "turns with the source's" in \
+        roles["eyeLeft"]["why"]
+    assert "never within" in roles["hat"]["why"]
+    # the hand-written config's parts are reported as the config's
+    written = ict_runs["config"][0]["mesh_roles"]
+    assert written["hat"] == {"role": "static", "why": "the config's part hat", "from": "config"}
+
+
+def test_the_default_roles_clone_what_the_hand_written_config_clones(ict_runs):
+    _, by_config, groups = ict_runs["config"]
+    _, by_geometry, _ = ict_runs["geometry"]
+    assert sorted(by_config) == sorted(by_geometry)
+    for name, deltas in by_config.items():
+        np.testing.assert_allclose(by_geometry[name], deltas, rtol=0, atol=1e-9, err_msg=name)
+        assert not by_geometry[name][groups["hat"]].any(), name  # static: exactly 0
+    # and that is not nothing: the teeth go down with the jaw, the eye occlusion with the lid
+    assert np.abs(by_geometry["jawOpen"][groups["teeth"]]).max() > 0.01
+    assert np.abs(by_geometry["eyeBlink_L"][groups["occlusion"]]).max() > 0.002
+
+
+def test_on_the_mediapipe_avatar_the_hat_is_static_and_the_brows_follow(tmp_path):
+    test_avatar.build_avatar(tmp_path)
+    config = test_avatar.write_config(tmp_path, parts=SOURCE_EYES)
+    report = run(load_config(config))
+    roles = report["mesh_roles"]
+    assert {name: entry["role"] for name, entry in roles.items()} == {
+        "face": "skin", "hat": "static", "brows": "follow"}
+    shapes, groups = _deltas(tmp_path / "out" / "avatar.glb")
+    for name, deltas in shapes.items():
+        assert not deltas[groups["hat"]].any(), name
+    # off, every mesh no part names is skin again: the hat moves with the jaw
+    document = yaml.safe_load(config.read_text())
+    document["target"]["auto_roles"] = False
+    config.write_text(yaml.safe_dump(document))
+    report = run(load_config(config))
+    assert report["mesh_roles"]["hat"]["role"] == "skin"
+    shapes, groups = _deltas(tmp_path / "out" / "avatar.glb")
+    assert np.abs(shapes["jawOpen"][groups["hat"]]).max() > 0.0
