@@ -142,6 +142,9 @@ def _add_more_commands(commands) -> None:
     animate.add_argument("stream", type=Path)
     animate.add_argument("-o", "--output", type=Path, required=True, help=".glb .gltf .usd(a/c)")
     animate.add_argument("--landmarks", type=Path, help="feature points of the asset (for 7.1)")
+    animate.add_argument("--mesh", action="append", default=None,
+                         help="mesh(es) of the asset to animate (repeatable, as target.mesh in a "
+                              "config; default: all)")
     animate.set_defaults(handler=_command("animate"))
 
     preview = commands.add_parser(
@@ -153,6 +156,9 @@ def _add_more_commands(commands) -> None:
     preview.add_argument("--shapes", help="comma-separated shape names (default: all)")
     preview.add_argument("--stream", type=Path, help="a .fap stream to show as a strip")
     preview.add_argument("--frames", type=int, default=8, help="frames in the strip")
+    preview.add_argument("--mesh", action="append", default=None,
+                         help="mesh(es) of each file to show (repeatable; default: all, framed "
+                              "on the mesh the shapes move most: the face)")
     preview.set_defaults(handler=_command("preview"))
     synthesize = commands.add_parser(
         "synthesize", help="make the MPEG-4 morph targets on an annotated neutral face",
@@ -161,6 +167,9 @@ def _add_more_commands(commands) -> None:
     synthesize.add_argument("asset", type=Path)
     synthesize.add_argument("-o", "--output", type=Path, required=True)
     synthesize.add_argument("--landmarks", type=Path, help="feature points (else on the asset)")
+    synthesize.add_argument("--mesh", action="append", default=None,
+                            help="mesh(es) of the asset that form the face (repeatable, as "
+                                 "target.mesh in a config; default: all)")
     synthesize.add_argument("--rigid", action="append", metavar="GROUP|START:STOP",
                             help="vertices that are not skin (eyeballs, teeth); repeatable")
     synthesize.add_argument("--from-rig", action="store_true",

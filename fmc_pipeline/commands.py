@@ -82,9 +82,10 @@ def evaluate(args) -> list[str]:
     return lines
 
 
-def _asset_with_landmarks(path: Path, landmarks: Path | None) -> FaceAsset:
-    """The asset, with the landmarks file's points when one is given (checked against it)."""
-    asset = read_face(path, ReadOptions())
+def _asset_with_landmarks(path: Path, landmarks: Path | None, mesh=None) -> FaceAsset:
+    """The asset (its meshes ``mesh``, as ``target.mesh`` in a config; default all), with the
+    landmarks file's points when one is given (checked against it)."""
+    asset = read_face(path, ReadOptions(mesh=mesh))
     if landmarks is not None:
         with blame(clean(landmarks), "--landmarks"):
             loaded = load_landmarks(landmarks)
@@ -104,7 +105,7 @@ def animate(args) -> tuple[list[str], list[str]]:
     if suffix not in (".glb", ".gltf", ".usd", ".usda", ".usdc"):
         raise ConfigError("animations are written as .glb, .gltf, .usd, .usda or .usdc",
                           file=str(args.output), field="--output")
-    asset = _asset_with_landmarks(args.asset, args.landmarks)
+    asset = _asset_with_landmarks(args.asset, args.landmarks, getattr(args, "mesh", None))
     stream = read_fap(args.stream)
     animation, warnings = build_animation(asset, stream)
     more: list[str] = []
@@ -134,7 +135,8 @@ def preview(args) -> list[str]:
 
     _png(args.output, "--output")
     _refuse_inputs(args.output, input_set([*args.assets, args.stream]), "--output")
-    assets = [read_face(path) for path in args.assets]
+    mesh = getattr(args, "mesh", None)
+    assets = [read_face(path, ReadOptions(mesh=mesh)) for path in args.assets]
     if args.stream is not None:
         from .animate import build_animation, frame_deltas
         from .mpeg4.fapstream import read_fap
@@ -145,7 +147,8 @@ def preview(args) -> list[str]:
         rows = list(range(0, animation.n_frames, step))[:args.frames]
         frames = frame_deltas(animation, asset, rows)
         path = render.render_strip(Path(args.assets[0]).stem, asset.mesh.points,
-                                   asset.mesh.triangles(), frames, args.output)
+                                   asset.mesh.triangles(), frames, args.output,
+                                   focus=render.face_focus(asset))
         return [f"wrote {clean(path)}"]
     names = args.shapes.split(",") if args.shapes else [s.name for s in assets[0].blendshapes]
     missing = [(a.path, n) for a in assets for n in names if n not in
@@ -153,7 +156,7 @@ def preview(args) -> list[str]:
     if missing:
         file, name = missing[0]
         raise FmcError(f"has no shape {name!r}", file=file, field="--shapes")
-    columns = [render.face_column(Path(path).stem, asset)
+    columns = [(*render.face_column(Path(path).stem, asset), render.face_focus(asset))
                for path, asset in zip(args.assets, assets)]
     return [f"wrote {clean(render.render_grid(columns, names, args.output, neutral=True))}"]
 
@@ -165,7 +168,7 @@ def synthesize(args) -> tuple[list[str], list[str]]:
 
     inputs = input_set([args.asset, args.landmarks])
     _refuse_inputs(args.output, inputs, "--output")
-    asset = _asset_with_landmarks(args.asset, args.landmarks)
+    asset = _asset_with_landmarks(args.asset, args.landmarks, getattr(args, "mesh", None))
     landmarks = asset.metadata.get("landmarks")
     if not landmarks:
         raise ConfigError("stores no feature points; give --landmarks", file=str(args.asset),

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import io
 import textwrap
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -255,12 +255,31 @@ def _wrap(text: str, width: int) -> str:
                      or [""])
 
 
-FaceColumn = tuple[str, np.ndarray, np.ndarray, Mapping[str, np.ndarray]]
+FaceColumn = tuple  # (label, points, triangles, {shape: deltas}[, focus vertex indices])
+
+
+def face_focus(asset) -> np.ndarray | None:
+    """The vertices a view frames: of an asset of several glTF meshes (a whole avatar), the
+    mesh the most shapes move (the face: teeth move with the jaw only, a hat with none; the
+    larger on a tie, so the skin before a lash following it), not the body, hair or hat around
+    it; else None, the whole mesh. A file's meshes are chosen first with ``--mesh``."""
+    pieces = getattr(asset.document, "mesh_pieces", None)
+    if pieces is None or not asset.blendshapes:
+        return None
+    meshes = pieces()
+    if len(meshes) < 2:
+        return None
+    largest = [np.linalg.norm(s.deltas, axis=1) for s in asset.blendshapes]
+    moved = {name: sum(int(m[v].max() > 0.01 * m.max() > 0) for m in largest)
+             for name, v in meshes}
+    name, vertices = max(meshes, key=lambda item: (moved[item[0]], len(item[1])))
+    return vertices if moved[name] else None
 
 
 def face_column(label: str, asset) -> FaceColumn:
     """A :func:`render_grid` column of a :class:`~fmc_pipeline.model.FaceAsset`: its neutral,
-    triangles and every blendshape's deltas by name."""
+    triangles and every blendshape's deltas by name (add :func:`face_focus` as a fifth item to
+    frame the face of a whole avatar)."""
     return (label, asset.mesh.points, asset.mesh.triangles(),
             {shape.name: shape.deltas for shape in asset.blendshapes})
 
@@ -282,10 +301,11 @@ def render_grid(faces: Sequence[FaceColumn], shape_names: Sequence[str], path: s
     images: dict[tuple[int, int], np.ndarray] = {}
     texts: list[tuple[float, float, str, dict]] = []
     for column, face in enumerate(faces):
-        if not (isinstance(face, Sequence) and len(face) == 4):
-            raise AssetError("each face is (label, points, triangles, {shape: deltas})",
+        if not (isinstance(face, Sequence) and len(face) in (4, 5)):
+            raise AssetError("each face is (label, points, triangles, {shape: deltas}[, focus])",
                              field=f"faces[{column}]")
-        label, points, triangles, shapes = face
+        label, points, triangles, shapes = face[:4]
+        focus = face[4] if len(face) == 5 else None
         points = _points(points, f"faces[{column}].points")
         triangles = _triangles(triangles, len(points), f"faces[{column}].triangles")
         poses: dict[str, np.ndarray] = {}
@@ -295,7 +315,8 @@ def render_grid(faces: Sequence[FaceColumn], shape_names: Sequence[str], path: s
             elif name in shapes:
                 poses[name] = points + _points(shapes[name], f"faces[{column}].{name}",
                                                len(points))
-        view = View.fit([points, *poses.values()])
+        view = View.fit([pose if focus is None else pose[focus]
+                         for pose in (points, *poses.values())])
         for row, name in enumerate(rows):
             if name in poses:
                 images[row, column] = render_face(poses[name], triangles, size=layout.cell_px,
@@ -321,9 +342,11 @@ def render_grid(faces: Sequence[FaceColumn], shape_names: Sequence[str], path: s
 
 
 def render_strip(label: str, points, triangles, frames: Sequence[tuple[str, np.ndarray]],
-                 path: str | Path, *, cell_px: int = 256) -> Path:
+                 path: str | Path, *, cell_px: int = 256, focus: np.ndarray | None = None
+                 ) -> Path:
     """Write a PNG strip: ``label`` on top, then one cell per (title, deltas (N, 3)) of
-    ``frames``, all framed alike. Size: :func:`strip_layout`."""
+    ``frames``, all framed alike (on the vertices ``focus``, default all). Size:
+    :func:`strip_layout`."""
     points = _points(points, "points")
     triangles = _triangles(triangles, len(points), "triangles")
     if not frames:
@@ -332,7 +355,7 @@ def render_strip(label: str, points, triangles, frames: Sequence[tuple[str, np.n
              for k, (_, deltas) in enumerate(frames)]
     layout = strip_layout(len(frames), cell_px)
     header, _, font = _label_sizes(layout.cell_px)
-    view = View.fit([points, *poses])
+    view = View.fit([pose if focus is None else pose[focus] for pose in (points, *poses)])
     images = {(0, k): render_face(pose, triangles, size=layout.cell_px, view=view)
               for k, pose in enumerate(poses)}
     characters = int(layout.cell_px / (font * _DPI / 72 * 0.6))
