@@ -30,6 +30,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -73,12 +74,23 @@ def _hat(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return (corners - 0.5) * size + centre, faces
 
 
+@lru_cache(maxsize=1)
+def _head():
+    """ICT's full head with its own jawOpen (read once per process: tests build several)."""
+    return read_face(ICT / "generic_neutral_mesh.obj",
+                     ReadOptions(blendshapes={"jawOpen": ICT / "jawOpen.obj"}))
+
+
+@lru_cache(maxsize=1)
+def _stored_skin() -> RemeshedIct:
+    return stored_remesh()
+
+
 def build_avatar(folder: Path, skin: RemeshedIct | None = None) -> dict:
     """Write ``avatar.gltf`` (+ .bin) and ``avatar.landmarks.json`` into ``folder``; returns
     {"gltf", "landmarks", "meshes": {name: vertex count}}."""
-    skin = skin or stored_remesh()
-    head = read_face(ICT / "generic_neutral_mesh.obj",
-                     ReadOptions(blendshapes={"jawOpen": ICT / "jawOpen.obj"}))
+    skin = skin or _stored_skin()
+    head = _head()
     head_jaw = head.blendshapes[0].deltas
     own_jaw = {"skin": dict(skin.shapes)["jawOpen"]}
     pieces = [("skin", np.asarray(skin.remeshed.points), np.asarray(skin.remeshed.triangles))]
