@@ -42,18 +42,20 @@ VARIANTS: tuple[tuple[str, dict], ...] = (
 
 # Decisions 005/006: chosen on these cases, reported on REPORT_CASES (the split).
 CHOOSE_CASES = ("people_1001", "people_1002", "warp_remesh_70", "remesh_50")
-REPORT_CASES = ("people_1004", "people_1005", "warp2_remesh_70", "remesh_200", "warp", "self_ict",
-                "people_1004_ring1", "people_1004_ring2", "warp_remesh_70_ring1",
-                "warp_remesh_70_ring2")
+REPORT_CASES = ("people_1003", "people_1004", "people_1005", "people_1006", "warp2_remesh_70",
+                "remesh_200", "remesh_200_detail", "warp", "paper_size", "self_ict",
+                "self_mediapipe", "people_1004_ring1", "people_1004_ring2",
+                "warp_remesh_70_ring1", "warp_remesh_70_ring2", "remesh_50_ring1",
+                "remesh_50_ring2")
 
 TRANSPORT_VARIANTS: tuple[tuple[str, dict], ...] = (
-    ("morph (the paper), no registration", {"transport": "morph"}),
-    ("rotation, no registration", {"transport": "rotation"}),
-    ("morph, no sliding", {"transport": "morph", "slide_rounds": 0}),
-    ("rotation, no sliding", {"transport": "rotation", "slide_rounds": 0}),
+    ("morph (the paper), no registration", {"transport": "morph", "register": False}),
+    ("rotation, no registration", {"transport": "rotation", "register": False}),
     ("morph + registration", {"transport": "morph", "register": True}),
     ("registered + registration", {"transport": "registered", "register": True}),
     ("rotation + registration", {"transport": "rotation", "register": True}),
+    ("rotation + registration, no sliding", {"transport": "rotation", "register": True,
+                                             "slide_rounds": 0}),
 )
 TABLES = {"fit": (VARIANTS, DEFAULT_CASES), "transport": (TRANSPORT_VARIANTS,
                                                           CHOOSE_CASES + REPORT_CASES)}

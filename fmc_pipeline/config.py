@@ -126,6 +126,7 @@ class RegisterOptions:
     landmark_weight: float = 1.0
     max_distance: float = 0.3  # x the target's ENS0
     contour_weight: float = 0.0  # lip and lid lines paired by arc length; 0 = off
+    spacing: float = 0.2  # between the deformation graph's nodes, x the source's ENS0
 
 
 @dataclass(frozen=True)
@@ -894,7 +895,7 @@ def _same_file(a: Path, b: Path) -> bool:
 def _register_options(data: dict) -> dict:
     """cloning.register's keys (schema-checked) as RegisterOptions fields."""
     types = {"enabled": bool, "iterations": int, "landmark_weight": float, "max_distance": float,
-             "contour_weight": float}
+             "contour_weight": float, "spacing": float}
     out = {k: types[k](v) for k, v in data.items() if k in types}
     if "stiffness" in data:
         out["stiffness"] = tuple(float(v) for v in data["stiffness"])

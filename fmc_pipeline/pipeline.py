@@ -434,7 +434,8 @@ def settings_from(config: Config) -> CloneSettings:
         register_iterations=options.register.iterations,
         register_landmark_weight=options.register.landmark_weight,
         register_max_distance=options.register.max_distance,
-        register_contour_weight=options.register.contour_weight, transport=options.transport,
+        register_contour_weight=options.register.contour_weight,
+        register_spacing=options.register.spacing, transport=options.transport,
         interior=options.interior.enabled, interior_max_distance=options.interior.max_distance,
         interior_fade=options.interior.fade, interior_width=options.interior.width,
         contact=options.contact)

@@ -213,6 +213,10 @@ SMALL_REMESH_BOUND = 2.2  # % motion error, 1.66 + 30 %
 #                nearest vertex 21.0 %
 SMALL_PEOPLE_BOUND = {"morph": 27.5, "rotation": 20.2}  # + 30 %
 SMALL_WARP_REMESH_BOUND = 3.8  # + 30 %
+# With the registration (cloning.register, docs/decisions/005), measured when pinned:
+#   small_people, rotation: 7.83 % (15.50 % without); small_warp_remesh, morph: 2.18 % (2.84 %)
+SMALL_PEOPLE_REGISTERED_BOUND = 10.2  # + 30 %
+SMALL_WARP_REMESH_REGISTERED_BOUND = 2.6  # + 20 %, below the 2.84 % without it
 
 
 def test_stored_remesh_lies_on_the_ict_surface():
@@ -267,6 +271,21 @@ def test_remeshed_warp_motion_error_is_pinned_and_beats_nearest_vertex():
                                                      case.fit_fdps).deltas)
     assert ours["motion"] < SMALL_WARP_REMESH_BOUND, ours["motion"]
     assert ours["motion"] < 0.25 * nearest["motion"], (ours["motion"], nearest["motion"])
+
+
+def test_registration_is_pinned_between_people_and_on_a_remeshed_warp():
+    """The registration moves the fitted source onto the target's surface, and the target binds
+    there: between people it halves the error of the local-frame transport."""
+    people = case_small_people(stored_people_remesh())
+    deltas = clone(people.source, people.target, people.shapes, people.fit_fdps,
+                   CloneSettings(register=True, transport="rotation")).deltas
+    error = _motion(people, deltas)["motion"]
+    assert error < SMALL_PEOPLE_REGISTERED_BOUND, error
+    warp = case_small_warp_remesh(_small())
+    deltas = clone(warp.source, warp.target, warp.shapes, warp.fit_fdps,
+                   CloneSettings(register=True)).deltas
+    error = _motion(warp, deltas)["motion"]
+    assert error < SMALL_WARP_REMESH_REGISTERED_BOUND, error
 
 
 def test_sliding_feature_points_earns_its_keep_on_a_coarse_target():

@@ -70,13 +70,15 @@ class CloneSettings:
     slide_rounds: int = 20
     projection_closest_ratio: float = 3.0
     # Dense registration after the fit (register.py, docs/decisions/005); stiffness high to low,
-    # landmark weight at the first level, pairs farther than max_distance x target ENS0 dropped.
+    # landmark weight at the first level, pairs farther than max_distance x target ENS0 dropped,
+    # the deformation graph's nodes register_spacing x source ENS0 apart.
     register: bool = False
     register_stiffness: tuple[float, ...] = (100.0, 30.0, 10.0, 3.0)
     register_iterations: int = 3
     register_landmark_weight: float = 1.0
     register_max_distance: float = 0.3
     register_contour_weight: float = 0.0
+    register_spacing: float = 0.2
     # How motion is carried (docs/decisions/006): "morph" (through G, the paper), "registered"
     # (G composed with the registration's local linear map), "rotation" (the source delta turned
     # into the registered surface's local frame, its length kept).
@@ -330,7 +332,8 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
             RegisterSettings(tuple(settings.register_stiffness), settings.register_iterations,
                              settings.register_landmark_weight,
                              settings.register_max_distance * target_fapu.ens0,
-                             contour_weight=settings.register_contour_weight),
+                             contour_weight=settings.register_contour_weight,
+                             spacing=settings.register_spacing * source_fapu.ens0),
             _line_pairs(source_graph, source_openings, source.points, target_graph,
                         target_openings, target.points, source_fapu)
             if settings.register_contour_weight > 0 else None)

@@ -6,22 +6,26 @@ are (FINDINGS.md, 7: target vertices bound 0.3-0.4 cm from where they belong). T
 every fitted source vertex the rest of the way onto the target surface, so the target can bind
 to the registered source instead.
 
-The method is an iterated Laplacian registration, the displacement form of non-rigid ICP
-(Amberg, Romdhani and Vetter, CVPR 2007): the unknown is one displacement u_i per source vertex
-(G has already done the large, rotating part of the map, so what is left is small and a
-per-vertex affine's extra freedom buys little), minimising
+The method is non-rigid ICP (Amberg, Romdhani and Vetter, CVPR 2007) on a coarse embedded
+deformation graph (Sumner, Schmid and Pauly, SIGGRAPH 2007): the unknown is one displacement per
+graph node (a few hundred nodes, ~0.2 ENS0 apart), each vertex moving by the weighted mean of its
+four nearest nodes'. It minimises
 
-    sum_i |x_i + u_i - c_i|^2  +  alpha |L u|^2  +  beta sum_f |x_f + u_f - t_f|^2
+    sum_i (n_i . (x_i + u_i - c_i))^2 + s |x_i + u_i - c_i|^2
+        + alpha |L U|^2  +  beta sum_f |x_f + u_f - t_f|^2
 
-with x the fitted source, c_i the closest allowed target point of x_i + u_i, L the mesh's
-uniform graph Laplacian, t_f the target's feature points. Stiffness alpha runs from high to
-low; the landmark weight beta decays with it (weak: a detector's or a person's points are off by
-a vertex ring or two, and strong weights lock that error in). Pairs are rejected by distance,
-by the angle between the normals and on the target's boundary; a rejected vertex is pulled to
-where it is (no force), which keeps the matrix the same for every iteration of a stiffness, so
-it is factorised once per stiffness (a sparse Cholesky, cholespy: scipy's LU would need seconds
-for what takes tens of milliseconds here). Upper-lip (lid) source vertices only pair with
-upper-lip target triangles, and lower with lower (regions.side_labels), as in the projection.
+with x the fitted source, c_i the nearest allowed target vertex of x_i + u_i and n_i its normal
+(point-to-plane: a vertex may slide along the surface, and the smooth graph decides where; with
+point-to-point pairs every vertex is held where G dropped it, and what G gets wrong between
+people is tangential), s a weak pull to c_i, L the node graph's uniform Laplacian, t_f the
+target's feature points. Stiffness alpha runs from high to low; the landmark weight beta decays
+with it (weak: a detector's or a person's points are off by a vertex ring or two, and strong
+weights lock that error in). Pairs are rejected by distance, by the angle between the normals and
+on the target's boundary. Upper-lip (lid) source vertices only pair with upper-lip target
+vertices, and lower with lower (regions.side_labels), and no node moves a vertex of the other
+side. One sparse Cholesky factorisation (cholespy) at the schedule's middle stiffness
+preconditions conjugate gradients for every solve (each changes the pairs, the normals and the
+stiffness a little): 5-20 steps a solve instead of a factorisation each.
 """
 
 from __future__ import annotations
@@ -30,6 +34,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse
+import scipy.sparse.linalg
+from scipy.spatial import cKDTree
 
 from ..geometry import face_normals, vertex_normals
 from .project import _allowed_groups
@@ -40,7 +46,10 @@ from .raycast import Surface
 class RegisterSettings:
     """stiffness: alpha per level, high to low; landmark_weight: beta at the first level, scaled
     with alpha/alpha_0 after; max_distance: pairs farther than this (scene units) are rejected;
-    max_angle: pairs whose normals differ by more (degrees) are rejected."""
+    max_angle: pairs whose normals differ by more (degrees) are rejected; spacing: between the
+    graph's nodes (scene units); point_to_plane: False pulls each vertex to its pair's point;
+    tangent_weight: s, the pull to the pair's point beside the plane; tolerance and max_cg: of
+    each conjugate-gradient solve."""
 
     stiffness: tuple[float, ...] = (100.0, 30.0, 10.0, 3.0)
     iterations: int = 3
@@ -48,6 +57,11 @@ class RegisterSettings:
     max_distance: float = 1.0
     max_angle: float = 60.0
     contour_weight: float = 0.0
+    point_to_plane: bool = True
+    spacing: float = 1.0
+    tangent_weight: float = 0.1
+    tolerance: float = 1e-6
+    max_cg: int = 400
 
 
 @dataclass(frozen=True)
@@ -59,9 +73,9 @@ class Registration:
     paired: np.ndarray
 
 
-def _laplacian(triangles: np.ndarray, count: int) -> scipy.sparse.csr_matrix:
-    """(count, count) uniform graph Laplacian I - D^-1 A (rows of isolated vertices are zero)."""
-    edges = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
+def _laplacian(edges: np.ndarray, count: int) -> scipy.sparse.csr_matrix:
+    """(count, count) uniform graph Laplacian I - D^-1 A of the (E, 2) edges (rows of isolated
+    vertices are zero)."""
     adjacency = scipy.sparse.coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])),
                                         shape=(count, count)).tocsr()
     adjacency = ((adjacency + adjacency.T) > 0).astype(np.float64)
@@ -84,7 +98,8 @@ class _Cholesky:
                                        MatrixType.COO)
 
     def solve(self, rhs: np.ndarray) -> np.ndarray:
-        out = np.zeros_like(rhs, dtype=np.float64)
+        rhs = np.asarray(rhs, dtype=np.float64)
+        out = np.zeros_like(rhs)
         self._solver.solve(np.ascontiguousarray(rhs, dtype=np.float64), out)
         return out
 
@@ -98,6 +113,82 @@ def _boundary_vertices(triangles: np.ndarray, count: int) -> np.ndarray:
     mask[once // count] = True
     mask[once % count] = True
     return mask
+
+
+def _vertex_pairs(target: Surface, allowed: np.ndarray | None,
+                  cache: dict) -> tuple[np.ndarray, cKDTree]:
+    """(target vertices of the allowed triangles, a KD-tree of them), kept per subset."""
+    key = b"all" if allowed is None else np.packbits(allowed).tobytes()
+    if key not in cache:
+        triangles = target.triangles if allowed is None else target.triangles[allowed]
+        vertices = np.unique(triangles)
+        cache[key] = (vertices, cKDTree(target.points[vertices]))
+    return cache[key]
+
+
+@dataclass(frozen=True)
+class Graph:
+    """A coarse deformation graph (Sumner, Schmid and Pauly, "Embedded deformation", 2007, with
+    a displacement per node): nodes (K,) source vertex indices; weights (N, K) sparse, each
+    vertex's displacement the weighted mean of its nodes'; bending (K, K) of the node graph."""
+
+    nodes: np.ndarray
+    weights: scipy.sparse.csr_matrix
+    bending: scipy.sparse.csr_matrix
+
+
+def deformation_graph(points: np.ndarray, used: np.ndarray, spacing: float,
+                      labels: list[np.ndarray], neighbours: int = 4) -> Graph:
+    """Nodes about ``spacing`` apart among the used vertices, each vertex tied to its
+    ``neighbours`` nearest nodes with Sumner's weights (1 - d / d_max)^2; two nodes that share a
+    vertex are neighbours in the graph. A node labelled on one side of an opening
+    (regions.side_labels) never moves a vertex of the other side: the lips are 0.8 mm apart on
+    ICT, far closer than the nodes, and must move apart."""
+    candidates = np.flatnonzero(used)
+    # a greedy Poisson-disc pick (a vertex becomes a node unless one within ``spacing`` already
+    # is), over one vertex per cell of a grid of ``spacing`` / 3 (fewer candidates, the same
+    # nodes to within a third of the spacing; deterministic)
+    cell = np.floor(points[candidates] * (3.0 / spacing))
+    _, first = np.unique(cell, axis=0, return_index=True)
+    pool = candidates[np.sort(first)]
+    tree = cKDTree(points[pool])
+    taken = np.zeros(len(pool), dtype=bool)
+    blocked = np.zeros(len(pool), dtype=bool)
+    for k, near in enumerate(tree.query_ball_point(points[pool], spacing)):
+        if not blocked[k]:
+            taken[k] = True
+            blocked[near] = True
+    candidates_all = candidates
+    nodes = pool[taken]
+    candidates = candidates_all
+    node_tree = cKDTree(points[nodes])
+    want = min(neighbours + 1 + 4, len(nodes))
+    distance, nearest = node_tree.query(points[candidates], k=want)
+    distance, nearest = distance.reshape(len(candidates), want), nearest.reshape(len(candidates),
+                                                                                 want)
+    ok = np.ones_like(nearest, dtype=bool)
+    for side in labels:
+        own, theirs = side[candidates][:, None], side[nodes][nearest]
+        ok &= ~((own * theirs) < 0)
+    # keep the first ``neighbours + 1`` allowed; the last of them sets d_max
+    rank = np.cumsum(ok, axis=1)
+    keep = ok & (rank <= neighbours + 1)
+    d_max = np.where(keep & (rank == neighbours + 1), distance, 0.0).max(axis=1)
+    d_max = np.where(d_max > 0, d_max, np.where(keep, distance, 0).max(axis=1) * 1.5 + 1e-12)
+    keep &= rank <= neighbours
+    weight = np.where(keep, (1.0 - distance / d_max[:, None]) ** 2, 0.0)
+    weight /= np.maximum(weight.sum(axis=1, keepdims=True), 1e-300)
+    rows = np.repeat(candidates, want).reshape(len(candidates), want)
+    weights = scipy.sparse.csr_matrix((weight[keep], (rows[keep], nearest[keep])),
+                                      shape=(len(points), len(nodes)))
+    # node edges: two nodes that share a vertex
+    pairs = []
+    for a in range(neighbours):
+        for b in range(a + 1, neighbours):
+            both = keep[:, a] & keep[:, b]
+            pairs.append(np.stack([nearest[both, a], nearest[both, b]], axis=1))
+    laplacian = _laplacian(np.concatenate(pairs), len(nodes))
+    return Graph(nodes, weights, (laplacian.T @ laplacian).tocsr())
 
 
 def register(fitted: np.ndarray, triangles: np.ndarray, target: Surface,
@@ -117,13 +208,27 @@ def register(fitted: np.ndarray, triangles: np.ndarray, target: Surface,
     count = len(fitted)
     used = np.zeros(count, dtype=bool)
     used[triangles.reshape(-1)] = True
-    laplacian = _laplacian(triangles, count)
-    bending = (laplacian.T @ laplacian).tocsr()
+    graph = deformation_graph(fitted, used, settings.spacing,
+                              [labels for labels, _ in side_constraints])
+    weights = graph.weights
+    nodes = len(graph.nodes)
+    weights3 = scipy.sparse.kron(weights, scipy.sparse.identity(3), format="csr")
+    bending3 = scipy.sparse.kron(graph.bending, scipy.sparse.identity(3), format="csr")
+    # the node graph's bending stands for the vertices' (count / nodes of them per node)
+    scale = used.sum() / nodes
     source_boundary = _boundary_vertices(triangles, count)
     target_boundary = _boundary_vertices(target.triangles, len(target.points))
-    target_normals = face_normals(target.points, target.triangles)
-    target_normals /= np.maximum(np.linalg.norm(target_normals, axis=1, keepdims=True), 1e-300)
-    groups = _allowed_groups(target.triangles, side_constraints, count)
+    target_normals = vertex_normals(target.points, target.triangles)
+    trees: dict = {}
+    groups = [(vertices[used[vertices] & ~source_boundary[vertices]],
+               *_vertex_pairs(target, allowed, trees))
+              for allowed, vertices in _allowed_groups(target.triangles, side_constraints, count)]
+    groups = [group for group in groups if len(group[0])]
+    # vertex normals as one sparse product (vertex x triangle incidence)
+    incidence = scipy.sparse.csr_matrix(
+        (np.ones(3 * len(triangles)), (triangles.T.reshape(-1),
+                                       np.tile(np.arange(len(triangles)), 3))),
+        shape=(count, len(triangles)))
     landmark_vertices, landmark_points = landmarks
     landmark_mask = np.zeros(count)
     landmark_mask[landmark_vertices] = 1.0
@@ -135,45 +240,56 @@ def register(fitted: np.ndarray, triangles: np.ndarray, target: Surface,
     displacement = np.zeros((count, 3))
     paired = np.zeros(count, dtype=bool)
     alpha0 = settings.stiffness[0]
-    # The unknowns are the vertices some triangle uses (a head's eyeballs and loose vertices are
-    # left out of the matrix: a third of ICT's vertices, and of the factorisation's cost).
-    index = np.flatnonzero(used)
-    restrict = scipy.sparse.identity(count, format="csr")[index]
-    bending = (restrict @ bending @ restrict.T).tocsr()
+    eye = np.eye(3)
+    block_rows = (3 * np.arange(count)[:, None, None] + np.arange(3)[None, :, None]).repeat(3, 2)
+    block_cols = (3 * np.arange(count)[:, None, None] + np.arange(3)[None, None, :]).repeat(3, 1)
+    solution = np.zeros(3 * nodes)
+    factor = None
     for alpha in settings.stiffness:
         beta = settings.landmark_weight * alpha / alpha0
-        diagonal = 1.0 + beta * landmark_mask + contour_mask
-        matrix = (scipy.sparse.diags(diagonal[index]) + alpha * bending).tocsr()
-        solver = _Cholesky(matrix)
         for _ in range(settings.iterations):
             current = fitted + displacement
             goal = current.copy()
-            normals = vertex_normals(current, triangles)
+            normals = np.asarray(incidence @ face_normals(current, triangles))
+            normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
             paired = np.zeros(count, dtype=bool)
-            for allowed, vertices in groups:
-                vertices = vertices[used[vertices] & ~source_boundary[vertices]]
-                if len(vertices) == 0:
-                    continue
-                near = target.closest(current[vertices], allowed, candidates=8)
-                bary = target.barycentric(near.triangle, near.point)
-                corners = target.triangles[near.triangle]
-                # on the target's boundary: on an edge (a zero coordinate) of two boundary
-                # corners: the closest point is the rim, not a match
-                on_edge = np.abs(bary) < 1e-6
-                rim = np.zeros(len(vertices), dtype=bool)
-                for k in range(3):
-                    a, b = corners[:, (k + 1) % 3], corners[:, (k + 2) % 3]
-                    rim |= on_edge[:, k] & target_boundary[a] & target_boundary[b]
-                facing = np.einsum("ij,ij->i", normals[vertices], target_normals[near.triangle])
-                good = (near.distance <= settings.max_distance) & (facing >= cos_limit) & ~rim
-                goal[vertices[good]] = near.point[good]
+            goal_normal = np.zeros((count, 3))
+            for vertices, pool, tree in groups:
+                distance, nearest = tree.query(current[vertices])
+                hit = pool[nearest]
+                facing = np.einsum("ij,ij->i", normals[vertices], target_normals[hit])
+                good = ((distance <= settings.max_distance) & (facing >= cos_limit)
+                        & ~target_boundary[hit])
+                goal[vertices[good]] = target.points[hit[good]]
+                goal_normal[vertices[good]] = target_normals[hit[good]]
                 paired[vertices[good]] = True
-            rhs = goal - fitted
+            # data term per vertex, a 3x3 block: the plane through its target vertex (free to
+            # slide along it), plus a weak pull to that vertex
+            if settings.point_to_plane:
+                blocks = (goal_normal[:, :, None] * goal_normal[:, None, :]
+                          + settings.tangent_weight * eye) * paired[:, None, None]
+            else:
+                blocks = eye * paired[:, None, None]
+            rhs = np.einsum("nij,nj->ni", blocks, goal - fitted)
+            blocks = blocks + (beta * landmark_mask + contour_mask)[:, None, None] * eye
             rhs[landmark_vertices] += beta * (landmark_points - fitted[landmark_vertices])
             np.add.at(rhs, contour_vertices,
                       settings.contour_weight * (contour_points - fitted[contour_vertices]))
-            displacement = np.zeros((count, 3))
-            displacement[index] = solver.solve(rhs[index])
+            data = scipy.sparse.csr_matrix((blocks.reshape(-1), (block_rows.reshape(-1),
+                                            block_cols.reshape(-1))), shape=(3 * count,) * 2)
+            matrix = (weights3.T @ data @ weights3 + alpha * scale * bending3).tocsr()
+            right = weights3.T @ rhs.reshape(-1)
+            if factor is None:
+                # One factorisation for the whole schedule, at its middle stiffness: the
+                # iterations change the pairs, the normals and the stiffness, and conjugate
+                # gradients preconditioned by it finish each solve in a few dozen steps
+                # (a factorisation costs as much as ~100 of them).
+                middle = np.sqrt(settings.stiffness[0] * settings.stiffness[-1])
+                factor = _Cholesky((matrix + (middle - alpha) * scale * bending3).tocsr())
+            solution, _ = scipy.sparse.linalg.cg(
+                matrix, right, x0=solution, rtol=settings.tolerance, maxiter=settings.max_cg,
+                M=scipy.sparse.linalg.LinearOperator(matrix.shape, matvec=factor.solve))
+            displacement = np.asarray(weights3 @ solution).reshape(count, 3)
     return Registration(fitted + displacement, paired)
 
 

@@ -6,7 +6,13 @@ import pytest
 from benchmarks.cases import ict, stored_remesh
 from fmc_pipeline.cloning.clone import CloneSettings, Face, clone
 from fmc_pipeline.cloning.raycast import Surface
-from fmc_pipeline.cloning.register import deformation_gradients, register, rotations
+from fmc_pipeline.cloning.register import (
+    RegisterSettings,
+    deformation_gradients,
+    deformation_graph,
+    register,
+    rotations,
+)
 
 
 @pytest.fixture(scope="module")
@@ -35,6 +41,41 @@ def test_registration_follows_a_shifted_copy(small):
     moved = out.points[out.paired] - face.points[out.paired]
     # closest points pull along the normal only: the front-facing part follows the shift
     assert np.median(moved[:, 2]) > 0.8 * shift[2]
+
+
+def test_registration_slides_back_a_tangential_drift(small):
+    """A source dropped off its true place along the surface (what G gets wrong between people)
+    is moved back by the smooth graph and the feature points."""
+    face, _ = small
+    vertices = np.array(sorted(face.landmarks.values()))
+    drift = np.zeros_like(face.points)
+    drift[:, 0] = 0.3 * np.exp(-((face.points[:, 1] - face.points[:, 1].mean()) / 6.0) ** 2)
+    dropped = face.points + drift
+    target = Surface(face.points, face.triangles)
+    before = np.linalg.norm(drift, axis=1).mean()
+    out = register(dropped, face.triangles, target, (vertices, face.points[vertices]), [],
+                   RegisterSettings(spacing=1.0, landmark_weight=10.0))
+    after = np.linalg.norm(out.points - face.points, axis=1).mean()
+    assert after < 0.1 * before, (after, before)
+
+
+def test_graph_nodes_are_spaced_and_weights_interpolate():
+    rng = np.random.default_rng(1)
+    points = rng.uniform(0, 10, size=(3000, 3)) * [1, 1, 0.05]
+    used = np.ones(len(points), dtype=bool)
+    labels = np.where(points[:, 1] > 5, 1, -1).astype(np.int8)
+    graph = deformation_graph(points, used, 1.0, [labels])
+    nodes = points[graph.nodes]
+    gaps = np.linalg.norm(nodes[:, None] - nodes[None], axis=2) + 1e9 * np.eye(len(nodes))
+    assert gaps.min() >= 1.0 - 1e-9  # no two nodes closer than the spacing
+    np.testing.assert_allclose(np.asarray(graph.weights.sum(axis=1)).ravel(), 1.0, atol=1e-12)
+    # a constant displacement of the nodes moves every vertex by it (partition of unity)
+    np.testing.assert_allclose(graph.weights @ np.ones(len(nodes)), 1.0, atol=1e-12)
+    # no node of one side moves a vertex of the other
+    rows, cols = graph.weights.nonzero()
+    assert not np.any(labels[rows] * labels[graph.nodes][cols] < 0)
+    # the bending of a constant field is zero
+    assert np.abs(graph.bending @ np.ones(len(nodes))).max() < 1e-9
 
 
 def test_gradients_and_rotations_of_known_maps():
