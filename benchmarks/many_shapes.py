@@ -5,8 +5,9 @@
 The source is the shipped ICT face whose 53 shapes are mixed into more (shape j is a seeded
 random combination of three of the 53, so every shape moves a different set of vertices by a
 different amount); the target is the ICT skin remeshed to ``--vertices`` vertices. For each
-shape count, one ``fmc-pipeline run`` writes a .glb and a .usdc; reported: wall seconds and the
-process's peak resident memory (``wait4``'s ``ru_maxrss``, the child alone), and the output sizes.
+shape count, one ``fmc-pipeline run`` writes a .glb and a .usdc; reported: wall seconds, CPU seconds
+(user + system) and the process's peak resident memory (``wait4``'s ``ru_usage``, the child alone),
+and the output sizes.
 """
 
 from __future__ import annotations
@@ -55,7 +56,9 @@ def timed_run(config: Path) -> dict:
     wall = time.perf_counter() - started
     if child.returncode:
         raise RuntimeError(f"fmc-pipeline run {config} exited {child.returncode}")
-    return {"wall_s": round(wall, 2), "peak_rss_mb": round(usage.ru_maxrss / 1024, 1)}
+    # CPU seconds too: on a shared machine the wall time is inflated by the others' load
+    return {"wall_s": round(wall, 2), "cpu_s": round(usage.ru_utime + usage.ru_stime, 2),
+            "peak_rss_mb": round(usage.ru_maxrss / 1024, 1)}
 
 
 def main(argv=None) -> int:
@@ -96,12 +99,13 @@ def main(argv=None) -> int:
               "command": "python -m benchmarks.many_shapes " + " ".join(argv or sys.argv[1:])}
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(record, indent=2) + "\n")
-    sys.stdout.write("| shapes | target vertices | wall s | peak MiB | clone s | write s | "
-                     "glb MiB | usdc MiB |\n|---|---|---|---|---|---|---|---|\n")
+    sys.stdout.write("| shapes | target vertices | wall s | CPU s | peak MiB | clone s | write s | "
+                     "glb MiB | usdc MiB |\n|---|---|---|---|---|---|---|---|---|\n")
     for row in rows:
         t = row["timings_s"]
         sys.stdout.write(f"| {row['shapes']} | {row['target_vertices']:,} | {row['wall_s']} | "
-                         f"{row['peak_rss_mb']} | {t.get('clone')} | {t.get('write')} | "
+                         f"{row['cpu_s']} | {row['peak_rss_mb']} | {t.get('clone')} | "
+                         f"{t.get('write')} | "
                          f"{row['output_mb']['glb']} | {row['output_mb']['usdc']} |\n")
     return 0
 

@@ -40,8 +40,21 @@ def corner_sums(weighted: np.ndarray, triangles: np.ndarray, n: int,
 
 def unit_rows(normals: np.ndarray) -> np.ndarray:
     """Rows scaled to length 1; zero rows stay zero."""
-    length = np.linalg.norm(normals, axis=1, keepdims=True)
+    length = row_lengths(normals)[:, None]
     return np.divide(normals, length, out=np.zeros_like(normals), where=length > 0)
+
+
+def row_lengths(vectors: np.ndarray) -> np.ndarray:
+    """(N,) lengths of (N, 3) rows: ``np.linalg.norm(vectors, axis=1)`` to the bit (its sum of
+    three squares runs in this order), without numpy's slow reduction over a 3-wide axis."""
+    x, y, z = vectors[:, 0], vectors[:, 1], vectors[:, 2]
+    return np.sqrt(x * x + y * y + z * z)
+
+
+def nonzero_rows(vectors: np.ndarray) -> np.ndarray:
+    """(N,) bool: rows with a non-zero component (``vectors.any(axis=1)``, several times faster
+    for 3-wide rows)."""
+    return (vectors[:, 0] != 0) | (vectors[:, 1] != 0) | (vectors[:, 2] != 0)
 
 
 def bounding_box_diagonal(points: np.ndarray) -> float:

@@ -20,8 +20,9 @@ def _as_points(array, what: str, source: str | None) -> np.ndarray:
     points = np.asarray(array, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] != 3:
         raise AssetError(f"{what} must be an (N, 3) array, got shape {points.shape}", file=source)
-    bad = ~np.isfinite(points).all(axis=1)
-    if bad.any():
+    finite = np.isfinite(points)
+    bad = ~finite.all(axis=1) if not finite.all() else None  # (rows only when some are bad)
+    if bad is not None:
         first = int(np.flatnonzero(bad)[0])
         raise AssetError(f"{what} has {int(bad.sum())} non-finite rows (first: index {first})",
                          file=source)

@@ -6,6 +6,7 @@ all or nothing (:mod:`fmc_pipeline.outputs`).
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 import time
@@ -228,6 +229,9 @@ def prepare_source(config: Config) -> PreparedSource:
     """Read and check the source face and its parts (synthesizing its shapes if asked)."""
     source = load_face(config.source, "source",
                        detected_to=detected_landmarks_path(config, config.source, "source"))
+    # Nothing is written into the source's file: its document (a GLB's whole buffer, hundreds
+    # of MB for a rig of hundreds of shapes) is not kept.
+    source = dataclasses.replace(source, asset=dataclasses.replace(source.asset, document=None))
     source_parts = _part_vertices(config, source, "source")
     warnings: list[str] = []
     rig_solve: dict | None = None

@@ -14,7 +14,7 @@ import numpy as np
 import scipy.sparse
 
 from ..errors import CloningError, LandmarkError
-from ..geometry import face_normals, vertex_normals
+from ..geometry import face_normals, row_lengths, vertex_normals
 from ..mpeg4.fapu import Fapu, compute_fapu
 from . import contact, interior
 from . import fit as fitting
@@ -302,7 +302,7 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
     threshold = settings.moving_threshold * source_fapu.ens0
     movable_mask = np.zeros(len(source.points), dtype=bool)
     for _, deltas in shapes:
-        movable_mask |= np.linalg.norm(deltas, axis=1) > threshold
+        movable_mask |= row_lengths(deltas) > threshold
     movable = np.flatnonzero(movable_mask & source_skin)
     target_surface = Surface(target.points, target_triangles)
     source_labels = _labels(source_graph, source_openings, source_fapu)

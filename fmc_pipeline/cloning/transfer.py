@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse
 
-from ..geometry import vertex_normals
+from ..geometry import nonzero_rows, row_lengths, vertex_normals
 from .rbf import HardyRBF
 
 
@@ -71,14 +71,14 @@ class Transfer:
     def __call__(self, deltas: np.ndarray) -> np.ndarray:
         """(M, 3) target deltas for one shape's (N, 3) source deltas."""
         used_deltas = deltas[self.used]
-        moving = np.flatnonzero(used_deltas.any(axis=1))
+        moving = np.flatnonzero(nonzero_rows(used_deltas))
         fitted_deltas = np.zeros_like(used_deltas, dtype=np.float64)
         if not self.through_morph:
             fitted_deltas[moving] = np.einsum("ujk,uk->uj", self.frames[moving],
                                               used_deltas[moving])
             moving = moving[:0]
         if self.linear_below > 0 and len(moving):
-            small = np.linalg.norm(used_deltas[moving], axis=1) <= self.linear_below
+            small = row_lengths(used_deltas[moving]) <= self.linear_below
             tiny, moving = moving[small], moving[~small]
             fitted_deltas[tiny] = np.einsum("uk,ukj->uj", used_deltas[tiny], self.jacobian[tiny])
         if len(moving):

@@ -41,9 +41,13 @@ def _staged(path: Path, data: Data, prefix: str) -> Path:
         os.fchmod(fd, _mode_for(path))
         with os.fdopen(fd, "wb") as handle:
             # a list of chunks is written one after another, so a big file (a GLB of hundreds
-            # of morph targets) is never joined into one more copy in memory
+            # of morph targets) is never joined into one more copy in memory; a chunk with a
+            # copy_to method writes itself (from a temp file)
             for chunk in (data,) if isinstance(data, bytes | bytearray | memoryview) else data:
-                handle.write(chunk)
+                if hasattr(chunk, "copy_to"):
+                    chunk.copy_to(handle)
+                else:
+                    handle.write(chunk)
             handle.flush()
             os.fsync(handle.fileno())
     except BaseException:

@@ -46,8 +46,11 @@ from __future__ import annotations
 import base64
 import binascii
 import copy
+import errno
 import json
+import os
 import struct
+import tempfile
 import urllib.parse
 import warnings
 from dataclasses import dataclass
@@ -72,7 +75,7 @@ from pygltflib import (
 
 from .. import __version__, budgets
 from ..errors import AssetError, OutputError
-from ..geometry import corner_sums, face_normals, unit_rows, vertex_normals
+from ..geometry import corner_sums, face_normals, nonzero_rows, unit_rows, vertex_normals
 from ..model import BlendShape, FaceAsset, Mesh
 from . import Adapter, ReadOptions, register, trust
 from .atomic import atomic_write_bytes, atomic_write_files
@@ -974,18 +977,66 @@ def _face_mesh(points, triangles, groups, spans, gltf, path) -> Mesh:
 # Writing: staging new binary data, then packing everything into one buffer
 
 
-class _Stage:
-    """Appends accessors and bufferViews whose bytes are packed into the single output buffer."""
+class _Spilled:
+    """Bytes of a staged bufferView kept in the stage's temp file, not in memory."""
 
-    def __init__(self, gltf: GLTF2):
+    def __init__(self, file, offset: int, length: int):
+        self.file, self.offset, self.length = file, offset, length
+
+    def __len__(self) -> int:
+        return self.length
+
+    def copy_to(self, handle) -> None:
+        """Write the bytes to ``handle`` in blocks (io/atomic.py writes chunks with this)."""
+        done = 0
+        while done < self.length:
+            block = os.pread(self.file.fileno(), min(_BLOCK, self.length - done),
+                             self.offset + done)
+            if not block:
+                raise OSError(errno.EIO, "the glTF writer's temp file is short")
+            handle.write(block)
+            done += len(block)
+
+
+# Staged bufferViews from this size on go to a temp file: a rig of hundreds of shapes onto a
+# dense target is a GLB of hundreds of MB, which need not be in memory while it is built.
+_SPILL_FROM = 1 << 16
+_BLOCK = 1 << 23
+
+
+class _Stage:
+    """Appends accessors and bufferViews whose bytes are packed into the single output buffer.
+
+    spill_dir : where the temp file of big views goes (unlinked at once: nothing stays behind).
+    """
+
+    def __init__(self, gltf: GLTF2, spill_dir: Path | None = None):
         self.gltf = gltf
-        self.data: dict[int, bytes] = {}  # id(BufferView) -> its bytes, for the new views
+        # id(BufferView) -> its bytes, for the new views
+        self.data: dict[int, bytes | _Spilled] = {}
+        self._spill_dir = spill_dir if spill_dir is not None and spill_dir.is_dir() else None
+        self._spill = None
 
     def view(self, data: bytes, target: int | None = None) -> int:
         view = BufferView(buffer=0, byteOffset=0, byteLength=len(data), target=target)
         self.gltf.bufferViews.append(view)
-        self.data[id(view)] = data
+        self.data[id(view)] = self._kept(data)
         return len(self.gltf.bufferViews) - 1
+
+    def _kept(self, data: bytes) -> bytes | _Spilled:
+        if len(data) < _SPILL_FROM:
+            return data
+        if self._spill is None:
+            self._spill = tempfile.TemporaryFile(prefix=".fmc-gltf-", dir=self._spill_dir)
+        offset = self._spill.seek(0, os.SEEK_END)
+        self._spill.write(data)
+        self._spill.flush()
+        return _Spilled(self._spill, offset, len(data))
+
+    def close(self) -> None:
+        if self._spill is not None:
+            self._spill.close()
+            self._spill = None
 
     def accessor(self, **fields) -> int:
         self.gltf.accessors.append(Accessor(**fields))
@@ -1008,7 +1059,7 @@ class _Stage:
     def delta(self, deltas: np.ndarray, bounds: bool) -> int:
         """A VEC3 morph delta: sparse when under a third of the vertices move, else dense."""
         values = np.ascontiguousarray(deltas, dtype=np.float32)
-        moving = np.flatnonzero((values != 0).any(axis=1))
+        moving = np.flatnonzero(nonzero_rows(values))
         extra = _bounds(values) if bounds else {}
         if moving.size * 3 >= len(values):
             return self.dense(values, "VEC3", bounds=bounds)
@@ -1053,22 +1104,27 @@ class GltfBuild:
     def save(self, path: Path) -> list[Path]:
         """Pack every buffer view into one buffer and write the file(s) atomically."""
         self.gltf.asset.generator = f"fmc-pipeline {__version__}"
-        blob = _pack(self.gltf, self.sources, self.stage)
-        return _save(self.gltf, blob, self.patches, Path(path))
+        try:
+            blob = _pack(self.gltf, self.sources, self.stage)
+            return _save(self.gltf, blob, self.patches, Path(path))
+        finally:
+            self.stage.close()
 
 
 def _bounds(values: np.ndarray) -> dict[str, list[float]]:
     """min/max exactly as the validator recomputes them from the float32 data."""
-    return {"min": [float(v) for v in values.min(axis=0)],
-            "max": [float(v) for v in values.max(axis=0)]}
+    # along rows of the transpose: numpy reduces a 3-wide axis 0 some 30x slower
+    columns = np.ascontiguousarray(values.T)
+    return {"min": [float(v) for v in columns.min(axis=1)],
+            "max": [float(v) for v in columns.max(axis=1)]}
 
 
-def _pack(gltf: GLTF2, sources: tuple[bytes, ...], stage: _Stage) -> list[bytes | memoryview]:
+def _pack(gltf: GLTF2, sources: tuple[bytes, ...], stage: _Stage) -> list[Any]:
     """Lay every bufferView (old or staged) into one buffer, 4-byte aligned, and point at it;
     returns the buffer as its chunks in order (joined only by the file write: one copy fewer of
     hundreds of MB for a rig of hundreds of shapes)."""
     align = gltf.required_alignment()
-    chunks: list[bytes | memoryview] = []
+    chunks: list[Any] = []  # bytes, memoryviews and _Spilled
     length = 0
     for view in gltf.bufferViews:
         data = stage.data.get(id(view))
@@ -1102,7 +1158,7 @@ class _MorphNormals:
 
     def __call__(self, deltas: np.ndarray) -> np.ndarray:
         out = np.zeros_like(self.base)
-        moving = deltas.any(axis=1)
+        moving = nonzero_rows(deltas)
         touched = np.flatnonzero(np.logical_or.reduce([np.take(moving, column)
                                                       for column in self.columns]))
         if not len(touched):
@@ -1207,7 +1263,7 @@ def _fresh(asset: FaceAsset, metadata, path: Path, options: dict[str, Any]) -> G
     primitive per piece (:func:`_pieces`; by default a single one). The main piece holds every
     morph target; another piece holds them only if some shape moves one of its vertices."""
     gltf = GLTF2()
-    stage = _Stage(gltf)
+    stage = _Stage(gltf, Path(path).parent)
     points, triangles = asset.mesh.points, asset.mesh.triangles()
     if not len(triangles):
         raise OutputError("the mesh has no faces to write", file=str(path), field="mesh")
@@ -1409,7 +1465,7 @@ def _rewrite(doc: GltfDocument, asset: FaceAsset, metadata, path: Path) -> GltfB
                           f"document covers {doc.vertex_count}", file=str(path), field="mesh")
     gltf = copy.deepcopy(doc.gltf)
     dec = _Decoder(doc.gltf, doc.buffers, str(doc.source))
-    stage = _Stage(gltf)
+    stage = _Stage(gltf, Path(path).parent)
     names = [s.name for s in asset.blendshapes]
     relaid = {m: (_rewrite_mesh(dec, stage, gltf, m, spans, asset, metadata, path), names)
               for m, spans in _first_instances(doc).items()}
@@ -1554,7 +1610,7 @@ def _json_text(gltf: GLTF2, patches: dict[tuple, Any]) -> str:
     return json.dumps(document, allow_nan=False, separators=(",", ":"))
 
 
-def _glb(text: str, blob: list[bytes | memoryview]) -> list[bytes | memoryview]:
+def _glb(text: str, blob: list[Any]) -> list[Any]:
     """The GLB container, written here because pygltflib's own would drop the patched JSON."""
     data = text.encode("utf-8")
     data += b" " * (-len(data) % 4)
@@ -1564,7 +1620,7 @@ def _glb(text: str, blob: list[bytes | memoryview]) -> list[bytes | memoryview]:
             struct.pack("<I4s", size, b"BIN\0"), *blob]
 
 
-def _save(gltf: GLTF2, blob: list[bytes | memoryview], patches: dict[tuple, Any],
+def _save(gltf: GLTF2, blob: list[Any], patches: dict[tuple, Any],
           path: Path) -> list[Path]:
     """Serialise fully in memory first, so a failure leaves every existing file untouched."""
     glb = path.suffix.lower() == ".glb"

@@ -120,3 +120,22 @@ def test_morph_normals_are_the_whole_mesh_difference_bit_for_bit(ict):
     changed = np.flatnonzero(normals(one).any(axis=1))
     ring = np.unique(triangles[(triangles == 100).any(axis=1)])
     assert len(changed) and set(changed) <= set(ring)
+
+
+@pytest.mark.parametrize("suffix", [".glb", ".gltf"])
+def test_big_views_staged_in_a_temp_file_write_the_same_bytes(tmp_path, monkeypatch, suffix):
+    """Staged bufferViews from 64 KiB on wait in an unlinked temp file, not in memory: the file
+    is the same as with every view in memory, and nothing is left beside it."""
+    from fmc_pipeline.io import gltf, write_face
+
+    asset = read_face(SAMPLE)
+    assert asset.mesh.vertex_count * 12 > gltf._SPILL_FROM  # a dense morph target spills
+    spilled, kept = tmp_path / "spilled", tmp_path / "kept"
+    spilled.mkdir()
+    kept.mkdir()
+    files = write_face(spilled / f"face{suffix}", asset, {})
+    monkeypatch.setattr(gltf, "_SPILL_FROM", 1 << 40)
+    write_face(kept / f"face{suffix}", asset, {})
+    assert sorted(p.name for p in spilled.iterdir()) == sorted(p.name for p in files)
+    for path in files:
+        assert path.read_bytes() == (kept / path.name).read_bytes()
