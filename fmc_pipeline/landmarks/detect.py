@@ -19,17 +19,20 @@ eye-corner distance, with misses over the openings):
    estimate agrees with the mesh's (:func:`_find_face`: rolled, upside-down and hollow-mask
    "faces" do not); the face's own up, left and gaze then come from its landmarks cast onto
    the mesh, so a head turned +-90 degrees or lying down is found and then seen square-on.
-2. *Views.* Front, yaw +-20 degrees and pitch +-15 degrees about the face found, framed on the
-   face; each detection's 478 pixels are cast back along the very rays that drew them.
+2. *Views.* Yaw 0/+-20 degrees by pitch 0/+-15 degrees about the face found (nine), framed on
+   the face; each detection's 478 pixels are cast back along the very rays that drew them
+   (brow points from their landmark's pixel moved by a measured offset, BIAS).
 3. *Combine.* Per landmark the median of its hits over the views, after dropping views where the
    hit is grazing (n . ray < 0.3), lands off the skin (an eyeball behind a lid, a tooth behind
    the lips) or on the inside of the head (seen through the mouth), then hits far from that
    median (another surface in front: hidden).
 4. *Map and snap.* MediaPipe index -> FDP as on the canonical face, where vertex i is landmark i
    (configs/sample/mediapipe_face.landmarks.json, docs/landmarks.md); the nearest skin vertex,
-   each FDP its own. Eye and inner-lip points whose rays pass through an opening of the mesh
-   snap to the opening's boundary; the pupils (refined iris centres) to the front pole of the
-   eye mesh they hit, and are left out when the eyes are not separate meshes.
+   each FDP its own; the nose tip the most frontal skin vertex near it; the jaw corners
+   (2.13/2.14, on the outline) are not detected. Eye and inner-lip points whose rays pass
+   through an opening of the mesh snap to the opening's boundary; the pupils (refined iris
+   centres) to the front pole of the eye mesh they hit, and are left out when the eyes are not
+   separate meshes.
 
 MediaPipe (``mediapipe==0.10.14``, the ``[detect]`` extra) ships its models inside the wheel and
 runs offline; it is imported only here, only when detecting.
@@ -105,12 +108,17 @@ SEARCH_SIZE = 256           # px, views that look for the face
 DETECT_SIZE = 512           # px, views that place the points: on the sample faces 512 px
 #                             beat 384 and 256 (required median: ICT 1.9/2.0/2.5 %, MediaPipe
 #                             2.7/4.0/6.0 %) at about 4x the render time of 256
-VIEWS = ((0.0, 0.0), (20.0, 0.0), (-20.0, 0.0), (0.0, 15.0), (0.0, -15.0))  # (yaw, pitch) deg
+# (yaw, pitch) degrees: the 3 x 3 grid of yaw 0/+-20 and pitch 0/+-15. Against the five views
+# of the cross (front, yaw +-20, pitch +-15) it cut the motion error with points detected on
+# both faces on every benchmark case (warp 6.2 -> 5.8 %, remesh_50 3.8 -> 2.9, remesh_200
+# 4.5 -> 2.0, paper_size 8.7 -> 5.7) at 9/5 of the placement time (decision 017).
+VIEWS = tuple((yaw, pitch) for pitch in (0.0, 15.0, -15.0) for yaw in (0.0, 20.0, -20.0))
 GRAZING = 0.3               # |n . ray| below this: the view sees the point edge-on
 HIDDEN = 0.04               # x eye-corner distance: a hit this far from the median is another
 #                             surface in front of the point (or a bad detection)
 SLIT_REACH = 0.03           # x eye-corner distance: how near a ray an opening's edge must be
 SLIT_DEPTH = 0.1            # x eye-corner distance: how far behind the ray's hit it may be
+OPENING_DEPTH = 0.3         # x eye-corner distance: how far behind the skin around it
 GOOD_DEPTH = 0.9            # depth agreement of a view that surely shows the face upright
 FAIR_DEPTH = 0.8            # the least agreement of a view accepted after trying all 24
 FRONTAL = 0.7              # a face found in a view must look at it within ~45 degrees
@@ -494,8 +502,9 @@ def _place(scene: Scene, hits: _Hits, scale: float, up: np.ndarray,
                     snapped = [_beside_ray(scene.vertices, skin_vertices, origins[v, index],
                                            directions[v, index], up, side,
                                            reach * SLIT_REACH * scale,
-                                           _stop(points[v, index], origins[v, index],
-                                                 directions[v, index], SLIT_DEPTH * scale))
+                                           _stop(scene.vertices, skin_vertices,
+                                                 points[v, index], origins[v, index],
+                                                 directions[v, index], scale))
                                for v in np.flatnonzero(through)]
                     snapped = [i for i in snapped if i is not None]
                     if snapped:
@@ -525,12 +534,22 @@ def _nose_tip(vertices: np.ndarray, skin: np.ndarray, placed: tuple, gaze: np.nd
     return tip, count, spread, "most frontal", index
 
 
-def _stop(hit: np.ndarray, origin: np.ndarray, direction: np.ndarray, depth: float) -> float:
-    """How far along a ray an opening's edge may lie: ``depth`` past what the ray hit (an
-    eyeball, teeth, the inside of the head), anywhere if it hit nothing."""
-    if np.isnan(hit).any():
-        return np.inf
-    return float((hit - origin) @ direction) + depth
+def _stop(vertices: np.ndarray, pool: np.ndarray, hit: np.ndarray, origin: np.ndarray,
+          direction: np.ndarray, scale: float) -> float:
+    """How far along a ray an opening's edge may lie: SLIT_DEPTH past what the ray hit (an
+    eyeball, teeth, the inside of the head), and OPENING_DEPTH past the front quarter of the
+    skin around the opening (within 0.25 eye-corner distances of the ray), so that a ray
+    through a hole that meets nothing cannot take a vertex deep in a socket or on the back of
+    the head."""
+    rel = vertices[pool] - origin
+    along = rel @ direction
+    off = rel - along[:, None] * direction
+    around = np.einsum("ij,ij->i", off, off) <= (0.25 * scale) ** 2
+    stop = (float(np.percentile(along[around], 25)) + OPENING_DEPTH * scale if around.any()
+            else np.inf)
+    if not np.isnan(hit).any():
+        stop = min(stop, float((hit - origin) @ direction) + SLIT_DEPTH * scale)
+    return stop
 
 
 def _beside_ray(vertices: np.ndarray, pool: np.ndarray, origin: np.ndarray,
