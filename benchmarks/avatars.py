@@ -8,7 +8,12 @@ eyes and the mouth (gap at the contour mid-points as a fraction of the neutral g
 reference's; as the paper would (every vertex bound) and with the avatar defaults (interior
 extension, contact, teeth rigid tooth by tooth).
 
-    python -m benchmarks.avatars [--json benchmarks/results/avatars.json]
+Then the production case with known answers (benchmarks/head.py: every part of the head
+remeshed, the whole warped, a static hat), on the case the knobs were chosen on (TUNING) and on
+a held-out one (HELD_OUT), as the paper would and with the defaults: the issue's targets, motion
+error per shape and part, stretch beside the answer's and ICT's own, closure beside the source's.
+
+    python -m benchmarks.avatars [--json benchmarks/results/avatars.json] [--production-only]
 """
 
 from __future__ import annotations
@@ -129,7 +134,8 @@ def production(spec: dict, settings: CloneSettings | None = None, remeshed=None,
                shapes=None) -> dict:
     """Clone ICT's face onto one production case; per shape (and jawOpen + mouthClose): motion
     error per part, worst stretch per part (clone, the known answer, ICT's own on its original
-    head), closure per opening (clone, source, known answer), the static hat's largest motion;
+    head), closure per opening (clone, source, known answer), the static parts' largest motion
+    (the hat, the eye blend meshes);
     and the issue's targets checked."""
     from . import cases, head
 
@@ -176,7 +182,8 @@ def production(spec: dict, settings: CloneSettings | None = None, remeshed=None,
                                       case.source.landmarks, openings["source"]),
             "closure_reference": closure(points, reference, case.target.landmarks,
                                          openings["reference"]),
-            "static_motion": float(np.abs(cloned[case.groups["Hat"]]).max()),
+            "static_motion": max(float(np.abs(cloned[case.groups[part]]).max())
+                                 for part, role in head.ROLES.items() if role == "static"),
         }
     return {"case": spec, "settings": {"interior": settings.interior,
                                        "contact": settings.contact},
@@ -202,7 +209,7 @@ def targets(rows: dict) -> dict:
         out[f"{shape} {opening} closure - source's (<= 0.02)"] = {"value": residual,
                                                                    "met": residual <= 0.02}
     still = max(row["static_motion"] for row in rows.values())
-    out["static hat's largest motion, cm (0)"] = {"value": still, "met": still == 0.0}
+    out["static parts' largest motion, cm (0)"] = {"value": still, "met": still == 0.0}
     return out
 
 
@@ -223,7 +230,7 @@ def production_tables(run: dict) -> str:
             f"{100 * row['motion_error'][p]:.1f} %" if p in row["motion_error"] else "-"
             for p in parts) + " |")
     lines += ["", "| worst stretch: clone (answer, ICT's own) | " + " | ".join(KEY_PARTS)
-              + " | closure eye_left / eye_right / mouth: clone (source, answer) | hat |",
+              + " | closure eye_left / eye_right / mouth: clone (source, answer) | static |",
               "|---" * (3 + len(KEY_PARTS)) + "|"]
     for name, row in rows.items():
         cells = [f"{row['stretch'][p]:.2f} ({row['stretch_reference'][p]:.2f}, "

@@ -25,6 +25,7 @@ benchmarks/data/ict_head_small.npz for the tests (CI then needs no fast-simplifi
 from __future__ import annotations
 
 import argparse
+import json
 import tarfile
 from dataclasses import dataclass
 from functools import lru_cache
@@ -60,7 +61,7 @@ PARTS = {
 }
 ROLES = {"EyeballLeft": "rigid", "EyeballRight": "rigid", "Teeth": "rigid",
          "LacrimalFluidLeft": "follow", "LacrimalFluidRight": "follow",
-         "EyeBlendLeft": "follow", "EyeBlendRight": "follow",
+         "EyeBlendLeft": "static", "EyeBlendRight": "static",  # ICT's never move
          "EyeOcclusionLeft": "follow", "EyeOcclusionRight": "follow",
          "EyelashesLeft": "follow", "EyelashesRight": "follow", "Hat": "static"}
 # the sample's eyeballs: vertices 9409.. (1570 each; matched to the head's by side)
@@ -229,8 +230,41 @@ def stored_small(path: Path = SMALL) -> dict[str, Remeshed]:
                                stored[f"{name}.barycentric"]) for name in PARTS}
 
 
+def export(folder: Path, share: float = 0.6, seed: int = 9,
+           remeshed: dict[str, Remeshed] | None = None) -> list[Path]:
+    """Write the production target for the command line: ``head.obj`` (one ``g`` group per
+    part, the hat included) and ``head.landmarks.json``; configs/head.yaml clones onto it.
+    ``remeshed``: given parts (the stored small version) instead of remeshing."""
+    case = build(remeshed or remesh_parts(share, seed), shapes=[])
+    folder.mkdir(parents=True, exist_ok=True)
+    owner = np.empty(len(case.target.points), dtype=object)
+    for name, vertices in case.groups.items():
+        owner[vertices] = name
+    lines = [(f"# ICT FaceKit's full head (MIT), every part remeshed to {share:.0%}, warped: "
+              "python -m benchmarks.head --export")]
+    lines += [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in case.target.points]
+    triangles = case.target.triangles
+    for name in case.groups:
+        lines.append(f"g {name}")
+        lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in triangles[owner[triangles[:, 0]]
+                                                                          == name]]
+    obj = folder / "head.obj"
+    obj.write_text("\n".join(lines) + "\n")
+    marks = folder / "head.landmarks.json"
+    marks.write_text(json.dumps({"version": 1, "mesh": "head", "comment": "benchmarks/head.py: "
+                                 "each FDP of ICT's full head at the nearest new vertex of its "
+                                 "part", "points": case.target.landmarks}, indent=1) + "\n")
+    return [obj, marks]
+
+
 if __name__ == "__main__":
-    parser = argparse.ArgumentParser(description="store the small production case")
-    parser.add_argument("--write", action="store_true")
-    if parser.parse_args().write:
+    parser = argparse.ArgumentParser(description="the production case's files")
+    parser.add_argument("--write", action="store_true", help="store the small version")
+    parser.add_argument("--export", type=Path, metavar="FOLDER",
+                        help="write head.obj and head.landmarks.json (configs/head.yaml)")
+    args = parser.parse_args()
+    if args.write:
         print(store_small())
+    if args.export:
+        for path in export(args.export):
+            print(path)

@@ -470,9 +470,9 @@ def largest_openings(points: np.ndarray, shapes: Mapping[str, np.ndarray],
                      landmarks: Mapping[str, int],
                      names: Sequence[str] | None = None) -> dict[str, float]:
     """Per opening shut at rest (or per one of ``names``: the source's shut openings, so that
-    a target whose remesh leaves its lips a little apart is measured the same way), the widest
-    gap any of ``shapes`` opens it to (ICT's jawOpen for the lips): the length its closures
-    are fractions of."""
+    a target whose remesh leaves its lips a little apart is measured the same way), the most
+    any of ``shapes`` opens it beyond its rest gap (ICT's jawOpen for the lips): the length its
+    closures are fractions of."""
     shut = shut_openings(points, landmarks)
     for name in names or ():
         if name not in shut and all(f in landmarks for f in OPENINGS[name]):
@@ -485,7 +485,7 @@ def largest_openings(points: np.ndarray, shapes: Mapping[str, np.ndarray],
         if names is not None and name not in names:
             continue
         a, b = (landmarks[f] for f in OPENINGS[name])
-        gaps = [float((points[a] + d[a] - points[b] - d[b]) @ up) for d in shapes.values()]
+        gaps = [float((d[a] - d[b]) @ up) for d in shapes.values()]
         if gaps and max(gaps) > 0:
             out[name] = max(gaps)
     return out
@@ -498,11 +498,13 @@ def closure(points: np.ndarray, deltas: np.ndarray, landmarks: Mapping[str, int]
     neutral gap's direction, so lids that meet read 0 even when they slide past each other.
 
     An opening shut at rest (neutral gap below ``SHUT_AT_REST`` of its corner-to-corner width:
-    ICT's lips touch) has no gap to take a fraction of: its closure is the gap (along the mouth
-    plane's normal) as a fraction of ``openings[name]``, the widest the face's shapes open it
-    (:func:`largest_openings`; 1 for ICT's jawOpen, ~0 at rest, -0.23 for jawOpen +
-    mouthClose), or of the width when not given. An opening named in ``openings`` is measured
-    so even where this face's own rest gap is wider (a remesh whose mid-points sit apart)."""
+    ICT's lips touch) has no gap to take a fraction of: its closure is how far the shape opens
+    it beyond rest (along the mouth plane's normal) as a fraction of ``openings[name]``, the most
+    the face's shapes open it (:func:`largest_openings`): 0 at rest, 1 for ICT's jawOpen, -0.26
+    for jawOpen + mouthClose (ICT's lips press past each other); of the width when not given.
+    An opening named in ``openings`` is measured so even where this face's own rest gap is
+    wider (a remesh whose mid-points sit apart).
+    """
     out = {}
     shut = shut_openings(points, landmarks)
     for name in openings or {}:
@@ -521,7 +523,7 @@ def closure(points: np.ndarray, deltas: np.ndarray, landmarks: Mapping[str, int]
         moved = (points[a] + deltas[a]) - (points[b] + deltas[b])
         if name in shut:
             scale = (openings or {}).get(name) or opening_width(points, landmarks, name)
-            out[name] = float(moved @ shut[name] / scale)
+            out[name] = float((moved - gap) @ shut[name] / scale)
         else:
             out[name] = float(moved @ gap / length ** 2)
     return out

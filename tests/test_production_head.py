@@ -8,10 +8,18 @@ size is `python -m benchmarks.avatars`. Pinned: the issue's targets, which the p
 
 from __future__ import annotations
 
+from pathlib import Path
+
+import numpy as np
 import pytest
+import yaml
 
 from benchmarks import avatars, head
+from fmc_pipeline.cli import main
 from fmc_pipeline.cloning.clone import CloneSettings
+from fmc_pipeline.io import read_face
+
+REPO = Path(__file__).resolve().parents[1]
 
 SHAPES = ["jawOpen", "mouthClose", "eyeBlink_L"]
 SPEC = {"name": "head_small", "share": 0.15, "seed": 9, "warp": "smooth_warp"}
@@ -52,10 +60,32 @@ def test_the_blink_and_the_lips_close_as_far_as_the_sources(runs):
     assert abs(off["eyeBlink_L"]["closure"]["eye_left"]
                - blink["closure_source"]["eye_left"]) > 0.02  # G alone stops short
     # lips shut at rest: jawOpen + mouthClose, as a fraction of the widest opening (jawOpen's)
-    assert lips["closure_source"]["mouth"] == pytest.approx(-0.23, abs=0.01)
+    assert lips["closure_source"]["mouth"] == pytest.approx(-0.26, abs=0.01)
     assert abs(lips["closure"]["mouth"] - lips["closure_source"]["mouth"]) <= 0.02
     assert all(runs[True]["targets"][k]["met"] for k in runs[True]["targets"])
 
 
-def test_the_static_hat_does_not_move(runs):
+def test_the_static_parts_do_not_move(runs):  # the hat and the eye blend meshes
     assert all(row["static_motion"] == 0.0 for row in runs[True]["shapes"].values())
+
+
+def test_the_shipped_head_config_clones_the_exported_case(tmp_path):
+    """configs/head.yaml (the README's picture grid) on the small case written as the README
+    says: its roles are the benchmark's, and the run writes every shape onto every part with
+    the static parts still."""
+    config = yaml.safe_load((REPO / "configs" / "head.yaml").read_text())
+    assert {p["name"]: p.get("role", "rigid") for p in config["parts"]} == head.ROLES
+    head.export(tmp_path / "out" / "head_case", remeshed=head.stored_small())
+    (tmp_path / "configs").mkdir()
+    for side in ("path", "landmarks"):
+        config["source"][side] = str(REPO / "configs" / config["source"][side])
+    (tmp_path / "configs" / "head.yaml").write_text(yaml.safe_dump(config))
+    assert main(["run", "--quiet", str(tmp_path / "configs" / "head.yaml")]) == 0
+    out = read_face(tmp_path / "out" / "head_case" / "head.glb")
+    assert out.mesh.vertex_count == 4584 and len(out.blendshapes) == 53
+    shapes = {s.name: s.deltas for s in out.blendshapes}
+    exported = read_face(tmp_path / "out" / "head_case" / "head.obj").mesh.groups
+    # the glTF keeps the OBJ's vertex order: the groups index it
+    for part in ("Hat", "EyeBlendLeft", "EyeBlendRight"):
+        assert all(np.abs(d[exported[part]]).max() == 0 for d in shapes.values())
+    assert np.abs(shapes["jawOpen"][exported["Teeth"]]).max() > 0.5  # the lower teeth drop

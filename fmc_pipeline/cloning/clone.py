@@ -401,10 +401,20 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
                for part in parts if part.role == "rigid" and part.name not in source.parts}
 
     # Parts that follow the skin are tied to the target's own skin surface once.
-    followers = {part.name: bind_to_skin(target.points[target.parts[part.name]],
-                                         Surface(target.points, target_triangles),
-                                         len(target.points))
-                 for part in parts if part.role == "follow"}
+    # (each on its own side of an eye or the mouth, as the interior extension)
+    followers = {}
+    if any(part.role == "follow" for part in parts):
+        frames = interior.slit_frames(target.points, target.landmarks, target_fapu.mw0)
+        triangle_sides = interior.sides(frames, target.points[target_triangles].mean(axis=1))[0]
+        for part in [p for p in parts if p.role == "follow"]:
+            vertices = target.parts[part.name]
+            at = target.points[vertices]
+            local = np.full(len(target.points), -1)
+            local[vertices] = np.arange(len(vertices))
+            found = interior.pieces(vertices, target.triangles, len(target.points))
+            followers[part.name] = bind_to_skin(
+                at, Surface(target.points, target_triangles), len(target.points),
+                interior.sides(frames, at)[0], triangle_sides, [local[p] for p in found])
 
     # Transfer every shape: skin by the barycentric mapping, rigid parts by one transform each,
     # followers by the skin under them; static parts keep their zeros.
@@ -443,8 +453,8 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
                 at = target.points[piece]
                 motion = fit_rigid(at, at + field)
                 target_deltas[piece] = at @ motion[:3, :3].T + motion[:3, 3] - at
-        for part_name, weights in followers.items():
-            target_deltas[target.parts[part_name]] = weights @ target_deltas
+        for part_name, binding in followers.items():
+            target_deltas[target.parts[part_name]] = binding(target.points, target_deltas)
         out[name] = target_deltas
         if progress is not None:
             progress("transfer", k + 1, len(shapes))

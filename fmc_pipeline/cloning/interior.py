@@ -104,7 +104,8 @@ def slit_frames(points: np.ndarray, landmarks: dict[str, int], mouth_radius: flo
                 ) -> list[MouthFrame]:
     """The mouth's frame and each eye's whose FDPs are placed (radius: the eye's width, so the
     socket behind the lids is split by lid side as the mouth bag is by lip)."""
-    frames = [mouth_frame(points, landmarks, mouth_radius)]
+    frames = ([mouth_frame(points, landmarks, mouth_radius)]
+              if all(f in landmarks for f in MOUTH_FRAME_FDPS) else [])
     at = {f: points[v] for f, v in landmarks.items()}
     for upper, lower, corners, label in _EYES:
         if all(f in at for f in (upper, lower, *corners)) and \

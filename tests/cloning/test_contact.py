@@ -79,7 +79,7 @@ def test_lips_that_meet_at_rest_close_by_the_fraction_of_their_widest_opening(wa
         both[on] = closure(case.target.points, deltas["jawOpen"] + deltas["mouthClose"],
                            case.target.landmarks,
                            largest_openings(case.target.points, deltas, case.target.landmarks))
-    assert both["source"]["mouth"] == pytest.approx(-0.23, abs=0.01)  # ICT's lips cross a little
+    assert both["source"]["mouth"] == pytest.approx(-0.26, abs=0.01)  # ICT's lips cross a little
     assert abs(both[True]["mouth"] - both["source"]["mouth"]) < 0.005
     assert abs(both[True]["mouth"] - both["source"]["mouth"]) < \
         abs(both[False]["mouth"] - both["source"]["mouth"])
