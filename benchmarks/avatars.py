@@ -74,6 +74,11 @@ def run(interior: bool) -> dict:
     seconds = time.perf_counter() - started
     edges = edges_of(mesh.triangles())
     parts = {name.removeprefix("M_"): indices for name, indices in mesh.groups.items()}
+    # lips shut at rest: closures as fractions of the widest opening (evaluate.closure)
+    opened = {"clone": largest_openings(mesh.points, result.deltas, target_marks),
+              "reference": largest_openings(mesh.points, {s.name: s.deltas
+                                                          for s in target.blendshapes},
+                                            target_marks)}
     rows = {}
     for shape in target.blendshapes:
         reference, cloned = shape.deltas, result.deltas[shape.name]
@@ -91,8 +96,9 @@ def run(interior: bool) -> dict:
             "motion_error": errors,
             "stretch": stretch(mesh.points, edges, cloned, parts),
             "stretch_reference": stretch(mesh.points, edges, reference, parts),
-            "closure": closure(mesh.points, cloned, target_marks),
-            "closure_reference": closure(mesh.points, reference, target_marks),
+            "closure": closure(mesh.points, cloned, target_marks, opened["clone"]),
+            "closure_reference": closure(mesh.points, reference, target_marks,
+                                         opened["reference"]),
         }
     return {"interior": interior, "seconds": seconds,
             "interior_vertices": result.report.get("interior_vertices", 0), "shapes": rows}
