@@ -86,6 +86,11 @@ def _run(args) -> int:
                      f"{report['slide_rounds']} sliding and {report['iterations']} refinement "
                      f"rounds; fit {t['fit']:.2f} s, clone "
                      f"{t['clone']:.2f} s, total {t['total']:.2f} s")
+    chosen = {m: r["role"] for m, r in report.get("mesh_roles", {}).items()
+              if r["from"] == "geometry"}
+    if chosen:
+        _say(args.quiet, "mesh roles from the geometry (the report says why; parts override): "
+                         + ", ".join(f"{mesh} {role}" for mesh, role in chosen.items()))
     for warning in report["warnings"]:
         _say(args.quiet, f"warning: {warning}")
     detected = list(report.get("landmarks_detected", {}).values())

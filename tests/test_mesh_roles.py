@@ -9,6 +9,7 @@ skin), which the rules were not tuned on.
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 
@@ -75,10 +76,16 @@ def test_the_default_roles_clone_what_the_hand_written_config_clones(ict_runs):
     assert np.abs(by_geometry["eyeBlink_L"][groups["occlusion"]]).max() > 0.002
 
 
-def test_on_the_mediapipe_avatar_the_hat_is_static_and_the_brows_follow(tmp_path):
+def test_on_the_mediapipe_avatar_the_hat_is_static_and_the_brows_follow(tmp_path, capsys):
+    from fmc_pipeline.cli import main
+
     test_avatar.build_avatar(tmp_path)
-    config = test_avatar.write_config(tmp_path, parts=SOURCE_EYES)
-    report = run(load_config(config))
+    config = test_avatar.write_config(tmp_path, parts=SOURCE_EYES,
+                                      report=str(tmp_path / "report.json"))
+    assert main(["run", str(config)]) == 0
+    assert ("mesh roles from the geometry (the report says why; parts override): face skin, "
+            "hat static, brows follow") in capsys.readouterr().out
+    report = json.loads((tmp_path / "report.json").read_text())
     roles = report["mesh_roles"]
     assert {name: entry["role"] for name, entry in roles.items()} == {
         "face": "skin", "hat": "static", "brows": "follow"}
