@@ -179,6 +179,34 @@ def world_boxes(path: Path) -> dict[str, list[list[float]]]:
     return boxes
 
 
+def roles_check() -> list[tuple[str, str, str, str, str]]:
+    """(head, part, role chosen by hand, role found, why) for every part of the small
+    production head (benchmarks/head.py) and of ICT's raw full head (its OBJ cut by the
+    README's vertex ranges): where the role rules of cloning/roles.py were chosen."""
+    from fmc_pipeline.cloning.roles import default_roles
+    from fmc_pipeline.landmarks import load_landmarks
+
+    from .head import PARTS as HEAD_PARTS
+    from .head import ROLES as HEAD_ROLES
+    from .head import build, stored_small
+
+    rows = []
+    case = build(stored_small(), shapes=["jawOpen"])
+    target = case.target
+    for name, choice in default_roles(target.points, target.triangles, case.groups,
+                                      target.landmarks).items():
+        rows.append(("production (small)", name, HEAD_ROLES.get(name, "skin"), choice.role,
+                     choice.reason))
+    head = _head()
+    marks = load_landmarks(REPO / "tests" / "data" / "ict_full.landmarks.json").points
+    meshes = {n: np.arange(a, b) for n, (a, b) in HEAD_PARTS.items()}
+    for name, choice in default_roles(head.mesh.points, head.mesh.triangles(), meshes,
+                                      marks).items():
+        rows.append(("raw full head", name, HEAD_ROLES.get(name, "skin"), choice.role,
+                     choice.reason))
+    return rows
+
+
 def main(argv=None) -> int:
     from fmc_pipeline.config import load_config
     from fmc_pipeline.pipeline import run
@@ -189,7 +217,16 @@ def main(argv=None) -> int:
     parser.add_argument("--folder", type=Path, default=REPO / "benchmarks" / "results" /
                         "multimesh")
     parser.add_argument("--json", type=Path)
+    parser.add_argument("--roles", action="store_true",
+                        help="only the role rules on the production and the raw full head")
     args = parser.parse_args(argv)
+    if args.roles:
+        rows = roles_check()
+        print("| head | part | by hand | found | why |\n|---|---|---|---|---|")
+        for row in rows:
+            print("| " + " | ".join(row) + " |")
+        print(f"{sum(r[2] == r[3] for r in rows)} of {len(rows)} parts as chosen by hand")
+        return 0
     args.folder.mkdir(parents=True, exist_ok=True)
     skin = None
     if args.skin_vertices:

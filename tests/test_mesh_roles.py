@@ -100,3 +100,18 @@ def test_on_the_mediapipe_avatar_the_hat_is_static_and_the_brows_follow(tmp_path
     assert report["mesh_roles"]["hat"]["role"] == "skin"
     shapes, groups = _deltas(tmp_path / "out" / "avatar.glb")
     assert np.abs(shapes["jawOpen"][groups["hat"]]).max() > 0.0
+
+
+def test_on_the_production_head_every_part_gets_the_role_its_author_chose():
+    """benchmarks/head.py's small head: ICT's 17 parts remeshed and warped, and a hat, with the
+    roles chosen by hand (skin for face, head and neck, mouth socket, eye sockets, gums; rigid
+    eyeballs and teeth; follow for the lacrimal fluid, eye blend, occlusion and lashes)."""
+    from benchmarks.head import ROLES, build, stored_small
+    from fmc_pipeline.cloning.roles import default_roles
+
+    case = build(stored_small(), shapes=["jawOpen"])
+    target = case.target
+    chosen = default_roles(target.points, target.triangles, case.groups, target.landmarks)
+    assert {name: choice.role for name, choice in chosen.items()} == \
+        {name: ROLES.get(name, "skin") for name in case.groups}
+    assert "continues the skin" in chosen["MouthSocket"].reason
