@@ -20,7 +20,7 @@ from pxr import Sdf, Tf, Usd, UsdGeom, UsdSkel, UsdUtils, Vt
 from .. import budgets
 from ..errors import AssetError
 from ..model import BlendShape, FaceAsset, Mesh
-from . import ReadOptions, trust
+from . import ReadOptions, trust, usd_crate
 
 LANDMARK_FDPS_ATTR = "fmc:landmarks:fdps"
 LANDMARK_INDICES_ATTR = "fmc:landmarks:indices"
@@ -144,6 +144,7 @@ def _dependencies(root: Path, file: str) -> list[Path]:
     queue = [root]
     while queue:
         current = queue.pop()
+        usd_crate.check_layer(current, file)  # compressed arrays bounded before USD reads any
         try:
             layer = Sdf.Layer.FindOrOpen(str(current))
         except Tf.ErrorException as exc:
@@ -217,8 +218,8 @@ def _value_at_default(attr: Usd.Attribute):
 
 
 def _array(value, dtype, width: int | None, where: str, file: str) -> np.ndarray:
-    # USD has decompressed the array already (no API tells a crate array's length before);
-    # what is capped here is the copy and everything built from it (decision 011)
+    # compressed crate arrays were bounded before the layer was opened (usd_crate); this caps
+    # text layers' arrays and the copy and everything built from it (decision 011)
     cap = 8 * budgets.current().vertices  # face-vertex indices run ~6x the vertices
     if hasattr(value, "__len__") and len(value) > cap:
         raise AssetError(f"holds {len(value)} elements, more than 8 x the vertices limit "
