@@ -167,7 +167,7 @@ class _Staging:
         _make_folder(destination.parent, self._created)
         if not destination.parent.is_dir():
             raise NotADirectoryError(errno.ENOTDIR, f"{destination.parent} is not a folder")
-        self._folders.append(Path(tempfile.mkdtemp(prefix=".fmc-staging-",
+        self._folders.append(Path(tempfile.mkdtemp(prefix=_staging_prefix(),
                                                    dir=destination.parent)))
         return self._folders[-1]
 
@@ -265,6 +265,30 @@ def _deliver(held: list) -> None:
 
 
 _JOURNAL = ".fmc-commit-"
+_STAGING = ".fmc-staging-"
+
+
+def _staging_prefix() -> str:
+    """``.fmc-staging-<pid>@<host>-``: whose staging folder it is, so that the next run can
+    remove one a SIGKILL left behind without touching a live run's (on any host)."""
+    return f"{_STAGING}{os.getpid()}@{socket.gethostname()}-"
+
+
+def remove_orphaned_staging(folder: Path) -> list[Path]:
+    """Remove staging folders in ``folder`` whose run is dead (killed before its commit began:
+    nothing of it was put in place). Folders of live runs, of other hosts, and of unknown
+    shape are left alone. Returns what was removed."""
+    removed = []
+    for staging in folder.glob(f"{_STAGING}*@*"):
+        owner = staging.name[len(_STAGING):]
+        pid, _, rest = owner.partition("@")
+        host = rest.rsplit("-", 1)[0]
+        if not pid.isdigit() or host != socket.gethostname() or _alive(int(pid)) or \
+                not staging.is_dir():
+            continue
+        shutil.rmtree(staging, ignore_errors=True)
+        removed.append(staging)
+    return removed
 
 
 def _write_journal(folder: Path, moves: list[tuple[Path, Path, str]]) -> Path:
@@ -301,11 +325,11 @@ def roll_forward(folder: Path) -> list[Path]:
         except (OSError, ValueError, KeyError, TypeError):
             continue  # not ours to judge: left as it is
         for staged, destination in moves:
-            if staged.is_file() and staged.parent.name.startswith(".fmc-staging-"):
+            if staged.is_file() and staged.parent.name.startswith(_STAGING):
                 os.replace(staged, destination)
                 done.append(destination)
         for staged, _ in moves:
-            if staged.parent.name.startswith(".fmc-staging-"):
+            if staged.parent.name.startswith(_STAGING):
                 shutil.rmtree(staged.parent, ignore_errors=True)
         journal.unlink(missing_ok=True)
     return done
@@ -319,6 +343,9 @@ def write_all(config: Config, asset: FaceAsset,
     report_folder = clean(config.report).parent
     if report_folder.is_dir():
         roll_forward(report_folder)
+    for folder in {report_folder, *(clean(output.path).parent for output in config.outputs)}:
+        if folder.is_dir():
+            remove_orphaned_staging(folder)
     try:
         for k, output in enumerate(config.outputs):
             staging.face(clean(output.path), asset, output.options, f"outputs[{k}].path")
