@@ -102,16 +102,26 @@ def test_on_the_mediapipe_avatar_the_hat_is_static_and_the_brows_follow(tmp_path
     assert np.abs(shapes["jawOpen"][groups["hat"]]).max() > 0.0
 
 
+# benchmarks/head.py's parts as its author first chose them by hand. (The eye blend strips are
+# static there now, because ICT's own shapes never move them: a fact of ICT's rig that the
+# geometry cannot show; as thin strips on the lids they follow here.)
+HEAD_ROLES = {"EyeballLeft": "rigid", "EyeballRight": "rigid", "Teeth": "rigid",
+              "LacrimalFluidLeft": "follow", "LacrimalFluidRight": "follow",
+              "EyeBlendLeft": "follow", "EyeBlendRight": "follow",
+              "EyeOcclusionLeft": "follow", "EyeOcclusionRight": "follow",
+              "EyelashesLeft": "follow", "EyelashesRight": "follow", "Hat": "static"}
+
+
 def test_on_the_production_head_every_part_gets_the_role_its_author_chose():
-    """benchmarks/head.py's small head: ICT's 17 parts remeshed and warped, and a hat, with the
-    roles chosen by hand (skin for face, head and neck, mouth socket, eye sockets, gums; rigid
-    eyeballs and teeth; follow for the lacrimal fluid, eye blend, occlusion and lashes)."""
-    from benchmarks.head import ROLES, build, stored_small
+    """benchmarks/head.py's small head: ICT's 17 parts remeshed and warped, and a hat (skin for
+    face, head and neck, mouth socket, eye sockets, gums; rigid eyeballs and teeth; follow for
+    the lacrimal fluid, eye blend, occlusion and lashes; the hat static)."""
+    from benchmarks.head import build, stored_small
     from fmc_pipeline.cloning.roles import default_roles
 
     case = build(stored_small(), shapes=["jawOpen"])
     target = case.target
     chosen = default_roles(target.points, target.triangles, case.groups, target.landmarks)
     assert {name: choice.role for name, choice in chosen.items()} == \
-        {name: ROLES.get(name, "skin") for name in case.groups}
+        {name: HEAD_ROLES.get(name, "skin") for name in case.groups}
     assert "continues the skin" in chosen["MouthSocket"].reason
