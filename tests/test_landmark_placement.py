@@ -1,0 +1,77 @@
+"""The geometric steps of landmark placement (fmc_pipeline/landmarks/detect.py), on meshes
+whose answer is known by construction; no model runs here (test_landmark_detect.py runs it)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fmc_pipeline.landmarks import detect
+from fmc_pipeline.landmarks.render import Camera
+
+
+def _grid(step: float = 0.05, half: float = 1.0) -> np.ndarray:
+    axis = np.arange(-half, half + step / 2, step)
+    x, y = np.meshgrid(axis, axis)
+    return np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], axis=1)
+
+
+def test_the_nose_tip_is_the_most_frontal_skin_vertex_within_reach():
+    points = _grid()
+    bump = np.exp(-((points[:, 0] - 0.2) ** 2 + (points[:, 1] + 0.1) ** 2) / 0.05)
+    far = 2.0 * np.exp(-((points[:, 0] + 0.8) ** 2 + (points[:, 1] - 0.8) ** 2) / 0.01)
+    points[:, 2] = bump + far  # a higher bump 1.3 away must not be taken
+    skin = np.arange(len(points))
+    placed = (np.array([0.05, 0.05, 0.8]), 5, 0.01, "nearest vertex", 4)
+    tip, count, spread, how, index = detect._nose_tip(points, skin, placed,
+                                                      np.array([0.0, 0.0, 1.0]), 0.5)
+    assert np.allclose(tip, [0.2, -0.1, 1.0], atol=1e-9)
+    assert (count, spread, how, index) == (5, 0.01, "most frontal", 4)
+    # nothing within reach: the detected point stays
+    assert detect._nose_tip(points, skin, (np.array([5.0, 5.0, 0.0]), 1, 0.0, "x", 4),
+                            np.array([0.0, 0.0, 1.0]), 0.5)[3] == "x"
+
+
+def test_an_opening_edge_is_not_taken_from_the_back_of_the_head():
+    """A face plane at z = 0 with a square hole, the back of the head at z = -1 behind it (one
+    mesh, as a remeshed skin is): a ray through the hole that meets nothing must snap to the
+    hole's rim, not to the back vertex that happens to lie on the ray."""
+    front = _grid()
+    front = front[~((np.abs(front[:, 0]) < 0.09) & (np.abs(front[:, 1]) < 0.09))]
+    back = _grid() + [0.0, 0.0, -1.0]
+    vertices = np.concatenate([front, back])
+    pool = np.arange(len(vertices))
+    origin, direction = np.array([0.0, 0.05, 5.0]), np.array([0.0, 0.0, -1.0])
+    up, scale, nothing = np.array([0.0, 1.0, 0.0]), 1.0, np.full(3, np.nan)
+    unbounded = detect._beside_ray(vertices, pool, origin, direction, up, 1.0, 0.03)
+    assert vertices[unbounded][2] == -1.0  # the failure the bound prevents
+    stop = detect._stop(vertices, pool, nothing, origin, direction, scale)
+    assert 5.0 < stop < 6.0  # past the face's depth (5 along the ray), before the back (6)
+    assert detect._beside_ray(vertices, pool, origin, direction, up, 1.0, 0.03, stop) is None
+    rim = detect._beside_ray(vertices, pool, origin, direction, up, 1.0, 0.06, stop)
+    assert np.allclose(vertices[rim][1:], [0.1, 0.0])  # the upper rim, on the face
+    # a ray that hit something (an eyeball at depth 5.2) bounds it SLIT_DEPTH past the hit
+    eyeball = np.array([0.0, 0.05, -0.2])
+    assert np.isclose(detect._stop(vertices, pool, eyeball, origin, direction, scale),
+                      5.2 + detect.SLIT_DEPTH)
+
+
+def test_brow_rays_start_from_their_landmark_moved_across_the_image():
+    """Image right is the face's left in a front view; the shift scales with the view's
+    eye-corner span."""
+    vertices = _grid()
+    gaze, up = np.array([0.0, 0.0, 1.0]), np.array([0.0, 1.0, 0.0])
+    camera = Camera.looking(gaze, up, vertices, size=64)
+    assert np.allclose(camera.right, np.cross(up, gaze))  # the face's left
+    rng = np.random.default_rng(3)
+    origins, directions = camera.rays(rng.uniform(0, 64, 478), rng.uniform(0, 64, 478))
+    moved, moved_directions = detect._shifted_rays(camera, origins, directions)
+    assert moved.shape == (478 + len(detect.BIAS), 3)
+    assert np.array_equal(moved[:478], origins)
+    assert np.allclose(moved_directions, -gaze)
+    span = np.linalg.norm(origins[263] - origins[33])
+    for k, (fdp, (x, y)) in enumerate(detect.BIAS.items()):
+        shift = moved[478 + k] - origins[detect.MEDIAPIPE_INDEX[fdp]]
+        assert np.allclose(shift, span * (x * camera.right + y * camera.up))
+    # every brow point moves up (MediaPipe puts them low); the ray table points at the copies
+    assert all(y > 0 for _, y in detect.BIAS.values())
+    assert {detect._RAY[f] for f in detect.BIAS} == set(range(478, 478 + len(detect.BIAS)))
