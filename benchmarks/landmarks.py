@@ -61,6 +61,7 @@ PEOPLE = tuple(range(1001, 1007))
 CHOSEN_ON = ("ict_face", "person_1001", "person_1002", "person_1003")  # detect.BIAS
 MOTION_CASES = ("self_mediapipe", "warp", "remesh_50", "remesh_200", "paper_size")
 QUICK_POSES = ("upright", "lying on its back")
+QUICK_PEOPLE = (1004,)
 QUICK_CASES = ("self_mediapipe", "warp")
 
 
@@ -78,7 +79,7 @@ def summary(error: dict) -> dict:
             "missing": [f for f in REQUIRED_FDPS if f not in error]}
 
 
-def accuracy(poses: list[str]) -> list[dict]:
+def accuracy(poses: list[str], people: tuple[int, ...] = PEOPLE) -> list[dict]:
     rows = []
     for name, (mesh_path, points_path) in FACES.items():
         asset = read_face(mesh_path)
@@ -95,7 +96,7 @@ def accuracy(poses: list[str]) -> list[dict]:
         from .cases import ict, identity_points
 
         data = ict()
-        for person in PEOPLE:
+        for person in people:
             vertices = identity_points(person)
             started = time.perf_counter()
             found = detect_landmarks(vertices, data.triangles)
@@ -168,17 +169,24 @@ def timing(runs: int = 3) -> dict:
     started = time.perf_counter()
     detect_landmarks(points, triangles)
     first = time.perf_counter() - started
-    times, cpu = [], []
+    times, cpu, finding = [], [], []
     for _ in range(runs):
+        placing: list[float] = []  # CPU clock when the placement views start
+
+        def stage(name, done, total, placing=placing):
+            if name == "detect" and not placing:
+                placing.append(time.process_time())
+
         started, started_cpu = time.perf_counter(), time.process_time()
-        detect_landmarks(points, triangles)
+        detect_landmarks(points, triangles, progress=stage)
         times.append(time.perf_counter() - started)
         cpu.append(time.process_time() - started_cpu)
+        finding.append(placing[0] - started_cpu)
     # CPU time beside the wall clock: on a shared machine the wall clock counts other jobs too
     return {"vertices": len(points), "skin_vertices": len(remeshed.remeshed.points),
             "import_s": import_s, "import_cpu_s": import_cpu, "first_s": first,
             "median_s": statistics.median(times), "runs_s": times,
-            "cpu_s": statistics.median(cpu)}
+            "cpu_s": statistics.median(cpu), "find_face_cpu_s": statistics.median(finding)}
 
 
 def print_tables(record: dict) -> None:
@@ -207,6 +215,8 @@ def print_tables(record: dict) -> None:
     t = record["timing"]
     if t:
         cpu = f", {t['cpu_s']:.2f} s of CPU" if "cpu_s" in t else ""
+        if "find_face_cpu_s" in t:
+            cpu += f" ({t['find_face_cpu_s']:.2f} s finding the face, the rest placing)"
         imported = ("" if t.get("import_s", -1) < 0 else
                     f"; import mediapipe {t['import_s']:.2f} s ({t['import_cpu_s']:.2f} s CPU)")
         print(f"\ndetection of a {t['vertices']:,}-vertex head ({t['skin_vertices']:,} skin + "
@@ -218,7 +228,8 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.landmarks",
                                      description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true",
-                        help=f"poses {', '.join(QUICK_POSES)}; cases {', '.join(QUICK_CASES)}")
+                        help=f"poses {', '.join(QUICK_POSES)}; identity "
+                             f"{', '.join(map(str, QUICK_PEOPLE))}; cases {', '.join(QUICK_CASES)}")
     parser.add_argument("--parts", default="accuracy,motion,timing",
                         help="which of accuracy, motion, timing to run (comma-separated); the "
                              "others are kept from the last record")
@@ -234,7 +245,8 @@ def main(argv=None) -> int:
         record["timing"] = timing()
     if "accuracy" in parts:
         print("accuracy (x eye-corner distance):", flush=True)
-        record["accuracy"] = accuracy(list(QUICK_POSES if args.quick else POSES))
+        record["accuracy"] = (accuracy(list(QUICK_POSES), QUICK_PEOPLE) if args.quick
+                              else accuracy(list(POSES)))
     if "motion" in parts:
         print("motion error:", flush=True)
         record["motion"] = motion(list(QUICK_CASES if args.quick else MOTION_CASES))
