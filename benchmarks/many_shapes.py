@@ -6,7 +6,7 @@ The source is the shipped ICT face whose 53 shapes are mixed into more (shape j 
 random combination of three of the 53, so every shape moves a different set of vertices by a
 different amount); the target is the ICT skin remeshed to ``--vertices`` vertices. For each
 shape count, one ``fmc-pipeline run`` writes a .glb and a .usdc; reported: wall seconds, CPU seconds
-(user + system) and the process's peak resident memory (``wait4``'s ``ru_usage``, the child alone),
+(user + system) and the process's peak resident memory (benchmarks/child.py: the run alone),
 and the output sizes.
 """
 
@@ -14,11 +14,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import subprocess
 import sys
 import tempfile
-import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -30,6 +27,7 @@ from fmc_pipeline.model import BlendShape
 
 from .batch import RESULTS, _write_obj, machine
 from .cases import SAMPLE, SKIN, remeshed_ict
+from .child import measured
 
 
 def mixed_source(path: Path, count: int, seed: int = 7) -> list[str]:
@@ -48,17 +46,11 @@ def mixed_source(path: Path, count: int, seed: int = 7) -> list[str]:
 
 
 def timed_run(config: Path) -> dict:
-    started = time.perf_counter()
-    child = subprocess.Popen([sys.executable, "-m", "fmc_pipeline.cli", "run", "-q",
-                              str(config)], stdout=subprocess.DEVNULL)
-    _, status, usage = os.wait4(child.pid, 0)
-    child.returncode = os.waitstatus_to_exitcode(status)
-    wall = time.perf_counter() - started
-    if child.returncode:
-        raise RuntimeError(f"fmc-pipeline run {config} exited {child.returncode}")
     # CPU seconds too: on a shared machine the wall time is inflated by the others' load
-    return {"wall_s": round(wall, 2), "cpu_s": round(usage.ru_utime + usage.ru_stime, 2),
-            "peak_rss_mb": round(usage.ru_maxrss / 1024, 1)}
+    usage = measured([sys.executable, "-m", "fmc_pipeline.cli", "run", "-q", str(config)],
+                     config.parent)
+    return {"wall_s": round(usage["wall_s"], 2), "cpu_s": round(usage["cpu_s"], 2),
+            "peak_rss_mb": round(usage["peak_rss_mb"], 1)}
 
 
 def main(argv=None) -> int:

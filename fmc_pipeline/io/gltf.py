@@ -1604,7 +1604,9 @@ def write_gltf(path: Path, asset: FaceAsset, options: dict[str, Any]) -> list[Pa
 
 def _json_text(gltf: GLTF2, patches: dict[tuple, Any]) -> str:
     """pygltflib's JSON, plus the properties it does not model."""
-    document = json.loads(gltf.gltf_to_json())
+    # gltf_to_json's data without its indentation (indent forces json's pure-Python encoder)
+    document = json.loads(gltf.to_json(default=pygltflib.json_serial, allow_nan=False,
+                                       skipkeys=True))
     for (kind, index, key), value in patches.items():
         document[kind][index][key] = value
     return json.dumps(document, allow_nan=False, separators=(",", ":"))
