@@ -193,7 +193,35 @@ def SkelRoot "Face" {{
 """
     raw = text.encode()
     raw = raw[:draw(st.sampled_from([len(raw)] * 5 + [len(raw) // 2, 40]))]
+    if draw(st.integers(0, 2)) == 0:  # binary: the crate pre-scan reads it before usd-core
+        crate = _crate(raw, draw(st.integers(0, 2**31)),
+                       draw(st.lists(st.sampled_from([0, 1, 15, 16, 2**31, 2**48 - 1, 10**8,
+                                                      2**63, 2**64 - 1]), max_size=3)))
+        if crate is not None:
+            return {"asset.usdc": crate, "base.usda": b'#usda 1.0\ndef "B" {}\n'}
     return {"asset.usda": raw, "base.usda": b'#usda 1.0\ndef "B" {}\n'}
+
+
+def _crate(text: bytes, where: int, values: list[int]) -> bytes | None:
+    """``text`` saved as a .usdc by usd-core, with ``values`` written as u64s at offsets drawn
+    from ``where`` (counts, offsets, table sizes, value reps, whatever lands there)."""
+    from pxr import Sdf, Tf
+    try:
+        layer = Sdf.Layer.CreateAnonymous(".usda")
+        if not layer.ImportFromString(text.decode("utf-8", "replace")):
+            return None
+        folder = Path(tempfile.mkdtemp(prefix="fmc-fuzz-crate-"))
+        try:
+            layer.Export(str(folder / "a.usdc"))
+            data = bytearray((folder / "a.usdc").read_bytes())
+        finally:
+            shutil.rmtree(folder, ignore_errors=True)
+    except Tf.ErrorException:
+        return None
+    for k, value in enumerate(values):
+        at = (where * (k + 1) * 7919) % max(1, len(data) - 8)
+        data[at:at + 8] = struct.pack("<Q", value)
+    return bytes(data)
 
 
 @st.composite

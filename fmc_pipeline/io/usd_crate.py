@@ -95,7 +95,8 @@ def _check_package(path: Path, data, file: str) -> None:
     """Every crate stored in a .usdz (a zip whose members are stored, not deflated)."""
     try:
         members = zipfile.ZipFile(path).infolist()
-    except (zipfile.BadZipFile, OSError, ValueError):
+    except (zipfile.BadZipFile, OSError, ValueError, EOFError, struct.error,
+            NotImplementedError):
         return  # usd-core refuses a broken package itself
     for member in members:
         if member.compress_type != zipfile.ZIP_STORED or member.file_size < len(MAGIC):
