@@ -140,6 +140,10 @@ def _sections(crate: _Crate) -> dict[str, tuple[int, int]]:
     sections = {}
     for i in range(count):
         name, start, size = crate.unpack(_SECTION, toc + 8 + i * _SECTION.size)
+        if not (0 <= start and 0 <= size <= crate.size - start):
+            # usd-core would map or prefetch the range it declares (and say so on stderr)
+            raise crate.malformed(f"section {i} spans bytes {start}..{start + size} of "
+                                  f"{crate.size}")
         sections[name.split(b"\0", 1)[0].decode("ascii", "replace")] = (start, size)
     return sections
 
