@@ -38,6 +38,12 @@ _COMPRESSIBLE = {3: "int", 4: "uint", 5: "int64", 6: "uint64", 7: "half", 8: "fl
                  9: "double"}
 _VECTOR_BYTES = {23: 24, 24: 12, 25: 6}  # Vec3d, Vec3f, Vec3h: what points are stored as
 _TIME_SAMPLES = 46
+# Values that are a uint64 count then that many items of at least this many bytes (usd-core
+# sizes its vector from the count before it reads): Dictionary, PathVector, TokenVector,
+# VariantSelectionMap, DoubleVector, LayerOffsetVector, StringVector
+_COUNTED = {31: 4, 40: 4, 41: 4, 45: 8, 48: 8, 49: 16, 50: 4}
+# List ops: a header byte, then one counted list per flag: item bytes (0: variable, >= 4)
+_LIST_OPS = {32: 4, 33: 4, 34: 4, 35: 0, 36: 4, 37: 8, 38: 4, 39: 8, 54: 0, 55: 0}
 _MIN_COMPRESSED = 16  # shorter arrays are stored uncompressed even when flagged
 _LZ4_MAX_RATIO = 255  # an LZ4 block expands at most ~255 x: bounds a declared table size
 _ARRAY, _INLINED, _COMPRESSED = 1 << 63, 1 << 62, 1 << 61
@@ -84,7 +90,7 @@ def check_layer(path: str | os.PathLike[str], file: str) -> None:
                 return
             with mmap.mmap(handle.fileno(), 0, access=mmap.ACCESS_READ) as data:
                 if data[:len(MAGIC)] == MAGIC:
-                    _check(_Crate(data, 0, len(data), file, f"{path.name}: crate arrays"))
+                    _check(_Crate(data, 0, len(data), file, f"{path.name}: crate"))
                 elif data[:4] == b"PK\x03\x04":
                     _check_package(path, data, file)
     except OSError:
@@ -109,12 +115,13 @@ def _check_package(path: Path, data, file: str) -> None:
         if start + member.file_size <= len(data) and \
                 data[start:start + len(MAGIC)] == MAGIC:
             _check(_Crate(data, start, member.file_size, file,
-                          f"{path.name}[{member.filename}]: crate arrays"))
+                          f"{path.name}[{member.filename}]: crate"))
 
 
 def _check(crate: _Crate) -> None:
     reps = _field_reps(crate)
     reps += _time_sample_reps(crate, reps)
+    _check_counted(crate, reps)
     compressed, points = _arrays(crate, reps)
     budget = budgets.current().vertices
     cap = 8 * min(max(points, FLOOR_POINTS), budget)
@@ -199,6 +206,7 @@ def _time_sample_reps(crate: _Crate, reps: list[int]) -> list[int]:
             continue
         at = rep & _PAYLOAD
         times = at + crate.unpack("<q", at)[0]  # an offset to the times' rep, from here
+        found.append(crate.u64(times))
         values = times + 8
         values += crate.unpack("<q", values)[0]  # an offset to the values, from here
         count = crate.u64(values)
@@ -206,6 +214,33 @@ def _time_sample_reps(crate: _Crate, reps: list[int]) -> list[int]:
             raise crate.malformed(f"{count} time samples in {crate.size} bytes")
         found += struct.unpack(f"<{count}Q", crate.bytes(values + 8, count * 8))
     return found
+
+
+def _check_counted(crate: _Crate, reps: list[int]) -> None:
+    """Vectors, dictionaries and list ops declare a count that must fit in the bytes after it
+    (a 1 KB layer declared 251,658,245 tokens: usd-core reserved 2 GB before reading)."""
+    for rep in dict.fromkeys(reps):
+        kind, offset = (rep >> 48) & 0xFF, rep & _PAYLOAD
+        if rep & (_INLINED | _ARRAY) or offset == 0:
+            continue
+        if kind in _COUNTED:
+            _fits(crate, offset, _COUNTED[kind], kind)
+        elif kind in _LIST_OPS:
+            (header,) = crate.unpack("<B", offset)
+            at, size = offset + 1, _LIST_OPS[kind]
+            for _ in range(bin(header & 0b1111110).count("1")):
+                count = _fits(crate, at, size or 4, kind)
+                if not size:
+                    break  # items of varying size: the next list cannot be found
+                at += 8 + count * size
+
+
+def _fits(crate: _Crate, at: int, item: int, kind: int) -> int:
+    count = crate.u64(at)
+    if count * item > crate.size - at - 8:
+        raise crate.malformed(f"a value of type {kind} declares {count} items of {item}+ "
+                              f"bytes at {at}, beyond the file's {crate.size} bytes")
+    return count
 
 
 def _arrays(crate: _Crate, reps: list[int]) -> tuple[list[tuple[int, str]], int]:

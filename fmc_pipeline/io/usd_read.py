@@ -135,7 +135,10 @@ def dependencies(path: str | os.PathLike[str]) -> list[Path]:
     must resolve inside the root layer's folder or an allowed root, and so must every asset path
     (a .usdz packager would otherwise pack whatever file a layer names)."""
     with _usd_warnings_held():
-        return _dependencies(Path(path).absolute(), str(path))
+        try:
+            return _dependencies(Path(path).absolute(), str(path))
+        except Tf.ErrorException as exc:  # a corrupt crate value met while listing layers
+            raise AssetError(f"cannot open as USD: {_usd_message(exc)}", file=str(path)) from None
 
 
 def _dependencies(root: Path, file: str) -> list[Path]:

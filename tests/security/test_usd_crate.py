@@ -90,7 +90,7 @@ def test_a_compressed_array_bomb_is_refused_before_unpacking(tmp_path, how):
     assert code == 2
     line = refused(err)
     assert f"a compressed int array declares {COUNT} elements" in line
-    assert "crate arrays: " in line and "refused before it is unpacked" in line
+    assert ": crate: " in line and "refused before it is unpacked" in line
     assert peak_mb - base_mb < 20, (peak_mb, base_mb)
 
 
