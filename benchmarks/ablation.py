@@ -2,7 +2,8 @@
 
 ``--table fit`` (default): decision 004's fit knobs. ``--table transport``: decisions 005/006, the
 registration stage and ``cloning.transport`` on every kind of case (``--cases``: the split; the
-defaults were chosen on CHOOSE_CASES and are reported on the others). Every variant is the
+defaults were chosen on CHOOSE_CASES and are reported on the others). ``--table timing``: the
+registration's cost against the clone without it, interleaved runs, medians. Every variant is the
 default ``CloneSettings()`` with a few fields changed; each cell is the
 overall motion error (%) on one benchmark case, with the sliding rounds run in brackets. Errors
 are deterministic, so one run of each is enough. Prints a Markdown table and writes
@@ -57,8 +58,54 @@ TRANSPORT_VARIANTS: tuple[tuple[str, dict], ...] = (
     ("rotation + registration, no sliding", {"transport": "rotation", "register": True,
                                              "slide_rounds": 0}),
 )
-TABLES = {"fit": (VARIANTS, DEFAULT_CASES), "transport": (TRANSPORT_VARIANTS,
-                                                          CHOOSE_CASES + REPORT_CASES)}
+# ``--table timing``: the registration's cost, each variant run ``--repeat`` times in turn
+# (interleaved, so both see the same load), medians of the clone's own stage timings.
+TIMING_VARIANTS: tuple[tuple[str, dict], ...] = (
+    ("no registration", {"register": False}),
+    ("registration", {"register": True}),
+)
+TIMING_CASES = ("people_1001", "remesh_200")
+TABLES = {"fit": (VARIANTS, DEFAULT_CASES),
+          "transport": (TRANSPORT_VARIANTS, CHOOSE_CASES + REPORT_CASES),
+          "timing": (TIMING_VARIANTS, TIMING_CASES)}
+
+
+def timing(case_names, repeat: int, progress=print) -> dict:
+    """Median seconds of each stage (the report's fit / register / clone timings, and the
+    whole call), with and without the registration, and their ratio."""
+    import statistics
+
+    cases = {name: CASES[name]() for name in case_names}
+    rows = []
+    for name, case in cases.items():
+        samples: dict[str, list[dict]] = {label: [] for label, _ in TIMING_VARIANTS}
+        for _ in range(repeat):
+            for label, changes in TIMING_VARIANTS:
+                settings = dataclasses.replace(CloneSettings(), **changes)
+                started = time.perf_counter()
+                result = clone(case.source, case.target, case.shapes, case.fit_fdps, settings,
+                               parts=case.parts)
+                stages = dict(result.report["timings_s"], whole=time.perf_counter() - started)
+                samples[label].append(stages)
+        medians = {label: {k: statistics.median(s[k] for s in runs) for k in runs[0]}
+                   for label, runs in samples.items()}
+        on, off = medians["registration"], medians["no registration"]
+        rows.append({"case": name, "medians_s": medians, "repeat": repeat,
+                     "whole_ratio": on["whole"] / off["whole"]})
+        progress(f"timed {name}: register {on['register']:.2f} s, whole {on['whole']:.2f} s "
+                 f"against {off['whole']:.2f} s", file=sys.stderr, flush=True)
+    return {"command": f"python -m benchmarks.ablation --table timing --repeat {repeat}",
+            "cases": list(case_names), "rows": rows}
+
+
+def timing_markdown(record: dict) -> str:
+    lines = ["| case | register s | whole clone s, with | without | ratio |",
+             "|---|---|---|---|---|"]
+    for row in record["rows"]:
+        on, off = row["medians_s"]["registration"], row["medians_s"]["no registration"]
+        lines.append(f"| {row['case']} | {on['register']:.2f} | {on['whole']:.2f} | "
+                     f"{off['whole']:.2f} | {row['whole_ratio']:.2f} |")
+    return "\n".join(lines)
 
 
 def run(case_names, progress=print, variants=VARIANTS) -> dict:
@@ -101,11 +148,16 @@ def main(argv=None) -> int:
     parser.add_argument("--table", choices=list(TABLES), default="fit")
     parser.add_argument("--cases", nargs="+", choices=list(CASES))
     parser.add_argument("--out", type=Path, default=RESULTS, help="results folder")
+    parser.add_argument("--repeat", type=int, default=5, help="runs per cell (--table timing)")
     args = parser.parse_args(argv)
     variants, default_cases = TABLES[args.table]
-    record = run(args.cases or list(default_cases), variants=variants)
+    if args.table == "timing":
+        record = timing(args.cases or list(default_cases), args.repeat)
+        print(timing_markdown(record))
+    else:
+        record = run(args.cases or list(default_cases), variants=variants)
+        print(markdown(record))
     record["table"] = args.table
-    print(markdown(record))
     args.out.mkdir(parents=True, exist_ok=True)
     path = args.out / ("ablation-latest.json" if args.table == "fit"
                        else f"ablation-{args.table}-latest.json")

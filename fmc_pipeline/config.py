@@ -120,13 +120,13 @@ class ContourOptions:
 class RegisterOptions:
     """Dense registration after the fit (cloning/register.py, docs/decisions/005)."""
 
-    enabled: bool = False
+    enabled: bool = True
     stiffness: tuple[float, ...] = (100.0, 30.0, 10.0, 3.0)
     iterations: int = 3
     landmark_weight: float = 1.0
     max_distance: float = 0.3  # x the target's ENS0
     contour_weight: float = 0.0  # lip and lid lines paired by arc length; 0 = off
-    spacing: float = 0.2  # between the deformation graph's nodes, x the source's ENS0
+    spacing: float = 0.2  # between the deformation graph's nodes, x the target's ENS0
 
 
 @dataclass(frozen=True)

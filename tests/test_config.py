@@ -873,10 +873,10 @@ def test_register_and_transport_keys_reach_the_core(folder):
     from fmc_pipeline.pipeline import settings_from
 
     path = folder / "config.yaml"
-    path.write_text(MINIMAL + "cloning:\n  transport: rotation\n  register:\n    enabled: true\n"
+    path.write_text(MINIMAL + "cloning:\n  transport: rotation\n  register:\n    enabled: false\n"
                     "    stiffness: [10, 1]\n    max_distance: 0.5\n")
     settings = settings_from(load_config(path))
-    assert settings.transport == "rotation" and settings.register
+    assert settings.transport == "rotation" and not settings.register
     assert settings.register_stiffness == (10.0, 1.0) and settings.register_max_distance == 0.5
     path.write_text(MINIMAL + "cloning:\n  transport: sideways\n")
     with pytest.raises(ConfigError, match="transport"):

@@ -203,6 +203,9 @@ def _motion(case, deltas):
 #   small_warp:   this project 2.06 %, nearest vertex 20.0 %, Pandzic 21.2 %
 #   small_remesh: this project 1.66 %, nearest vertex 4.6 %, Pandzic 1.96 %;
 #                 3.49 % with the feature points kept on their vertices (decision 004)
+# These pins are of the clone without the registration (it is on by default since decision 005
+# was revised; its own pins follow).
+PAPER = CloneSettings(register=False)
 SMALL_WARP_BOUND = 2.7  # % motion error, 2.06 + 30 %
 SMALL_REMESH_BOUND = 2.2  # % motion error, 1.66 + 30 %
 # Issue 15 (docs/decisions/006), measured when pinned:
@@ -229,7 +232,8 @@ def test_stored_remesh_lies_on_the_ict_surface():
 
 def test_cross_shape_motion_error_is_pinned_and_beats_nearest_vertex():
     case = case_small_warp(_small())
-    ours = _motion(case, clone(case.source, case.target, case.shapes, case.fit_fdps).deltas)
+    ours = _motion(case, clone(case.source, case.target, case.shapes, case.fit_fdps,
+                               PAPER).deltas)
     nearest = _motion(case, baselines.nearest_vertex(case.source, case.target, case.shapes,
                                                      case.fit_fdps).deltas)
     assert ours["motion"] < SMALL_WARP_BOUND, ours["motion"]
@@ -241,7 +245,7 @@ def test_cross_topology_motion_error_is_pinned_and_beats_pandzic():
     landmark alignment. The bound stops the core from getting worse: tighten it when the core
     improves."""
     case = case_small_remesh(_small())
-    deltas = clone(case.source, case.target, case.shapes, case.fit_fdps).deltas
+    deltas = clone(case.source, case.target, case.shapes, case.fit_fdps, PAPER).deltas
     assert all(np.isfinite(d).all() for d in deltas.values())
     ours = _motion(case, deltas)
     assert ours["motion"] < SMALL_REMESH_BOUND, ours["motion"]
@@ -257,7 +261,7 @@ def test_between_people_motion_error_is_pinned_for_both_transports():
     errors = {}
     for transport, bound in SMALL_PEOPLE_BOUND.items():
         deltas = clone(case.source, case.target, case.shapes, case.fit_fdps,
-                       CloneSettings(transport=transport)).deltas
+                       CloneSettings(transport=transport, register=False)).deltas
         errors[transport] = _motion(case, deltas)["motion"]
         assert errors[transport] < bound, (transport, errors[transport])
     assert errors["rotation"] < 0.85 * errors["morph"], errors
@@ -266,7 +270,8 @@ def test_between_people_motion_error_is_pinned_for_both_transports():
 def test_remeshed_warp_motion_error_is_pinned_and_beats_nearest_vertex():
     """A warp scales motion: through G (the default) it is carried; copied, it is not."""
     case = case_small_warp_remesh(_small())
-    ours = _motion(case, clone(case.source, case.target, case.shapes, case.fit_fdps).deltas)
+    ours = _motion(case, clone(case.source, case.target, case.shapes, case.fit_fdps,
+                               PAPER).deltas)
     nearest = _motion(case, baselines.nearest_vertex(case.source, case.target, case.shapes,
                                                      case.fit_fdps).deltas)
     assert ours["motion"] < SMALL_WARP_REMESH_BOUND, ours["motion"]
@@ -293,6 +298,6 @@ def test_sliding_feature_points_earns_its_keep_on_a_coarse_target():
     their quantisation error (3.49 % against 1.66 % when pinned)."""
     case = case_small_remesh(_small())
     held = clone(case.source, case.target, case.shapes, case.fit_fdps,
-                 CloneSettings(slide_rounds=0)).deltas
-    slid = clone(case.source, case.target, case.shapes, case.fit_fdps).deltas
+                 CloneSettings(slide_rounds=0, register=False)).deltas
+    slid = clone(case.source, case.target, case.shapes, case.fit_fdps, PAPER).deltas
     assert _motion(case, slid)["motion"] < 0.6 * _motion(case, held)["motion"]

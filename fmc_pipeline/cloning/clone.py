@@ -71,8 +71,9 @@ class CloneSettings:
     projection_closest_ratio: float = 3.0
     # Dense registration after the fit (register.py, docs/decisions/005); stiffness high to low,
     # landmark weight at the first level, pairs farther than max_distance x target ENS0 dropped,
-    # the deformation graph's nodes register_spacing x source ENS0 apart.
-    register: bool = False
+    # the deformation graph's nodes register_spacing x target ENS0 apart (G(source) is in the
+    # target's space and units).
+    register: bool = True
     register_stiffness: tuple[float, ...] = (100.0, 30.0, 10.0, 3.0)
     register_iterations: int = 3
     register_landmark_weight: float = 1.0
@@ -333,7 +334,7 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
                              settings.register_landmark_weight,
                              settings.register_max_distance * target_fapu.ens0,
                              contour_weight=settings.register_contour_weight,
-                             spacing=settings.register_spacing * source_fapu.ens0),
+                             spacing=settings.register_spacing * target_fapu.ens0),
             _line_pairs(source_graph, source_openings, source.points, target_graph,
                         target_openings, target.points, source_fapu)
             if settings.register_contour_weight > 0 else None)

@@ -182,9 +182,9 @@ def deformation_graph(points: np.ndarray, used: np.ndarray, spacing: float,
     weights = scipy.sparse.csr_matrix((weight[keep], (rows[keep], nearest[keep])),
                                       shape=(len(points), len(nodes)))
     # node edges: two nodes that share a vertex
-    pairs = []
-    for a in range(neighbours):
-        for b in range(a + 1, neighbours):
+    pairs = [np.zeros((0, 2), dtype=np.int64)]
+    for a in range(min(neighbours, want)):
+        for b in range(a + 1, min(neighbours, want)):
             both = keep[:, a] & keep[:, b]
             pairs.append(np.stack([nearest[both, a], nearest[both, b]], axis=1))
     laplacian = _laplacian(np.concatenate(pairs), len(nodes))

@@ -1,6 +1,7 @@
 """Contact: a blink closes the target's eye by the fraction of its own opening the source's
 closes, on ICT's face onto a smooth warp of itself (whose lids, carried through G alone, stop
-2.3 % of the opening short of the source's closure)."""
+2.3 % of the opening short of the source's closure; measured without the registration, which
+brings them to 1.8 % short)."""
 
 from __future__ import annotations
 
@@ -18,7 +19,8 @@ SHAPES = ["eyeBlink_L", "eyeBlink_R", "jawOpen", "mouthClose"]
 def warp_clones():
     case = case_warp(SHAPES)
     return case, {on: clone(case.source, case.target, case.shapes, case.fit_fdps,
-                            CloneSettings(contact=on), case.parts) for on in (False, True)}
+                            CloneSettings(contact=on, register=False), case.parts)
+                      for on in (False, True)}
 
 
 def test_a_blink_closes_the_targets_eye_as_far_as_the_sources(warp_clones):
