@@ -241,8 +241,7 @@ def register(fitted: np.ndarray, triangles: np.ndarray, target: Surface,
     paired = np.zeros(count, dtype=bool)
     alpha0 = settings.stiffness[0]
     eye = np.eye(3)
-    block_rows = (3 * np.arange(count)[:, None, None] + np.arange(3)[None, :, None]).repeat(3, 2)
-    block_cols = (3 * np.arange(count)[:, None, None] + np.arange(3)[None, None, :]).repeat(3, 1)
+    node_weights = weights.T.tocsr()
     solution = np.zeros(3 * nodes)
     factor = None
     for alpha in settings.stiffness:
@@ -275,9 +274,18 @@ def register(fitted: np.ndarray, triangles: np.ndarray, target: Surface,
             rhs[landmark_vertices] += beta * (landmark_points - fitted[landmark_vertices])
             np.add.at(rhs, contour_vertices,
                       settings.contour_weight * (contour_points - fitted[contour_vertices]))
-            data = scipy.sparse.csr_matrix((blocks.reshape(-1), (block_rows.reshape(-1),
-                                            block_cols.reshape(-1))), shape=(3 * count,) * 2)
-            matrix = (weights3.T @ data @ weights3 + alpha * scale * bending3).tocsr()
+            # W'DW node block by node block: entry (3k + a, 3l + b) = sum_i w_ik w_il D_i[a, b]
+            # (nine K x K products; the 3N x 3N block-diagonal product cost ~5x more)
+            rows, cols, values = [], [], []
+            for i in range(3):
+                for j in range(3):
+                    part = (node_weights @ weights.multiply(blocks[:, i, j][:, None])).tocoo()
+                    rows.append(3 * part.row + i)
+                    cols.append(3 * part.col + j)
+                    values.append(part.data)
+            data = scipy.sparse.csr_matrix((np.concatenate(values), (np.concatenate(rows),
+                                            np.concatenate(cols))), shape=(3 * nodes,) * 2)
+            matrix = (data + alpha * scale * bending3).tocsr()
             right = weights3.T @ rhs.reshape(-1)
             if factor is None:
                 # One factorisation for the whole schedule, at its middle stiffness: the
