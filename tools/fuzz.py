@@ -17,6 +17,7 @@ which CI replays (tests/security/test_fuzz_corpus.py). Prints a table and writes
 from __future__ import annotations
 
 import argparse
+import atexit
 import base64
 import contextlib
 import hashlib
@@ -453,6 +454,7 @@ def check(files: dict[str, bytes]) -> tuple[str, list[str]]:
 
 
 _RUN_FOLDER = Path(tempfile.mkdtemp(prefix="fmc-fuzz-"))
+atexit.register(shutil.rmtree, _RUN_FOLDER, True)  # left in /tmp by every run before
 
 
 def save(reader: str, files: dict[str, bytes]) -> Path:
