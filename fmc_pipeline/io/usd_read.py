@@ -20,7 +20,7 @@ from pxr import Sdf, Tf, Usd, UsdGeom, UsdSkel, UsdUtils, Vt
 from .. import budgets
 from ..errors import AssetError
 from ..model import BlendShape, FaceAsset, Mesh
-from . import ReadOptions, trust, usd_crate
+from . import ReadOptions, trust, usd_crate, usd_probe
 
 LANDMARK_FDPS_ATTR = "fmc:landmarks:fdps"
 LANDMARK_INDICES_ATTR = "fmc:landmarks:indices"
@@ -134,11 +134,38 @@ def dependencies(path: str | os.PathLike[str]) -> list[Path]:
     each checked by the trust boundary before it is opened: a sublayer, reference or payload
     must resolve inside the root layer's folder or an allowed root, and so must every asset path
     (a .usdz packager would otherwise pack whatever file a layer names)."""
+    _probe_once(path)
     with _usd_warnings_held():
         try:
             return _dependencies(Path(path).absolute(), str(path))
         except Tf.ErrorException as exc:  # a corrupt crate value met while listing layers
             raise AssetError(f"cannot open as USD: {_usd_message(exc)}", file=str(path)) from None
+
+
+_PROBED: set[tuple[str, int, int]] = set()
+
+
+def _probe_once(path: str | os.PathLike[str]) -> None:
+    """Every usd-core step of a read (listing the layers, composing the stage, walking its
+    prims) first runs in a forked child (:mod:`usd_probe`): a file that aborts usd-core is
+    refused in one line. Once per file version per process."""
+    try:
+        info = os.stat(path)
+    except OSError:
+        return  # the trust boundary names what is wrong
+    key = (str(Path(path).resolve()), info.st_mtime_ns, info.st_size)
+    if key in _PROBED:
+        return
+
+    def open_all() -> None:
+        with _usd_warnings_held():
+            _dependencies(Path(path).absolute(), str(path))
+            stage = Usd.Stage.Open(str(path), Usd.Stage.LoadAll)
+            for prim in stage.Traverse():
+                prim.GetPropertyNames()
+
+    usd_probe.guarded(open_all, str(path))
+    _PROBED.add(key)
 
 
 def _dependencies(root: Path, file: str) -> list[Path]:
