@@ -9,6 +9,8 @@ import hashlib
 import math
 import os
 import re
+import sys
+import tempfile
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -124,9 +126,38 @@ def _usd_warnings_held() -> Iterator[None]:
     What matters is reported by our own checks."""
     delegate = UsdUtils.CoalescingDiagnosticDelegate()
     try:
-        yield
+        with _raw_stderr_held():
+            yield
     finally:
         del delegate
+
+
+@contextlib.contextmanager
+def _raw_stderr_held() -> Iterator[None]:
+    """Some usd-core messages bypass its diagnostic system and go to file descriptor 2 (a
+    hostile crate made it print ``failed call to posix_madvise(...)`` beside the one-line error);
+    while usd-core reads, descriptor 2 points at a scratch file that is then dropped. Nested
+    holds keep the outermost one."""
+    global _STDERR_HELD
+    if _STDERR_HELD:
+        yield
+        return
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with tempfile.TemporaryFile() as scratch:
+            os.dup2(scratch.fileno(), 2)
+            _STDERR_HELD = True
+            try:
+                yield
+            finally:
+                _STDERR_HELD = False
+                os.dup2(saved, 2)
+    finally:
+        os.close(saved)
+
+
+_STDERR_HELD = False
 
 
 def dependencies(path: str | os.PathLike[str]) -> list[Path]:
@@ -602,8 +633,9 @@ def read_usd(path: Path, options: ReadOptions) -> FaceAsset:
                          file=file, field="blendshapes")
     stage = open_stage(path)
     try:
-        prim = find_mesh(stage, options.mesh, file)
-        return read_prim(prim, file)
+        with _usd_warnings_held():
+            prim = find_mesh(stage, options.mesh, file)
+            return read_prim(prim, file)
     except Tf.ErrorException as exc:  # a value the file claims but cannot deliver (crate data)
         raise AssetError(f"cannot read: {_usd_message(exc)}", file=file) from None
 

@@ -73,3 +73,20 @@ def test_the_guard_passes_a_good_read_and_reports_a_signal(tmp_path):
     usd_probe.guarded(lambda: 1 / 0, "raises.usda")  # a Python error is left to the real read
     with pytest.raises(Exception, match=r"bad\.usda: usd-core crashed.*SIGSEGV"):
         usd_probe.guarded(lambda: os.kill(os.getpid(), 11), "bad.usda")
+
+
+def test_raw_writes_to_descriptor_2_while_usd_reads_never_reach_the_terminal():
+    """usd-core prints some messages (``failed call to posix_madvise``) straight to fd 2; while
+    it reads, fd 2 is a scratch file, and afterwards the real stderr is back."""
+    code = ("import os\n"
+            "from fmc_pipeline.io import usd_read\n"
+            "with usd_read._usd_warnings_held():\n"
+            "    os.write(2, b'failed call to posix_madvise\\n')\n"
+            "    with usd_read._usd_warnings_held():\n"
+            "        os.write(2, b'nested\\n')\n"
+            "    os.write(2, b'still held\\n')\n"
+            "os.write(2, b'error: the one line\\n')\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stderr == "error: the one line\n"
