@@ -144,16 +144,19 @@ def _raw_stderr_held() -> Iterator[None]:
         return
     sys.stderr.flush()
     saved = os.dup(2)
+    # an anonymous in-memory file: no path is opened (nothing outside the roots, nothing left)
+    scratch = (os.memfd_create("fmc-usd-stderr") if hasattr(os, "memfd_create")
+               else os.dup(tempfile.TemporaryFile().fileno()))
     try:
-        with tempfile.TemporaryFile() as scratch:
-            os.dup2(scratch.fileno(), 2)
-            _STDERR_HELD = True
-            try:
-                yield
-            finally:
-                _STDERR_HELD = False
-                os.dup2(saved, 2)
+        os.dup2(scratch, 2)
+        _STDERR_HELD = True
+        try:
+            yield
+        finally:
+            _STDERR_HELD = False
+            os.dup2(saved, 2)
     finally:
+        os.close(scratch)
         os.close(saved)
 
 
