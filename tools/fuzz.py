@@ -24,6 +24,7 @@ import hashlib
 import io
 import json
 import os
+import re
 import resource
 import shutil
 import struct
@@ -49,6 +50,7 @@ from fmc_pipeline.cli import main  # noqa: E402
 cli.build_parser = functools.cache(cli.build_parser)
 
 SECRET = b"FUZZ-SECRET-" + b"s" * 52
+PROCESS_STAT = re.compile(r"/proc/\d+/stat")
 TIME_LIMIT_S = 20.0
 MEMORY_LIMIT_MB = 768  # growth of the peak RSS in one example
 
@@ -380,6 +382,8 @@ class _Opened:
             path = os.path.realpath(path)
             if path.startswith(cls.example):
                 return
+        if PROCESS_STAT.fullmatch(path):
+            return  # the USD probe watches its own child's CPU time: no asset names this
         if not path.startswith(cls.python) and path not in cls.path_entries:
             cls.forbidden.append(path)
 

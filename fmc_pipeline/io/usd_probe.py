@@ -21,7 +21,8 @@ from pathlib import Path
 
 from ..errors import AssetError
 
-PROBE_TIMEOUT_S = 120.0  # a child stuck (a lock held by another thread at fork) is not a verdict
+PROBE_TIMEOUT_S = 120.0  # a child still working after this long is not a verdict
+STALL_S = 1.0  # a child that used no CPU for this long is stuck, not slow
 _CHILD_RAISED = 3
 
 
@@ -36,7 +37,10 @@ def guarded(open_all: Callable[[], object], file: str) -> None:
         pid = os.fork()
     if pid == 0:  # pragma: no cover - runs in the child, judged by its exit status
         _child(open_all)
-    status = _wait(pid)
+    try:
+        status = _wait(pid)
+    finally:  # a stop (SIGTERM) or an error while waiting must not leave the child behind
+        _reap(pid)
     if status is not None and os.WIFSIGNALED(status):
         _remove_crash_report(pid)
         number = os.WTERMSIG(status)
@@ -62,18 +66,46 @@ def _child(open_all: Callable[[], object]) -> None:  # pragma: no cover - child 
 
 
 def _wait(pid: int) -> int | None:
-    deadline = time.monotonic() + PROBE_TIMEOUT_S
+    """The child's exit status, or None when it gives no verdict: still running after
+    :data:`PROBE_TIMEOUT_S`, or stuck. Forking a process that has other threads (usd-core's
+    worker pool) can leave the child waiting forever on a lock one of them held (seen 3 times
+    in 17,000 fuzzed reads: a futex wait, no CPU); such a child is killed after :data:`STALL_S`
+    without CPU progress, and the parent reads as it did before the probe."""
+    started = time.monotonic()
+    progress_at, cpu = started, _cpu_ticks(pid)
     pause = 0.001
     while True:
         done, status = os.waitpid(pid, os.WNOHANG)
         if done:
             return status
-        if time.monotonic() > deadline:
-            os.kill(pid, signal.SIGKILL)
-            os.waitpid(pid, 0)
-            return None  # no verdict: the parent reads as it did before the probe
+        now = time.monotonic()
+        ticks = _cpu_ticks(pid)
+        if ticks is None or ticks != cpu:
+            progress_at, cpu = now, ticks
+        if now - started > PROBE_TIMEOUT_S or (ticks is not None and now - progress_at > STALL_S):
+            return None
         time.sleep(pause)
         pause = min(pause * 2, 0.02)
+
+
+def _cpu_ticks(pid: int) -> int | None:
+    """utime + stime of ``pid`` from /proc (None where there is no /proc: only the timeout)."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as stat:
+            fields = stat.read().rsplit(b")", 1)[1].split()
+    except OSError:
+        return None
+    return int(fields[11]) + int(fields[12])
+
+
+def _reap(pid: int) -> None:
+    try:
+        done, _ = os.waitpid(pid, os.WNOHANG)
+        if not done:
+            os.kill(pid, signal.SIGKILL)
+            os.waitpid(pid, 0)
+    except ChildProcessError:
+        pass  # already reaped by _wait
 
 
 def _remove_crash_report(pid: int) -> None:

@@ -90,3 +90,29 @@ def test_raw_writes_to_descriptor_2_while_usd_reads_never_reach_the_terminal():
                           timeout=120)
     assert done.returncode == 0, done.stderr
     assert done.stderr == "error: the one line\n"
+
+
+def test_a_child_stuck_on_a_lock_held_at_fork_gives_no_verdict_and_is_reaped():
+    """Forking beside other threads can leave the child waiting on a lock one of them held
+    (seen in the fuzz run): the probe kills it after a second without CPU progress and lets the
+    parent read, instead of waiting out the timeout."""
+    import threading
+    import time
+
+    lock, holding = threading.Lock(), threading.Event()
+
+    def hold():
+        with lock:
+            holding.set()
+            time.sleep(20)
+
+    threading.Thread(target=hold, daemon=True).start()
+    holding.wait()
+    before = set(os.listdir("/proc"))
+    started = time.monotonic()
+    usd_probe.guarded(lambda: lock.acquire(), "stuck.usda")  # no exception: no verdict
+    assert time.monotonic() - started < usd_probe.PROBE_TIMEOUT_S / 2
+    children = [p for p in set(os.listdir("/proc")) - before if p.isdigit()]
+    assert all(not Path(f"/proc/{p}").exists() for p in children)  # the stuck child is gone
+    busy = usd_probe._cpu_ticks(os.getpid())
+    assert busy is not None and busy >= 0
