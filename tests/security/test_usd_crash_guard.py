@@ -92,6 +92,20 @@ def test_raw_writes_to_descriptor_2_while_usd_reads_never_reach_the_terminal():
     assert done.stderr == "error: the one line\n"
 
 
+def _children() -> list[int]:
+    """Processes whose parent is this one (from /proc/<pid>/stat's ppid field)."""
+    found = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                stat = Path(f"/proc/{entry}/stat").read_bytes()
+            except OSError:
+                continue
+            if int(stat.rsplit(b")", 1)[1].split()[1]) == os.getpid():
+                found.append(int(entry))
+    return found
+
+
 def test_a_child_stuck_on_a_lock_held_at_fork_gives_no_verdict_and_is_reaped():
     """Forking beside other threads can leave the child waiting on a lock one of them held
     (seen in the fuzz run): the probe kills it after a second without CPU progress and lets the
@@ -108,11 +122,10 @@ def test_a_child_stuck_on_a_lock_held_at_fork_gives_no_verdict_and_is_reaped():
 
     threading.Thread(target=hold, daemon=True).start()
     holding.wait()
-    before = set(os.listdir("/proc"))
+    before = set(_children())  # other tests' processes, if any are still about
     started = time.monotonic()
     usd_probe.guarded(lambda: lock.acquire(), "stuck.usda")  # no exception: no verdict
     assert time.monotonic() - started < usd_probe.PROBE_TIMEOUT_S / 2
-    children = [p for p in set(os.listdir("/proc")) - before if p.isdigit()]
-    assert all(not Path(f"/proc/{p}").exists() for p in children)  # the stuck child is gone
+    assert set(_children()) <= before  # the stuck child was killed and reaped, not left behind
     busy = usd_probe._cpu_ticks(os.getpid())
     assert busy is not None and busy >= 0
