@@ -286,12 +286,10 @@ def _find_face(scene: Scene, model: _FaceMesh, up, gaze, step: Progress):
         searched += 1
         step("find face", searched, 24)
         camera = Camera.looking(view_gaze, view_up, scene.vertices, size=SEARCH_SIZE)
-        marks = model.landmarks(scene.render(camera)[0])
-        if marks is None:
+        found = _framed_landmarks(scene, model, camera)
+        if found is None:
             continue
-        frame = _frame(scene, camera, marks)
-        if frame is None:
-            continue
+        marks, frame = found
         agreement = _depth_agreement(scene, camera, marks)
         if best is None or agreement > best[0]:
             best = (agreement, camera, marks, frame)
@@ -304,13 +302,10 @@ def _find_face(scene: Scene, model: _FaceMesh, up, gaze, step: Progress):
     for _ in range(2):
         camera = _face_camera(scene, camera, marks, frame_up, frame_gaze, SEARCH_SIZE)
         searched += 1
-        better = model.landmarks(scene.render(camera)[0])
-        if better is None:
+        found = _framed_landmarks(scene, model, camera)
+        if found is None:
             break
-        refined = _frame(scene, camera, better)
-        if refined is None:
-            break
-        marks, (frame_up, frame_gaze, scale) = better, refined
+        marks, (frame_up, frame_gaze, scale) = found
     return (frame_up, frame_gaze, scale, camera.centre, camera.half), searched
 
 
@@ -324,6 +319,16 @@ def _depth_agreement(scene: Scene, camera: Camera, marks: np.ndarray) -> float:
     if np.ptp(depth) <= 0 or np.ptp(marks[on, 2]) <= 0:
         return -1.0
     return float(np.corrcoef(marks[on, 2], depth)[0, 1])
+
+
+def _framed_landmarks(scene, model, camera):
+    """MediaPipe's landmarks in ``camera``'s render and the face frame they give, or None when
+    either is missing (no face, or landmarks that do not land on the mesh)."""
+    marks = model.landmarks(scene.render(camera)[0])
+    if marks is None:
+        return None
+    frame = _frame(scene, camera, marks)
+    return None if frame is None else (marks, frame)
 
 
 def _frame(scene: Scene, camera: Camera, marks: np.ndarray):
