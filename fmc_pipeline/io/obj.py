@@ -37,7 +37,7 @@ _TWO_SLASHES = re.compile(r"/[^\s/]*/")
 _THREE_SLASHES = re.compile(r"/[^\s/]*/[^\s/]*/")
 _INT = re.compile(r"[+-]?[0-9]{1,18}")  # 18 digits: no int64 overflow
 _UNSAFE = re.compile(r"[^A-Za-z0-9._-]")
-_CHUNK = 16_384  # statements parsed per bulk call: an error surfaces within this many
+_CHUNK = 8_192  # statements parsed per bulk call: an error surfaces within this many
 _BLOCK = 2**20  # bytes read and decoded at a time
 
 
