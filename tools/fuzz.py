@@ -346,7 +346,10 @@ def _python_folders() -> tuple[tuple[str, ...], frozenset[str]]:
     folders = {*sysconfig.get_paths().values(), *site.getsitepackages(),
                site.getusersitepackages(), str(REPO / "fmc_pipeline")}
     folders |= {m for e in entries for m in glob.glob(os.path.join(glob.escape(e), "*.*-info"))}
-    prefixes = tuple(os.path.join(os.path.realpath(f), "") for f in folders if f)
+    # both spellings: imports open files under the path Python was started with (a venv
+    # reached through a symlink), the hook compares absolute paths without resolving them
+    prefixes = tuple({os.path.join(spell(f), "") for f in folders if f
+                      for spell in (os.path.abspath, os.path.realpath)})
     return prefixes, frozenset(entries)
 
 

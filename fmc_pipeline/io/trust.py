@@ -111,40 +111,20 @@ def _quoted(text) -> str:
 
 def read_bytes(path: str | os.PathLike[str], *, file: str | None = None,
                field: str | None = None, error: type[FmcError] = AssetError) -> bytes:
-    """The bytes of the regular file ``path`` under the ``file_mb`` budget. Errors name
-    ``file`` (default: ``path``) and ``field``."""
-    file = str(path) if file is None else file
-    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0)
-    try:
-        fd = os.open(path, flags)
-    except FileNotFoundError:
-        raise error("file not found", file=file, field=field) from None
-    except OSError as exc:
-        raise error(f"cannot read: {exc.strerror or exc}", file=file, field=field) from None
-    try:
-        info = os.fstat(fd)
-        if not stat.S_ISREG(info.st_mode):
-            raise error(f"is {_kind(info.st_mode)}, not a regular file; refused", file=file,
-                        field=field)
-        budgets.check("file_mb", round(info.st_size / 2**20, 1), file=file, field=field,
-                      error=error, unit=" MB")
-        with os.fdopen(os.dup(fd), "rb") as handle:
-            data = handle.read(info.st_size + 1)
-    except OSError as exc:
-        raise error(f"cannot read: {exc.strerror or exc}", file=file, field=field) from None
-    finally:
-        os.close(fd)
-    if len(data) > info.st_size:  # grew while read: take no more than was checked
-        data = data[:info.st_size]
-    return data
+    """The bytes of the regular file ``path`` under the ``file_mb`` budget (the checks of
+    :func:`open_regular`). Errors name ``file`` (default: ``path``) and ``field``."""
+    with open_regular(path, file=file, field=field, error=error) as handle:
+        size = os.fstat(handle.fileno()).st_size
+        data = handle.read(size + 1)
+    return data[:size]  # grew while read: take no more than was checked
 
 
 @contextlib.contextmanager
 def open_regular(path: str | os.PathLike[str], *, file: str | None = None,
                  field: str | None = None, error: type[FmcError] = AssetError
                  ) -> Iterator[io.BufferedReader]:
-    """``path`` opened for streaming (binary), under the same checks as :func:`read_bytes`: a
-    regular file, checked on its descriptor, within the ``file_mb`` budget."""
+    """``path`` opened for streaming (binary): a regular file, checked on its descriptor (so a
+    swap after the check cannot slip a FIFO or device in), within the ``file_mb`` budget."""
     file = str(path) if file is None else file
     flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0)
     try:
