@@ -18,6 +18,7 @@ import numpy as np
 
 from . import __version__
 from .cloning.clone import CloneResult, CloneSettings, Face, PartPair, clone
+from .cloning.source_cache import SourceCache
 from .config import Config, FaceSpec, selected_shape_names
 from .errors import AssetError, ConfigError, FmcError, LandmarkError, blame, located
 from .geometry import face_normals
@@ -55,6 +56,8 @@ class Job:
     # target meshes' roles: mesh -> {"role", "why", "from"}; the geometry's picks are parts too
     mesh_roles: dict[str, dict] = field(default_factory=dict)
     auto_parts: tuple[tuple[str, str], ...] = ()  # (part name, role) chosen from the geometry
+    # what clones of this source worked out from it alone (a batch worker's, per source)
+    source_cache: SourceCache | None = None
 
     def output_name(self, name: str) -> str:
         return self.renamed.get(name, name)
@@ -222,6 +225,8 @@ class PreparedSource:
     parts: dict[str, np.ndarray]
     warnings: tuple[str, ...] = ()
     rig_solve: dict | None = None
+    # the clone's source side, filled by the first target and reused by the next
+    clone_cache: SourceCache = field(default_factory=SourceCache)
 
 
 @_within_asset_roots
@@ -248,6 +253,7 @@ def prepare(config: Config, prepared: PreparedSource | None = None) -> Job:
     """
     check_outputs(config)
     _check_detected_paths(config)
+    reused = prepared is not None
     prepared = prepared or prepare_source(config)
     source, source_parts, warnings = prepared.face, dict(prepared.parts), list(prepared.warnings)
     rig_solve = prepared.rig_solve
@@ -270,7 +276,7 @@ def prepare(config: Config, prepared: PreparedSource | None = None) -> Job:
     target_parts = _part_vertices(config, target, "target")
     mesh_roles, auto_parts = _mesh_roles(config, target, target_parts, source, source_parts)
     return Job(source, target, names, source_parts, target_parts, tuple(warnings), output_names,
-               rig_solve, mesh_roles, auto_parts)
+               rig_solve, mesh_roles, auto_parts, prepared.clone_cache if reused else None)
 
 
 def _mesh_roles(config: Config, target: LoadedFace, parts: dict[str, np.ndarray],
@@ -456,7 +462,8 @@ def clone_job(config: Config, job: Job, progress: Progress | None = None) -> Clo
             [(n, shapes[n].deltas) for n in job.names],
             fitting_fdps(job.source.landmarks), settings_from(config),
             [*(PartPair(p.name, p.motion, p.role) for p in config.parts if p.target),
-             *(PartPair(name, "rigid", role) for name, role in job.auto_parts)], progress)
+             *(PartPair(name, "rigid", role) for name, role in job.auto_parts)], progress,
+            job.source_cache)
 
 
 @_within_asset_roots

@@ -26,6 +26,7 @@ from .rbf import HardyRBF
 from .regions import hole_arcs, side_labels
 from .register import RegisterSettings, arc_length_pairs, deformation_gradients, register, rotations
 from .rigid import fit_affine, fit_rigid, transfer_part
+from .source_cache import SourceCache, once, parts_key
 from .transfer import Transfer
 
 Progress = Callable[[str, int, int], None]
@@ -129,6 +130,15 @@ def _skin(face: Face, warnings: list[str]) -> tuple[np.ndarray, np.ndarray]:
     if degenerate.any():
         warnings.append(f"{face.label}: {int(degenerate.sum())} zero-area triangles ignored")
     return mask, triangles[~degenerate]
+
+
+def _movable(shapes: Sequence[tuple[str, np.ndarray]], threshold: float,
+             skin: np.ndarray) -> np.ndarray:
+    """The skin vertices some shape moves by more than ``threshold`` (refinement's rays)."""
+    mask = np.zeros(len(skin), dtype=bool)
+    for _, deltas in shapes:
+        mask |= row_lengths(deltas) > threshold
+    return np.flatnonzero(mask & skin)
 
 
 def _fapu(face: Face, warnings: list[str]) -> Fapu:
@@ -236,16 +246,25 @@ def _carried_pieces(target: Face, part: str, lenders: np.ndarray, fapu: Fapu,
 
 def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
           fit_fdps: Sequence[str], settings: CloneSettings = CloneSettings(),
-          parts: Sequence[PartPair] = (), progress: Progress | None = None) -> CloneResult:
+          parts: Sequence[PartPair] = (), progress: Progress | None = None,
+          source_cache: SourceCache | None = None) -> CloneResult:
     """Clone ``shapes`` (name, (N_source, 3) deltas) from ``source`` onto ``target``.
 
     Returns (N_target, 3) deltas per shape, the fitted morph, the projection and a report with
     the paper's Table 1 columns.
+    source_cache : what was worked out from this source alone by an earlier clone (a batch
+        worker's, cloning/source_cache.py): reused, with the same result.
     """
     warnings: list[str] = []
     started = time.perf_counter()
-    source_fapu, target_fapu = _fapu(source, warnings), _fapu(target, warnings)
-    source_skin, source_triangles = _skin(source, warnings)
+    source_key = parts_key(source.parts)
+
+    def source_side(key, make):
+        return once(source_cache, source.points, (key, source_key), make, warnings)
+
+    source_fapu = source_side("fapu", lambda w: _fapu(source, w))
+    target_fapu = _fapu(target, warnings)
+    source_skin, source_triangles = source_side("skin", lambda w: _skin(source, w))
     target_skin, target_triangles = _skin(target, warnings)
 
     # Stage 1: the feature points on the skin of both faces.
@@ -279,10 +298,13 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
     # Both are snapped to a grid of 1e-9 of the face's size, so the round-off of that map never
     # tips a tie between two equally good steps of a walk.
     quantum = 1e-9 * float(np.ptp(source.points, axis=0).max())
-    source_graph = MeshGraph(_snap(source.points, quantum), source_triangles)
+    source_graph = source_side("graph", lambda w: MeshGraph(_snap(source.points, quantum),
+                                                             source_triangles))
     target_graph = MeshGraph(_snap(target_in_source_frame, quantum), target_triangles)
-    source_openings = find_openings(source_graph, source.landmarks, warnings, source.label,
-                                    settings.contour_walk)
+    source_openings = source_side(
+        ("openings", settings.contour_walk),
+        lambda w: find_openings(source_graph, source.landmarks, w, source.label,
+                                settings.contour_walk))
     target_openings = find_openings(target_graph, target.landmarks, warnings, target.label,
                                     settings.contour_walk)
     # The paper pairs every source contour vertex with the nearest point of the target's
@@ -301,12 +323,11 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
 
     # Stage 3: refinement along the normals of the vertices that move.
     threshold = settings.moving_threshold * source_fapu.ens0
-    movable_mask = np.zeros(len(source.points), dtype=bool)
-    for _, deltas in shapes:
-        movable_mask |= row_lengths(deltas) > threshold
-    movable = np.flatnonzero(movable_mask & source_skin)
+    movable = source_side(("movable", tuple(name for name, _ in shapes), threshold),
+                          lambda w: _movable(shapes, threshold, source_skin))
     target_surface = Surface(target.points, target_triangles)
-    source_labels = _labels(source_graph, source_openings, source_fapu)
+    source_labels = source_side(("labels", settings.contour_walk),
+                                lambda w: _labels(source_graph, source_openings, source_fapu))
     target_labels = _labels(target_graph, target_openings, source_fapu)
     refine_settings = fitting.RefineSettings(
         enabled=settings.refine, pairs_per_round=settings.pairs_per_round,
