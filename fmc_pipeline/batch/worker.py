@@ -49,8 +49,10 @@ def init_local_worker(blas_threads: int | None = None) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, _interrupt)
     if blas_threads is not None:
-        from threadpoolctl import threadpool_limits
-
+        try:
+            from threadpoolctl import threadpool_limits
+        except ImportError:  # an environment installed before it was a dependency: the
+            return           # default threads are slower, never wrong
         # kept: the limit holds while the object lives (it is never restored in a worker)
         _BLAS_LIMIT = threadpool_limits(limits=blas_threads, user_api="blas")
 
