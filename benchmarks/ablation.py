@@ -57,6 +57,8 @@ TRANSPORT_VARIANTS: tuple[tuple[str, dict], ...] = (
     ("rotation + registration", {"transport": "rotation", "register": True}),
     ("rotation + registration, no sliding", {"transport": "rotation", "register": True,
                                              "slide_rounds": 0}),
+    ("smooth + registration", {"transport": "smooth", "register": True}),
+    ("auto + registration (default)", {"transport": "auto", "register": True}),
 )
 # ``--table timing``: the registration's cost, each variant run ``--repeat`` times in turn
 # (interleaved, so both see the same load), medians of the clone's own stage timings.
@@ -125,6 +127,7 @@ def run(case_names, progress=print, variants=VARIANTS) -> dict:
                            "lips": regions.get("lips", {}).get("motion"),
                            "eyelids": regions.get("eyelids", {}).get("motion"),
                            "slide_rounds": result.report["slide_rounds"],
+                           "transport": result.report["transport"],
                            "seconds": time.perf_counter() - started}
         progress(f"ran {label}: " + ", ".join(f"{n} {c['motion']:.2f}" for n, c in cells.items()),
                  file=sys.stderr, flush=True)
@@ -149,18 +152,33 @@ def main(argv=None) -> int:
     parser.add_argument("--cases", nargs="+", choices=list(CASES))
     parser.add_argument("--out", type=Path, default=RESULTS, help="results folder")
     parser.add_argument("--repeat", type=int, default=5, help="runs per cell (--table timing)")
+    parser.add_argument("--only", nargs="+", metavar="VARIANT",
+                        help="run only the variants whose labels contain one of these words, "
+                             "and replace just their rows in the table's record (the other "
+                             "rows stay as last run: for re-running what a change touched)")
     args = parser.parse_args(argv)
     variants, default_cases = TABLES[args.table]
+    path = args.out / ("ablation-latest.json" if args.table == "fit"
+                       else f"ablation-{args.table}-latest.json")
     if args.table == "timing":
         record = timing(args.cases or list(default_cases), args.repeat)
         print(timing_markdown(record))
     else:
+        if args.only:
+            variants = tuple(v for v in variants if any(word in v[0] for word in args.only))
         record = run(args.cases or list(default_cases), variants=variants)
+        if args.only and path.exists():
+            kept = json.loads(path.read_text())
+            fresh = {row["variant"]: row for row in record["rows"]}
+            order = [label for label, _ in TABLES[args.table][0]]
+            rows = {row["variant"]: row for row in kept["rows"]}
+            for label, row in fresh.items():  # cell by cell: --cases may name a few
+                rows[label] = dict(row, cases=rows.get(label, {}).get("cases", {}) | row["cases"])
+            record = dict(kept, rows=[rows[label] for label in order if label in rows],
+                          command=kept["command"])
         print(markdown(record))
     record["table"] = args.table
     args.out.mkdir(parents=True, exist_ok=True)
-    path = args.out / ("ablation-latest.json" if args.table == "fit"
-                       else f"ablation-{args.table}-latest.json")
     path.write_text(json.dumps(record, indent=1) + "\n")
     print(f"wrote {path}", file=sys.stderr)
     return 0

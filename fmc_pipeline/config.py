@@ -160,7 +160,8 @@ class CloningOptions:
     slide_rounds: int = 20  # feature points slide over their one-ring; 0 = off (decision 004)
     projection_closest_ratio: float = 3.0  # 0 = every ray hit kept, as the paper (decision 004)
     register: RegisterOptions = field(default_factory=lambda: RegisterOptions())
-    transport: str = "morph"  # morph | registered | rotation (docs/decisions/006)
+    transport: str = "auto"  # auto | smooth | morph | registered | rotation (decision 006)
+    auto_residual: float = 0.01  # transport auto: smooth below this RMS x target ENS0
     interior: InteriorOptions = field(default_factory=InteriorOptions)
     contact: bool = True  # openings the source closes close as far on the target (decision 008)
 
@@ -739,6 +740,8 @@ class _Builder:
             **{k: bool(data[k]) for k in ("normal_offsets", "contact") if k in data},
             contours=ContourOptions(**{k: _CONTOUR_TYPES[k](v) for k, v in contours.items()}),
             **({"transport": str(data["transport"])} if "transport" in data else {}),
+            **({"auto_residual": float(data["auto_residual"])} if "auto_residual" in data
+               else {}),
             register=RegisterOptions(**_register_options(data.get("register", {}))),
             interior=InteriorOptions(**{k: bool(v) if k == "enabled" else float(v)
                                         for k, v in data.get("interior", {}).items()}),

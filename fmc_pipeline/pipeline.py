@@ -446,6 +446,7 @@ def settings_from(config: Config) -> CloneSettings:
         register_max_distance=options.register.max_distance,
         register_contour_weight=options.register.contour_weight,
         register_spacing=options.register.spacing, transport=options.transport,
+        auto_residual=options.auto_residual,
         interior=options.interior.enabled, interior_max_distance=options.interior.max_distance,
         interior_fade=options.interior.fade, interior_width=options.interior.width,
         contact=options.contact)

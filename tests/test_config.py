@@ -809,7 +809,7 @@ def test_every_cloning_option_is_in_the_schema_and_back():
     props = _schema_at("cloning")["properties"]
     assert set(props) == {"moving_threshold", "ray_length", "refine", "projection",
                           "normal_offsets", "contours", "smoothing", "slide_rounds", "register",
-                          "transport", "interior", "contact"}
+                          "transport", "auto_residual", "interior", "contact"}
     assert set(props["register"]["properties"]) == {f.name for f in
                                                     dataclasses.fields(RegisterOptions)}
     assert set(props["projection"]["properties"]) == {"ray_length", "closest_ratio"}
@@ -819,7 +819,7 @@ def test_every_cloning_option_is_in_the_schema_and_back():
     assert {f.name for f in dataclasses.fields(CloningOptions)} == \
         {"moving_threshold", "ray_length", "refine", "projection_ray_length", "normal_offsets",
          "contours", "smoothing", "slide_rounds", "projection_closest_ratio", "register",
-         "transport", "interior", "contact"}
+         "transport", "auto_residual", "interior", "contact"}
 
 
 def test_config_fields():
@@ -878,6 +878,9 @@ def test_register_and_transport_keys_reach_the_core(folder):
     settings = settings_from(load_config(path))
     assert settings.transport == "rotation" and not settings.register
     assert settings.register_stiffness == (10.0, 1.0) and settings.register_max_distance == 0.5
+    path.write_text(MINIMAL + "cloning:\n  auto_residual: 0.02\n")
+    settings = settings_from(load_config(path))
+    assert settings.transport == "auto" and settings.auto_residual == 0.02
     path.write_text(MINIMAL + "cloning:\n  transport: sideways\n")
     with pytest.raises(ConfigError, match="transport"):
         load_config(path)

@@ -205,7 +205,7 @@ def _motion(case, deltas):
 #                 3.49 % with the feature points kept on their vertices (decision 004)
 # These pins are of the clone without the registration (it is on by default since decision 005
 # was revised; its own pins follow).
-PAPER = CloneSettings(register=False)
+PAPER = CloneSettings(register=False, transport="morph")
 SMALL_WARP_BOUND = 2.7  # % motion error, 2.06 + 30 %
 SMALL_REMESH_BOUND = 2.2  # % motion error, 1.66 + 30 %
 # Issue 15 (docs/decisions/006), measured when pinned:
@@ -216,10 +216,12 @@ SMALL_REMESH_BOUND = 2.2  # % motion error, 1.66 + 30 %
 #                nearest vertex 21.0 %
 SMALL_PEOPLE_BOUND = {"morph": 27.5, "rotation": 20.2}  # + 30 %
 SMALL_WARP_REMESH_BOUND = 3.8  # + 30 %
-# With the registration (cloning.register, docs/decisions/005), measured when pinned:
-#   small_people, rotation: 7.83 % (15.50 % without); small_warp_remesh, morph: 2.18 % (2.84 %)
-SMALL_PEOPLE_REGISTERED_BOUND = 10.2  # + 30 %
-SMALL_WARP_REMESH_REGISTERED_BOUND = 2.6  # + 20 %, below the 2.84 % without it
+# With the registration (cloning.register, docs/decisions/005) and the default transport (auto,
+# decision 006), measured when pinned: small_people 7.23 % (auto chose rotation; morph with the
+# registration 14.17 %); small_warp_remesh 1.63 % (auto chose smooth; morph 2.20 %, rotation
+# 8.38 %). Before transport auto the pins were 10.2 % (rotation) and 2.6 % (morph).
+SMALL_PEOPLE_REGISTERED_BOUND = 8.7  # + 20 %
+SMALL_WARP_REMESH_REGISTERED_BOUND = 1.95  # + 20 %, below morph's 2.20 %
 
 
 def test_stored_remesh_lies_on_the_ict_surface():
@@ -280,16 +282,18 @@ def test_remeshed_warp_motion_error_is_pinned_and_beats_nearest_vertex():
 
 def test_registration_is_pinned_between_people_and_on_a_remeshed_warp():
     """The registration moves the fitted source onto the target's surface, and the target binds
-    there: between people it halves the error of the local-frame transport."""
+    there; the default transport tells another person (motion kept, turned) from a warp of the
+    source (motion carried through the smooth map between them)."""
     people = case_small_people(stored_people_remesh())
-    deltas = clone(people.source, people.target, people.shapes, people.fit_fdps,
-                   CloneSettings(register=True, transport="rotation")).deltas
-    error = _motion(people, deltas)["motion"]
+    result = clone(people.source, people.target, people.shapes, people.fit_fdps,
+                   CloneSettings())
+    assert result.report["transport"]["chosen"] == "rotation"
+    error = _motion(people, result.deltas)["motion"]
     assert error < SMALL_PEOPLE_REGISTERED_BOUND, error
     warp = case_small_warp_remesh(_small())
-    deltas = clone(warp.source, warp.target, warp.shapes, warp.fit_fdps,
-                   CloneSettings(register=True)).deltas
-    error = _motion(warp, deltas)["motion"]
+    result = clone(warp.source, warp.target, warp.shapes, warp.fit_fdps, CloneSettings())
+    assert result.report["transport"]["chosen"] == "smooth"
+    error = _motion(warp, result.deltas)["motion"]
     assert error < SMALL_WARP_REMESH_REGISTERED_BOUND, error
 
 
@@ -298,6 +302,6 @@ def test_sliding_feature_points_earns_its_keep_on_a_coarse_target():
     their quantisation error (3.49 % against 1.66 % when pinned)."""
     case = case_small_remesh(_small())
     held = clone(case.source, case.target, case.shapes, case.fit_fdps,
-                 CloneSettings(slide_rounds=0, register=False)).deltas
+                 CloneSettings(slide_rounds=0, register=False, transport="morph")).deltas
     slid = clone(case.source, case.target, case.shapes, case.fit_fdps, PAPER).deltas
     assert _motion(case, slid)["motion"] < 0.6 * _motion(case, held)["motion"]

@@ -24,7 +24,14 @@ from .project import Projection, project
 from .raycast import Surface
 from .rbf import HardyRBF
 from .regions import hole_arcs, side_labels
-from .register import RegisterSettings, arc_length_pairs, deformation_gradients, register, rotations
+from .register import (
+    RegisterSettings,
+    arc_length_pairs,
+    deformation_gradients,
+    register,
+    rotations,
+    smooth_map,
+)
 from .rigid import fit_affine, fit_rigid, transfer_part
 from .source_cache import SourceCache, once, parts_key
 from .transfer import Transfer
@@ -83,8 +90,11 @@ class CloneSettings:
     register_spacing: float = 0.2
     # How motion is carried (docs/decisions/006): "morph" (through G, the paper), "registered"
     # (G composed with the registration's local linear map), "rotation" (the source delta turned
-    # into the registered surface's local frame, its length kept).
-    transport: str = "morph"
+    # into G's local frame, its length kept), "smooth" (through the Jacobian of a cubic
+    # polynomial map from the source onto its registration), "auto" (smooth where that map
+    # explains the registration to within auto_residual x target ENS0 RMS, else rotation).
+    transport: str = "auto"
+    auto_residual: float = 0.01
     # Vertices with no honest counterpart on the source (cloning/interior.py), x target ENS0.
     interior: bool = True
     interior_max_distance: float = 0.25
@@ -377,19 +387,34 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
                                                  target_fapu, settings)
     weights = projection.weights(source_triangles, len(source.points))
     frames = None
+    transport_report: dict = {"chosen": settings.transport}
     if settings.transport == "registered":
         frames = deformation_gradients(fitted_source, registered, source_triangles)
     elif settings.transport == "rotation":
         # G's local frames, not the registration's: the registered surface is rougher, and its
         # frames cost person 1001 5 points (17.5 % against 11.9 % with G's, decision 005).
         frames = rotations(deformation_gradients(source.points, fitted_source, source_triangles))
+    elif settings.transport in ("smooth", "auto"):
+        # Is the target a smooth deformation of the source? A cubic polynomial map from the
+        # source onto its registration explains a warp or a remesh to within 0.001-0.004 ENS0
+        # (RMS), another person's face only to 0.03-0.05 (decision 006). A smooth deformation
+        # carries motion through its own Jacobian (the polynomial's: G's without its local
+        # wiggles at the feature points); another face keeps the motion's length (rotation).
+        smooth = smooth_map(source.points, registered, source_triangles)
+        residual = smooth.residual / target_fapu.ens0
+        chosen = ("smooth" if settings.transport == "smooth"
+                  or residual <= settings.auto_residual else "rotation")
+        transport_report = {"chosen": chosen, "smooth_map_residual": residual}
+        frames = (smooth.jacobian(source.points) if chosen == "smooth" else
+                  rotations(deformation_gradients(source.points, fitted_source,
+                                                  source_triangles)))
     elif settings.transport != "morph":
-        raise CloningError(f"cloning.transport: unknown {settings.transport!r}; one of morph, "
-                           "registered, rotation")
+        raise CloningError(f"cloning.transport: unknown {settings.transport!r}; one of auto, "
+                           "smooth, morph, registered, rotation")
     transfer = Transfer(rbf, source.points, fitted_source, source_triangles, weights,
                         target.points[target_vertices], settings.normal_offsets,
                         linear_below=_LINEAR_BELOW * source_fapu.ens0, frames=frames,
-                        through_morph=settings.transport != "rotation")
+                        through_morph=settings.transport in ("morph", "registered"))
 
     # Contact: the openings the target closes where the source does (cloning/contact.py).
     lid_handles = []
@@ -497,6 +522,7 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
                   for part in parts},
         "timings_s": {"fit": fitted_at - started, "register": registered_at - fitted_at,
                       "clone": finished - fitted_at},
+        "transport": transport_report,
         "fapu": {"source": source_fapu.to_dict(), "target": target_fapu.to_dict()},
         "contours": {face.label: {name: {"slit": o.slit, "upper": len(o.upper),
                                          "lower": len(o.lower)} for name, o in ops.items()}

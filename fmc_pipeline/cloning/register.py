@@ -365,3 +365,58 @@ def arc_length_pairs(source_points: np.ndarray, source_path: np.ndarray,
     matched = np.stack([np.interp(source_share, target_share, target_line[:, k])
                         for k in range(3)], axis=1)
     return np.asarray(source_path, dtype=np.int64), matched
+
+
+def _monomials(points: np.ndarray, degree: int) -> tuple[np.ndarray, np.ndarray]:
+    """(values (N, P), gradients (N, P, 3)) of every monomial x^a y^b z^c with a + b + c <=
+    ``degree``, ordered by total degree (1, x, y, z first)."""
+    powers = np.array(sorted(((a, b, c) for a in range(degree + 1)
+                              for b in range(degree + 1 - a) for c in range(degree + 1 - a - b)),
+                             key=lambda p: (sum(p), [-q for q in p])))
+    values = (points[:, None, :] ** powers[None]).prod(axis=2)
+    gradients = np.zeros(values.shape + (3,))
+    for k in range(3):
+        lowered = powers.copy()
+        lowered[:, k] = np.maximum(lowered[:, k] - 1, 0)
+        gradients[:, :, k] = powers[None, :, k] * (points[:, None, :] ** lowered[None]).prod(axis=2)
+    return values, gradients
+
+
+@dataclass(frozen=True)
+class SmoothMap:
+    """A cubic polynomial map from the source onto its registration (or onto G(source)): the
+    target as a smooth deformation of the source, as far as one explains it. residual: the RMS
+    distance it leaves over the skin (scene units)."""
+
+    coefficients: np.ndarray
+    centre: np.ndarray
+    scale: float
+    degree: int
+    residual: float
+
+    def jacobian(self, points: np.ndarray) -> np.ndarray:
+        """(N, 3, 3) the map's derivative at each point."""
+        _, gradients = _monomials((points - self.centre) / self.scale, self.degree)
+        return np.einsum("npk,pj->njk", gradients, self.coefficients) / self.scale
+
+
+def smooth_map(source: np.ndarray, moved: np.ndarray, triangles: np.ndarray,
+               degree: int = 3) -> SmoothMap:
+    """Least-squares polynomial map (``degree``) of the skin vertices (those of ``triangles``)
+    of ``source`` onto ``moved``, in coordinates centred and scaled to the skin's half extent.
+    A faint ridge towards the identity settles directions the skin does not span (a flat patch
+    has no depth to fit a z-derivative on) and leaves everything else as fitted."""
+    used = np.unique(triangles)
+    centre = source[used].mean(axis=0)
+    scale = float(np.ptp(source[used], axis=0).max()) / 2 or 1.0
+    values, _ = _monomials((source[used] - centre) / scale, degree)
+    identity = np.zeros((values.shape[1], 3))
+    identity[0] = centre
+    identity[[1, 2, 3], [0, 1, 2]] = scale  # the monomials x, y, z
+    normal = values.T @ values
+    ridge = 1e-12 * np.trace(normal) / len(normal)
+    coefficients = identity + np.linalg.solve(normal + ridge * np.eye(len(normal)),
+                                              values.T @ (moved[used] - values @ identity))
+    residual = float(np.sqrt(np.mean(np.sum((values @ coefficients - moved[used]) ** 2,
+                                            axis=1))))
+    return SmoothMap(coefficients, centre, scale, degree, residual)

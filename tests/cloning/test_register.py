@@ -12,6 +12,7 @@ from fmc_pipeline.cloning.register import (
     deformation_graph,
     register,
     rotations,
+    smooth_map,
 )
 
 
@@ -91,7 +92,7 @@ def test_gradients_and_rotations_of_known_maps():
                                atol=1e-12)
 
 
-@pytest.mark.parametrize("transport", ["morph", "registered", "rotation"])
+@pytest.mark.parametrize("transport", ["auto", "smooth", "morph", "registered", "rotation"])
 def test_self_clone_stays_exact_with_registration_and_every_transport(small, transport):
     face, shapes = small
     result = clone(face, face, shapes, ict().fdps,
@@ -105,9 +106,43 @@ def test_morph_scales_motion_and_rotation_keeps_its_length(small):
     bigger = Face(1.5 * face.points, face.triangles, face.landmarks, label="bigger")
     morph = clone(face, bigger, shapes, ict().fdps, CloneSettings(transport="morph"))
     turned = clone(face, bigger, shapes, ict().fdps, CloneSettings(transport="rotation"))
+    # a scaled copy is a smooth deformation of the source: auto carries motion through it
+    auto = clone(face, bigger, shapes, ict().fdps, CloneSettings())
+    assert auto.report["transport"]["chosen"] == "smooth"
+    assert auto.report["transport"]["smooth_map_residual"] < 1e-9
     for name, deltas in shapes:
         np.testing.assert_allclose(morph.deltas[name], 1.5 * deltas, atol=1e-9)
         np.testing.assert_allclose(turned.deltas[name], deltas, atol=1e-9)
+        np.testing.assert_allclose(auto.deltas[name], 1.5 * deltas, atol=1e-9)
+
+
+def test_smooth_map_of_known_maps():
+    rng = np.random.default_rng(5)
+    points = rng.normal(size=(300, 3)) * [8.0, 10.0, 4.0] + [1.0, 150.0, 10.0]
+    triangles = np.arange(300).reshape(-1, 3)
+    linear = np.array([[1.1, 0.2, 0.0], [0.0, 0.9, 0.1], [0.05, 0.0, 1.2]])
+    fitted = smooth_map(points, points @ linear.T + [1.0, 2.0, 3.0], triangles)
+    assert fitted.residual < 1e-9
+    np.testing.assert_allclose(fitted.jacobian(points), np.broadcast_to(linear, (300, 3, 3)),
+                               atol=1e-7)
+    # a cubic is fitted exactly, and its derivative is the derivative
+    x, y, z = points.T
+    cubic = np.stack([x + 0.001 * x ** 2 * y, y - 0.002 * z ** 3, z + 0.01 * x * y], axis=1)
+    fitted = smooth_map(points, cubic, triangles)
+    assert fitted.residual < 1e-8 * np.ptp(points)
+    expected = np.zeros((300, 3, 3))
+    expected[:, 0] = np.stack([1 + 0.002 * x * y, 0.001 * x ** 2, 0 * x], axis=1)
+    expected[:, 1] = np.stack([0 * x, 1 + 0 * x, -0.006 * z ** 2], axis=1)
+    expected[:, 2] = np.stack([0.01 * y, 0.01 * x, 1 + 0 * x], axis=1)
+    np.testing.assert_allclose(fitted.jacobian(points), expected, atol=1e-6)
+    # a flat patch spans no depth: the z-derivative stays the identity's, not zero
+    flat = points * [1.0, 1.0, 0.0]
+    fitted = smooth_map(flat, flat * [1.1, 1.0, 1.0], triangles)
+    np.testing.assert_allclose(fitted.jacobian(flat)[:, :, 2],
+                               np.broadcast_to([0.0, 0.0, 1.0], (300, 3)), atol=1e-9)
+    # a wiggle no cubic has leaves a residual of its size
+    wiggle = points + [[0.0, 0.0, 0.3]] * np.sin(points[:, :1])
+    assert smooth_map(points, wiggle, triangles).residual > 0.1
 
 
 def test_an_unknown_transport_is_refused(small):
