@@ -136,16 +136,105 @@ def build_avatar(folder: Path, skin: RemeshedIct | None = None) -> dict:
             "meshes": {name: len(indices) for name, indices in ranges}}
 
 
+EYES_OFFSET = 1.0  # cm: the USD avatar's eyes sit under their own Xform, this far forward
+
+
+def build_usd_avatar(folder: Path, skin: RemeshedIct | None = None) -> dict:
+    """The same avatar as one USD stage, ``avatar.usda``: centimetres (``metersPerUnit``
+    0.01), Y-up, defaultPrim ``/Avatar`` (a SkelRoot standing 1.6 m up), a Mesh prim per
+    part, the eyes under their own ``Eyes`` Xform (EYES_OFFSET forward, their points back by
+    as much), every mesh but the hat with its own ``jawOpen`` BlendShape on one Skeleton and
+    SkelAnimation. Written with usd-core directly (not this project's writer). Returns as
+    :func:`build_avatar` does, with "usd" for the stage and "gltf" for the same avatar as glTF."""
+    from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
+
+    built = build_avatar(folder, skin)
+    avatar = read_face(built["gltf"])
+    jaw = dict((s.name, s.deltas) for s in avatar.blendshapes)["jawOpen"]
+    lift = np.array([0.0, HEAD_HEIGHT / CENTIMETRE, 0.0])
+    path = folder / "avatar.usda"
+    stage = Usd.Stage.CreateNew(str(path))
+    UsdGeom.SetStageMetersPerUnit(stage, CENTIMETRE)
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    root = UsdSkel.Root.Define(stage, "/Avatar")
+    root.AddTranslateOp().Set(Gf.Vec3d(*lift.tolist()))
+    stage.SetDefaultPrim(root.GetPrim())
+    skeleton = UsdSkel.Skeleton.Define(stage, "/Avatar/Skel")
+    animation = UsdSkel.Animation.Define(stage, "/Avatar/Skel/Anim")
+    animation.CreateBlendShapesAttr(Vt.TokenArray(["jawOpen"]))
+    animation.CreateBlendShapeWeightsAttr(Vt.FloatArray([0.0]))
+    UsdSkel.BindingAPI.Apply(skeleton.GetPrim()).CreateAnimationSourceRel().SetTargets(
+        [animation.GetPath()])
+    eyes = Sdf.Path("/Avatar/Eyes")
+    triangles = avatar.mesh.triangles()
+    for name, vertices in avatar.document.mesh_pieces():  # the glTF's order: skin first
+        if name.startswith("eye") and not stage.GetPrimAtPath(eyes):
+            UsdGeom.Xform.Define(stage, eyes).AddTranslateOp().Set(
+                Gf.Vec3d(0.0, 0.0, EYES_OFFSET))
+        under = eyes if name.startswith("eye") else root.GetPath()
+        shift = np.array([0.0, 0.0, EYES_OFFSET]) if name.startswith("eye") else np.zeros(3)
+        local = np.full(avatar.mesh.vertex_count, -1)
+        local[vertices] = np.arange(len(vertices))
+        own = local[triangles[np.isin(triangles[:, 0], vertices)]]
+        mesh = UsdGeom.Mesh.Define(stage, under.AppendChild(name))
+        points = avatar.mesh.points[vertices] / CENTIMETRE - lift - shift
+        mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(points.astype(np.float32)))
+        mesh.CreateFaceVertexCountsAttr(Vt.IntArray([3] * len(own)))
+        mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(own.reshape(-1).astype(np.int32)))
+        mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+        if name == "hat":
+            continue
+        shape = UsdSkel.BlendShape.Define(stage, mesh.GetPath().AppendChild("jawOpen"))
+        shape.CreateOffsetsAttr(Vt.Vec3fArray.FromNumpy(
+            (jaw[vertices] / CENTIMETRE).astype(np.float32)))
+        binding = UsdSkel.BindingAPI.Apply(mesh.GetPrim())
+        binding.CreateSkeletonRel().SetTargets([skeleton.GetPath()])
+        binding.CreateBlendShapesAttr(Vt.TokenArray(["jawOpen"]))
+        binding.CreateBlendShapeTargetsRel().SetTargets([shape.GetPath()])
+    stage.GetRootLayer().Save()
+    return {**built, "usd": path}
+
+
+SOURCE_LEFT_EYE = "9409:10979"
+EYE_TURN = 12.0  # degrees: how far write_turning_source's left eye turns on eyeLookOut_L
+
+
+def write_turning_source(folder: Path) -> Path:
+    """The shipped ICT sample with a left eye that turns: its eyeLookOut_L also turns the left
+    eyeball EYE_TURN degrees about the vertical through its centre (ICT's own shapes never move
+    the eyeballs, so a rigid eye would have nothing to follow). Returns the GLB written."""
+    source = read_face(SAMPLE / "ict_face.glb")
+    start, stop = (int(x) for x in SOURCE_LEFT_EYE.split(":"))
+    eye = source.mesh.points[start:stop]
+    centre = (eye.min(axis=0) + eye.max(axis=0)) / 2
+    angle = np.radians(EYE_TURN)
+    turn = np.array([[np.cos(angle), 0, np.sin(angle)], [0, 1, 0],
+                     [-np.sin(angle), 0, np.cos(angle)]])
+    shapes = []
+    for shape in source.blendshapes:
+        deltas = shape.deltas
+        if shape.name == "eyeLookOut_L":
+            deltas = deltas.copy()
+            deltas[start:stop] = (eye - centre) @ turn.T + centre - eye
+        shapes.append(BlendShape(shape.name, deltas, shape.metadata))
+    path = folder / "turning_source.glb"
+    write_face(path, FaceAsset(source.mesh, tuple(shapes), source.path, source.format,
+                               source.document, source.metadata))
+    return path
+
+
 def write_config(folder: Path, built: dict, outputs=("out/avatar.glb", "out/avatar.usda"),
-                 shapes=SHAPES) -> Path:
+                 shapes=SHAPES, source: Path | None = None) -> Path:
     """The one run: skin cloned, the eyes rigid with the source's eyes, the teeth rigid tooth by
-    tooth, the eye occlusion following the skin, the hat static."""
+    tooth, the eye occlusion following the skin, the hat static (onto the USD avatar when
+    ``built`` has one; from ``source``, default the shipped ICT sample)."""
     config = {"version": 1,
-              "source": {"path": str(SAMPLE / "ict_face.glb"),
+              "source": {"path": str(source or SAMPLE / "ict_face.glb"),
                          "landmarks": str(SAMPLE / "ict_face.landmarks.json"),
                          "include": list(shapes)},
-              "target": {"path": built["gltf"].name, "landmarks": built["landmarks"].name},
-              "parts": [{"name": "eyeLeft", "source": ["9409:10979"], "target": ["eyeLeft"]},
+              "target": {"path": built.get("usd", built["gltf"]).name,
+                         "landmarks": built["landmarks"].name},
+              "parts": [{"name": "eyeLeft", "source": [SOURCE_LEFT_EYE], "target": ["eyeLeft"]},
                         {"name": "eyeRight", "source": ["10979:12549"], "target": ["eyeRight"]},
                         {"name": "teeth", "target": ["teeth"]},
                         {"name": "occlusion", "target": ["occlusion"], "role": "follow"},

@@ -282,15 +282,14 @@ def prepare(config: Config, prepared: PreparedSource | None = None) -> Job:
 def _mesh_roles(config: Config, target: LoadedFace, parts: dict[str, np.ndarray],
                 source: LoadedFace, source_parts: dict[str, np.ndarray]
                 ) -> tuple[dict[str, dict], tuple[tuple[str, str], ...]]:
-    """Each mesh of a multi-mesh glTF target with its role and why: the config's part when one
-    covers it, else (``target.auto_roles``) the geometry's choice (cloning/roles.py), added to
-    ``parts`` as a target part named after the mesh (skin needs no part). An eye is paired
-    with the source's eye in its socket (added to ``source_parts`` under the same name), or
-    held still when the source has none."""
-    from .io.gltf import GltfDocument
-
+    """Each mesh of a multi-mesh target (glTF nodes, a USD asset's meshes: its document's
+    ``mesh_pieces``) with its role and why: the config's part when one covers it, else
+    (``target.auto_roles``) the geometry's choice (cloning/roles.py), added to ``parts`` as a
+    target part named after the mesh (skin needs no part). An eye is paired with the source's
+    eye in its socket (added to ``source_parts`` under the same name), or held still when the
+    source has none."""
     document = target.asset.document
-    if not isinstance(document, GltfDocument) or \
+    if not hasattr(document, "mesh_pieces") or \
             document.vertex_count != target.asset.mesh.vertex_count:
         return {}, ()
     meshes = dict(document.mesh_pieces())

@@ -324,3 +324,66 @@ def test_blender_opens_the_whole_avatar_mesh_by_mesh_at_one_size_and_place(bpy_p
     assert motion["skin"]["jawOpen"] > 0.01  # the chin drops centimetres
     assert motion["teeth"]["jawOpen"] > 0.005  # the lower teeth go with it, rigidly
     assert motion["occlusion"]["eyeBlink_L"] > 0.002  # the lid's shadow rides the lid
+
+
+# The same avatar as one USD stage (centimetres, a SkelRoot 1.6 m up, the eyes under their own
+# Xform): every mesh read as a part, written to GLB, a standalone USD and a layer over it
+
+
+@pytest.fixture(scope="module")
+def usd_avatar_outputs(tmp_path_factory) -> dict:
+    import yaml
+
+    from benchmarks.multimesh import build_usd_avatar, write_config, write_turning_source
+    from fmc_pipeline.config import load_config
+    from fmc_pipeline.pipeline import run
+
+    folder = tmp_path_factory.mktemp("usd_avatar")
+    built = build_usd_avatar(folder)
+    config = write_config(folder, built, outputs=("out/avatar.glb", "out/avatar.usda",
+                                                  "out/layer.usda"),
+                          source=write_turning_source(folder))
+    document = yaml.safe_load(config.read_text())
+    document["outputs"][2]["options"] = {"mode": "layer"}
+    config.write_text(yaml.safe_dump(document))
+    report = run(load_config(config))
+    return {"glb": folder / "out" / "avatar.glb", "usd": folder / "out" / "avatar.usda",
+            "layer": folder / "out" / "layer.usda", "built": built, "report": report}
+
+
+def test_blender_opens_the_usd_avatar_outputs_mesh_by_mesh_at_one_size_and_place(
+        bpy_python, usd_avatar_outputs):
+    """A USD target of six meshes: Blender imports all six from the GLB, the standalone USD
+    and the layer over the target, each at the same world box in all three (metres, the head
+    1.6 m up), with one shape-key set per mesh (the run's shapes, or none where nothing moves
+    it), the same world-space keys where two files have them, and the hat exactly still."""
+    paths = usd_avatar_outputs
+    names = sorted(paths["report"]["blendshapes"])
+    report = blender_import(bpy_python, "import_shape_keys.py", paths["glb"], paths["usd"],
+                            paths["layer"])
+    files = {kind: _meshes(report, paths[kind]) for kind in ("glb", "usd", "layer")}
+    for kind, meshes in files.items():
+        assert set(meshes) == set(paths["built"]["meshes"]), kind
+    for name, count in paths["built"]["meshes"].items():
+        worlds = {kind: _world(files[kind][name]) for kind in files}
+        glb_basis, glb_keys = worlds["glb"]
+        for kind, (basis, keys) in worlds.items():
+            assert len(basis) == count, (kind, name)
+            for corner in (np.min, np.max):
+                np.testing.assert_allclose(corner(basis, axis=0), corner(glb_basis, axis=0),
+                                           rtol=0, atol=1e-6, err_msg=f"{kind} {name}")
+            assert sorted(keys) in ([], names), (kind, name)
+            distance, match = cKDTree(basis).query(glb_basis)
+            assert distance.max() < 1e-6, (kind, name)
+            for key in set(keys) & set(glb_keys):
+                np.testing.assert_allclose(glb_keys[key], keys[key][match], rtol=0, atol=1e-6,
+                                           err_msg=f"{kind} {name} {key}")
+    skin, skin_keys = _world(files["usd"]["skin"])
+    assert 1.5 < np.median(skin[:, 2]) < 1.7 and 0.1 < np.ptp(skin[:, 0]) < 0.3
+    assert sorted(skin_keys) == names and np.linalg.norm(skin_keys["jawOpen"], axis=1).max() \
+        > 0.01
+    assert all(not _world(files[kind]["hat"])[1] or
+               all(np.abs(d).max() == 0.0 for d in _world(files[kind]["hat"])[1].values())
+               for kind in files)
+    eye_keys = _world(files["glb"]["eyeLeft"])[1]
+    assert np.linalg.norm(eye_keys["eyeLookOut_L"], axis=1).max() > 0.001  # the eye turns

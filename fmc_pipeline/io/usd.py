@@ -1,10 +1,19 @@
 """USD adapter (``.usd`` ``.usda`` ``.usdc`` ``.usdz``): UsdGeomMesh + UsdSkel blendshapes.
 
 Reading
-    ONE ``UsdGeomMesh`` becomes the :class:`Mesh`: ``ReadOptions.mesh`` names it by prim path
-    (``/Face/Mesh``; a bare name such as ``Mesh`` is accepted when exactly one mesh has it).
-    Without a name, the one mesh with ``SkelBindingAPI`` applied is read, else the one mesh of the
-    stage; several candidates are an error that lists their paths. Points, faceVertexCounts and
+    ``ReadOptions.mesh`` names one ``UsdGeomMesh`` by prim path (``/Face/Mesh``; a bare name
+    such as ``Mesh`` is accepted when exactly one mesh has it), or several (a list). Without a
+    name, a stage of one mesh is read as that mesh; a stage of several is read whole, as the
+    glTF reader reads every node: the meshes under the defaultPrim (without one, under the one
+    SkelRoot that holds the skinned meshes, else every mesh), guide and proxy meshes left out
+    (:func:`usd_read.asset_meshes`). Several meshes become one face (``read_prims``): each is
+    read and checked as one mesh is (below), then put in world space by its own local-to-world
+    matrix (stage units and up axis, which ``metadata["units"]`` records and units.py maps
+    from) and concatenated in traversal order; ``Mesh.groups`` names each mesh by prim name
+    (its path too; the path where two share a name) and its subsets as ``mesh/subset``, and
+    ``FaceAsset.document`` is a :class:`UsdAvatarDocument` whose ``mesh_pieces`` the role
+    defaults (cloning/roles.py) and the writers use. A shape some meshes lack is zero on them.
+    The rest of this paragraph is about one mesh. Points, faceVertexCounts and
     faceVertexIndices are read at the default time (a mesh whose points are only time-sampled is
     read at its earliest sample), in the mesh's LOCAL space: UsdSkel offsets live in that space,
     so shapes read and shapes written need no transform. The mesh's local-to-world matrix is kept
@@ -58,6 +67,9 @@ Writing (writer options; the pipeline passes ``outputs[k].options``)
     glTF writer gives every mesh the same targets), all bound to the first mesh's Skeleton and
     SkelAnimation; a mesh no shape moves (a static hat, hair) gets no shapes and no binding.
     The feature points go on the mesh that holds them all (the skin).
+    A USD asset read whole is written the same way, one Mesh prim per mesh, each back in its
+    own space under its own local-to-world matrix (``xformOp:transform``), with its own
+    attributes and primvars.
     A target read from USD keeps its root prim name (the mesh's top-level ancestor, for a mesh at
     the root its defaultPrim) and mesh prim name (``/A/B/Face`` becomes ``/A/Face``), orientation,
     subdivision scheme, doubleSided, primvars (UVs, display colour; not ``normals`` nor
@@ -83,6 +95,9 @@ Writing (writer options; the pipeline passes ``outputs[k].options``)
     layer, because UsdSkel only applies shapes below one. The layer carries the target's stage
     metadata (upAxis, metersPerUnit, defaultPrim, time codes), since a stage reads those from
     its root layer; ``up_axis`` / ``meters_per_unit`` only fill in what the target lacks.
+    A USD asset read whole gets such opinions over each of its meshes that a shape moves or
+    that had shapes (each in its own space; a static mesh without shapes is left as it is),
+    the meshes of one SkelRoot bound to the first one's Skeleton and animation.
     The target file is never modified. Needs a target read from USD (else
     :class:`OutputError`); ``.usdz`` packages the layer with the target inside.
 
@@ -97,8 +112,8 @@ Writing (writer options; the pipeline passes ``outputs[k].options``)
 
 Not yet: joint skinning (skeletons, joint influences and skel animation other than blendshape
 weights are neither read into the model nor written; in layer mode they are kept as the target
-has them); time-varying topology and animated points; several meshes in one read (a
-multi-mesh USD is read one mesh at a time, by ``mesh``); normals, UVs and materials in the
+has them); time-varying topology and animated points; meshes inside instances (instance
+proxies are not traversed); normals, UVs and materials in the
 model (which has none: a standalone output of a USD target copies the
 primvars, but not material bindings nor GeomSubsets, and ``Mesh.groups`` are not written);
 cloning inbetweens and normal offsets (the core clones the full shapes; the writer computes no
@@ -141,8 +156,10 @@ from .usd_read import (
     LANDMARK_FDPS_ATTR,
     LANDMARK_INDICES_ATTR,
     SUFFIXES,
+    UsdAvatarDocument,
     UsdDocument,
     _read_landmarks,
+    _skel_root,
     _usd_message,
     open_stage,
     read_usd,
@@ -169,7 +186,8 @@ def _option(options: Mapping[str, Any], key: str, kind, path: Path, choices=None
 def _stage_settings(asset: FaceAsset, options, path: Path, *,
                     target_wins: bool = False) -> dict[str, Any]:
     """Stage metadata for the output (module doc); ``target_wins`` for layer mode."""
-    document = asset.document if isinstance(asset.document, UsdDocument) else None
+    document = asset.document if isinstance(asset.document, UsdDocument | UsdAvatarDocument) \
+        else None
     known = dict(document.stage_metadata) if document else {}
     # A face from another format says what its coordinates mean (glTF: metres, Y-up), so the
     # stage stands at the same size and place as that file does in a DCC.
@@ -197,14 +215,17 @@ def _stage_settings(asset: FaceAsset, options, path: Path, *,
 
 def _specs_for(asset: FaceAsset, n: int, shapes: list[BlendShape] | None = None, *,
                reuse: Mapping[str, str] | None = None,
-               digests: Mapping[str, str] | None = None) -> list[ShapeSpec]:
-    """Specs of ``shapes`` (default: the face's own) on a mesh of ``n`` points."""
+               digests: Mapping[str, str] | None = None,
+               compared: list[BlendShape] | None = None) -> list[ShapeSpec]:
+    """Specs of ``shapes`` (default: the face's own) on a mesh of ``n`` points; ``compared``:
+    the shapes whose digests tell an unchanged one (default: ``shapes``)."""
     defaults = asset.metadata.get("default_weights") or {}
     specs = []
-    for shape in asset.blendshapes if shapes is None else shapes:
+    shapes = list(asset.blendshapes if shapes is None else shapes)
+    for shape, told in zip(shapes, shapes if compared is None else compared):
         existing = None
         if reuse and shape.name in reuse and digests and \
-                digests.get(shape.name) == shape_digest(shape):
+                digests.get(shape.name) == shape_digest(told):
             existing = reuse[shape.name]
         weight = defaults.get(shape.name, 0.0)
         specs.append(shape_spec(shape, n, existing=existing,
@@ -247,12 +268,11 @@ def _identifier(name: str | None, fallback: str) -> str:
 
 def mesh_pieces(asset: FaceAsset) -> list[tuple[str, np.ndarray]]:
     """The meshes a standalone stage holds: one per node instance of a face read from glTF
-    (named after its mesh; every mesh of the avatar stays its own prim, as in the GLB), else the
-    one mesh. (name, sorted vertex indices of ``asset.mesh``) each."""
-    from .gltf import GltfDocument  # the glTF adapter is loaded whenever a face came from it
-
+    (named after its mesh; every mesh of the avatar stays its own prim, as in the GLB), one per
+    mesh of a USD asset read whole (UsdAvatarDocument), else the one mesh. (name, sorted
+    vertex indices of ``asset.mesh``) each."""
     document, n = asset.document, asset.mesh.vertex_count
-    if not isinstance(document, GltfDocument) or document.vertex_count != n:
+    if not hasattr(document, "mesh_pieces") or document.vertex_count != n:
         return [(asset.mesh.name, np.arange(n))]
     return document.mesh_pieces()
 
@@ -310,13 +330,16 @@ def _build_standalone(asset: FaceAsset, options: Mapping[str, Any], path: Path
     """The standalone stage, its shape paths, and per mesh: its prim, its vertices of
     ``asset.mesh`` and its shape paths."""
     document = asset.document if isinstance(asset.document, UsdDocument) else None
+    avatar = asset.document if isinstance(asset.document, UsdAvatarDocument) and \
+        asset.document.vertex_count == asset.mesh.vertex_count else None
     settings = _stage_settings(asset, options, path)
     mesh_model = asset.mesh
     if not len(mesh_model.face_vertex_counts):
         raise OutputError("the mesh has no faces to write", file=str(path), field="mesh")
     landmarks = _landmark_values(asset, path)
     stage = Usd.Stage.CreateInMemory()
-    root_name = _identifier(document.root_name if document else None, "Face")
+    root_name = _identifier((document or avatar).root_name if document or avatar else None,
+                            "Face")
     root = UsdSkel.Root.Define(stage, Sdf.Path.absoluteRootPath.AppendChild(root_name))
     stage.SetDefaultPrim(root.GetPrim())
     UsdGeom.SetStageUpAxis(stage, settings["upAxis"])
@@ -344,20 +367,25 @@ def _build_standalone(asset: FaceAsset, options: Mapping[str, Any], path: Path
             mesh_name = f"{mesh_name}_{k}"
         taken.add(mesh_name)
         mesh = UsdGeom.Mesh.Define(stage, root.GetPath().AppendChild(mesh_name))
-        points = _vec3f(mesh_model.points[indices])
+        part = avatar.parts[k] if avatar else document  # the mesh's own prim as read, if USD
+        shapes = None if whole else _sliced_shapes(asset, indices)
+        points = mesh_model.points[indices]
+        if avatar:  # back into the mesh's own space, under its own transform
+            points, shapes = _in_local(points, shapes, part.local_to_world)
+        points = _vec3f(points)
         mesh.CreatePointsAttr(points)
         mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(counts.astype(np.int32)))
         mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(faces.astype(np.int32)))
         mesh.CreateExtentAttr(UsdGeom.PointBased.ComputeExtent(points))
-        attributes = dict(document.mesh_attributes) if document else {}
+        attributes = dict(part.mesh_attributes) if part else {}
         attributes.setdefault("subdivisionScheme", "none")
         for attr_name, value in attributes.items():
             mesh.GetPrim().GetAttribute(attr_name).Set(value)
-        if document is not None:
-            if not np.allclose(document.local_to_world, np.eye(4), rtol=0, atol=1e-12):
-                mesh.AddTransformOp().Set(Gf.Matrix4d(document.local_to_world.tolist()))
+        if part is not None:
+            if not np.allclose(part.local_to_world, np.eye(4), rtol=0, atol=1e-12):
+                mesh.AddTransformOp().Set(Gf.Matrix4d(part.local_to_world.tolist()))
             api = UsdGeom.PrimvarsAPI(mesh.GetPrim())
-            for pv in document.primvars:
+            for pv in part.primvars:
                 primvar = api.CreatePrimvar(pv.name, Sdf.ValueTypeNames.Find(pv.type_name),
                                             pv.interpolation, pv.element_size)
                 primvar.Set(pv.value)
@@ -372,7 +400,6 @@ def _build_standalone(asset: FaceAsset, options: Mapping[str, Any], path: Path
         binding = UsdSkel.BindingAPI.Apply(mesh.GetPrim())
         if skeleton is not None:  # the later meshes share the first one's Skel and Anim
             binding.CreateSkeletonRel().SetTargets([skeleton])
-        shapes = None if whole else _sliced_shapes(asset, indices)
         mesh_paths = author_shapes(stage, mesh.GetPath(),
                                    _specs_for(asset, len(indices), shapes), replace_list=True,
                                    fail=lambda m, f: OutputError(m, file=str(path), field=f))
@@ -381,6 +408,31 @@ def _build_standalone(asset: FaceAsset, options: Mapping[str, Any], path: Path
         if skeleton is None:
             skeleton = UsdSkel.BindingAPI(mesh.GetPrim()).GetInheritedSkeleton().GetPath()
     return stage, paths, prims
+
+
+def _in_local(points: np.ndarray, shapes: list[BlendShape] | None, local_to_world: np.ndarray
+              ) -> tuple[np.ndarray, list[BlendShape] | None]:
+    """World-space points and shapes of one mesh back in its local space (the inverse of its
+    row-vector ``local_to_world``; normal offsets turned back only)."""
+    inverse = np.linalg.inv(local_to_world[:3, :3])
+    u, _, vt = np.linalg.svd(local_to_world[:3, :3])
+    turn_back = (u @ vt).T
+    local = (points - local_to_world[3, :3]) @ inverse
+    if shapes is None:
+        return local, None
+    out = []
+    for shape in shapes:
+        metadata = dict(shape.metadata)
+        if metadata.get("normal_offsets") is not None:
+            metadata["normal_offsets"] = np.asarray(metadata["normal_offsets"]) @ turn_back
+        if metadata.get("inbetweens"):
+            metadata["inbetweens"] = [
+                {**ib, "offsets": np.asarray(ib["offsets"]) @ inverse,
+                 "normal_offsets": None if ib.get("normal_offsets") is None
+                 else np.asarray(ib["normal_offsets"]) @ turn_back}
+                for ib in metadata["inbetweens"]]
+        out.append(BlendShape(shape.name, shape.deltas @ inverse, metadata))
+    return local, out
 
 
 def _sliced_shapes(asset: FaceAsset, indices: np.ndarray) -> list[BlendShape]:
@@ -411,8 +463,15 @@ def build_layer(asset: FaceAsset, options: Mapping[str, Any], path: Path
                 ) -> tuple[Sdf.Layer, Usd.Stage, list[Sdf.Path], str]:
     """The layer-mode layer (module doc), sublayering the target by absolute path; returns it,
     the composed stage, the shape paths and the relative sublayer path to write."""
+    layer, stage, groups, relative = _build_layer(asset, options, path)
+    return layer, stage, [p for paths, _ in groups for p in paths], relative
+
+
+def _build_layer(asset: FaceAsset, options: Mapping[str, Any], path: Path
+                 ) -> tuple[Sdf.Layer, Usd.Stage, list[tuple[list[Sdf.Path], int]], str]:
+    """build_layer, with the shape paths per mesh and the mesh's point count."""
     document = asset.document
-    if not isinstance(document, UsdDocument) or document.path is None:
+    if not isinstance(document, UsdDocument | UsdAvatarDocument) or document.path is None:
         raise OutputError("mode 'layer' needs a target read from a USD file (this one came from "
                           f"{asset.format or 'elsewhere'}); use mode 'standalone'",
                           file=str(path), field="options.mode")
@@ -439,6 +498,8 @@ def build_layer(asset: FaceAsset, options: Mapping[str, Any], path: Path
                 layer.defaultPrim = settings[key]
             else:
                 layer.pseudoRoot.SetInfo(key, settings[key])
+    if isinstance(document, UsdAvatarDocument):
+        return layer, stage, _author_avatar(stage, asset, document, path), relative
     mesh_prim = stage.GetPrimAtPath(document.mesh_path)
     if not mesh_prim or not mesh_prim.IsA(UsdGeom.Mesh):
         raise OutputError(f"the target has no mesh at {document.mesh_path} any more",
@@ -456,7 +517,64 @@ def build_layer(asset: FaceAsset, options: Mapping[str, Any], path: Path
     if landmarks is not None and _read_landmarks(mesh_prim, n, str(target)) != dict(
             zip(landmarks[0], landmarks[1].tolist())):
         _author_landmarks(mesh_prim, landmarks)
-    return layer, stage, paths, relative
+    return layer, stage, [(paths, n)], relative
+
+
+def _target_mesh(stage: Usd.Stage, part: UsdDocument, count: int, path: Path) -> Usd.Prim:
+    """The target's mesh prim a layer writes over, still as it was read."""
+    prim = stage.GetPrimAtPath(part.mesh_path)
+    if not prim or not prim.IsA(UsdGeom.Mesh):
+        raise OutputError(f"the target has no mesh at {part.mesh_path} any more",
+                          file=str(path), field=part.mesh_path)
+    n = _mesh_point_count(prim, str(part.path))
+    if n != count:
+        raise OutputError(f"the face has {count} vertices on {part.mesh_path} but the target "
+                          f"mesh now has {n}", file=str(path), field="mesh")
+    return prim
+
+
+def _author_avatar(stage: Usd.Stage, asset: FaceAsset, document: UsdAvatarDocument,
+                   path: Path) -> list[tuple[list[Sdf.Path], int]]:
+    """Layer mode over every mesh of a USD asset read whole: each mesh some shape moves, or
+    that had shapes, gets the whole shape list in its own space (a shape it holds unchanged
+    keeps its prim); a mesh neither moved nor shaped (static hair, a hat) is left as it is.
+    Meshes under one SkelRoot share the first one's Skeleton and SkelAnimation. The feature
+    points go on the mesh that holds them all."""
+    if document.vertex_count != asset.mesh.vertex_count:
+        raise OutputError(f"the face has {asset.mesh.vertex_count} vertices but the target's "
+                          f"meshes have {document.vertex_count}", file=str(path), field="mesh")
+    landmarks = _landmark_values(asset, path)
+    pieces = document.mesh_pieces()
+    home = _landmark_piece(landmarks, pieces)
+    skeletons: dict[Sdf.Path, Sdf.Path] = {}  # SkelRoot -> the skeleton its meshes share
+    groups = []
+    for k, ((_, indices), part) in enumerate(zip(pieces, document.parts)):
+        prim = _target_mesh(stage, part, len(indices), path)
+        shapes = _sliced_shapes(asset, indices)
+        moved = any(np.any(s.deltas) for s in shapes)
+        if moved or part.shape_prims:
+            _, local = _in_local(asset.mesh.points[indices], shapes, part.local_to_world)
+            root = _skel_root(prim)
+            binding = UsdSkel.BindingAPI(prim)
+            if root in skeletons and not binding.GetInheritedSkeleton():
+                UsdSkel.BindingAPI.Apply(prim).CreateSkeletonRel().SetTargets(
+                    [skeletons[root]])
+            # unchanged shapes are told by their world-space deltas, as read (no round trip)
+            specs = _specs_for(asset, len(indices), local, reuse=part.shape_prims,
+                               digests=part.shape_digests, compared=shapes)
+            paths = author_shapes(stage, part.mesh_path, specs, replace_list=True,
+                                  fail=lambda m, f: OutputError(m, file=str(path), field=f))
+            skeleton = UsdSkel.BindingAPI(prim).GetInheritedSkeleton()
+            root = _skel_root(prim)
+            if skeleton and root is not None:
+                skeletons.setdefault(root, skeleton.GetPath())
+            groups.append((paths, len(indices)))
+        if landmarks is not None and k == home:
+            local_marks = (landmarks[0], np.searchsorted(indices, landmarks[1]))
+            if _read_landmarks(prim, len(indices), str(part.path)) != dict(
+                    zip(local_marks[0], local_marks[1].tolist())):
+                _author_landmarks(prim, local_marks)
+    return groups
 
 
 def _same_path(a: Path, b: Path) -> bool:
@@ -561,13 +679,12 @@ def write_usd(path: Path, asset: FaceAsset, options: dict[str, Any]) -> list[Pat
             raise OutputError(f"blendshape '{shape.name}' has non-finite deltas", file=str(path),
                               field="blendshapes")
     path.parent.mkdir(parents=True, exist_ok=True)
-    n = asset.mesh.vertex_count
     try:
         if mode == "layer":
-            layer, stage, paths, relative = build_layer(asset, options, path)
+            layer, stage, groups, relative = _build_layer(asset, options, path)
             target = asset.document.path
             baseline = {_error_key(e) for e in validation_errors(open_stage(target))}
-            _check_stage(stage, [(paths, n)], path, baseline)
+            _check_stage(stage, groups, path, baseline)
             if suffix == ".usdz":
                 _package(layer, path)
             else:

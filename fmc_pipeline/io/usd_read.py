@@ -1,10 +1,12 @@
-"""USD reading: one UsdGeomMesh and its UsdSkel blendshapes into a FaceAsset, and a
-straightforward evaluator of UsdSkel blendshapes (see io/usd.py for the format's rules)."""
+"""USD reading: one UsdGeomMesh and its UsdSkel blendshapes into a FaceAsset, or every mesh of
+an asset as one face in world space, and a straightforward evaluator of UsdSkel blendshapes
+(see io/usd.py for the format's rules)."""
 
 from __future__ import annotations
 
 import bisect
 import contextlib
+import dataclasses
 import hashlib
 import math
 import os
@@ -91,6 +93,44 @@ class UsdDocument:
         if len(prefixes) > 1:
             return prefixes[0].name
         return self.stage_metadata.get("defaultPrim") or None
+
+
+@dataclass(frozen=True, eq=False)
+class UsdAvatarDocument:
+    """A USD asset read as several meshes (every Mesh prim of it, or the ones named): the face
+    is their concatenation in world space (stage units, stage up axis), in this order.
+
+    parts : one :class:`UsdDocument` per mesh, as :func:`read_prim` reads it (its own
+        local-to-world matrix, attributes, primvars, shape prims); its ``shape_digests`` are
+        of the mesh's world-space deltas (what a writer compares, without a round trip).
+    names : each mesh's name in the face (its prim name; its path where two share a name).
+    starts : where each mesh's vertices begin in the face (and the total at the end).
+    """
+
+    path: Path | None
+    stage_metadata: dict[str, Any]
+    parts: tuple[UsdDocument, ...]
+    names: tuple[str, ...]
+    starts: tuple[int, ...]
+
+    @property
+    def vertex_count(self) -> int:
+        return self.starts[-1]
+
+    @property
+    def local_to_world(self) -> np.ndarray:
+        """The face is in world space already (units.py maps it from there)."""
+        return np.eye(4)
+
+    @property
+    def root_name(self) -> str | None:
+        return self.parts[0].root_name
+
+    def mesh_pieces(self) -> list[tuple[str, np.ndarray]]:
+        """(mesh name, vertex indices) per mesh, as GltfDocument gives its meshes: what the
+        role defaults (cloning/roles.py), the preview and the writers see."""
+        return [(name, np.arange(a, b))
+                for name, a, b in zip(self.names, self.starts, self.starts[1:])]
 
 
 def shape_digest(shape: BlendShape) -> str:
@@ -629,7 +669,189 @@ def read_prim(prim: Usd.Prim, file: str | None = None) -> FaceAsset:
                          field=f"{prim.GetPath()}.skel:blendShapes") from None
 
 
+def find_meshes(stage: Usd.Stage, selector: str | list[str] | None, file: str
+                ) -> list[Usd.Prim]:
+    """The mesh prims that form the face: the ones ``selector`` names (each as
+    :func:`find_mesh` finds one), else the whole asset (:func:`asset_meshes`)."""
+    if isinstance(selector, list | tuple) and len(selector) > 1:
+        prims = [find_mesh(stage, item, file) for item in selector]
+        paths = [str(p.GetPath()) for p in prims]
+        twice = sorted({p for p in paths if paths.count(p) > 1})
+        if twice:
+            raise AssetError(f"{', '.join(twice)} is named twice", file=file, field="mesh")
+        return prims
+    if selector is not None and not (isinstance(selector, list | tuple) and not selector):
+        return [find_mesh(stage, selector, file)]
+    return asset_meshes(stage, file)
+
+
+def asset_meshes(stage: Usd.Stage, file: str) -> list[Usd.Prim]:
+    """Every mesh of the asset, when no mesh is named: the meshes under the defaultPrim (what
+    a reference to the file brings in), else the meshes under the one SkelRoot that holds the
+    skinned meshes, else every mesh of the stage; guide and proxy meshes are left out (they
+    are not rendered) unless nothing else is there."""
+    meshes = mesh_candidates(stage)
+    if not meshes:
+        raise AssetError("the stage has no Mesh prim", file=file)
+    if len(meshes) == 1:
+        return meshes
+    default = stage.GetDefaultPrim()
+    if default and default.IsValid():
+        scope = [m for m in meshes if m.GetPath().HasPrefix(default.GetPath())] or meshes
+    else:
+        roots = {_skel_root(m) for m in meshes if m.HasAPI(UsdSkel.BindingAPI)}
+        scope = meshes
+        if len(roots) == 1 and None not in roots:
+            (root,) = roots
+            scope = [m for m in meshes if m.GetPath().HasPrefix(root)]
+    rendered = [m for m in scope if UsdGeom.Imageable(m).ComputePurpose()
+                in (UsdGeom.Tokens.default_, UsdGeom.Tokens.render)]
+    return rendered or scope
+
+
+def _skel_root(prim: Usd.Prim) -> Sdf.Path | None:
+    ancestor = prim.GetParent()
+    while ancestor and not ancestor.IsPseudoRoot():
+        if ancestor.IsA(UsdSkel.Root):
+            return ancestor.GetPath()
+        ancestor = ancestor.GetParent()
+    return None
+
+
+def read_prims(prims: Sequence[Usd.Prim], file: str | None = None) -> FaceAsset:
+    """Several mesh prims of one stage as one face (:class:`UsdAvatarDocument`): each read by
+    :func:`read_prim` (every check of one mesh applies), then put in world space by its own
+    local-to-world matrix and concatenated, as the glTF reader concatenates its nodes. A shape
+    some meshes lack is zero on them; an inbetween some meshes lack is, on them, the shape at
+    that weight (UsdSkel's linear blend without it, so every mesh evaluates as before)."""
+    if len(prims) == 1:
+        return read_prim(prims[0], file)
+    stage = prims[0].GetStage()
+    root = stage.GetRootLayer()
+    file = file or (root.realPath or root.identifier)
+    assets = [read_prim(prim, file) for prim in prims]
+    counts = [a.mesh.vertex_count for a in assets]
+    starts = tuple(int(x) for x in np.concatenate([[0], np.cumsum(counts)]))
+    total = starts[-1]
+    order = list(dict.fromkeys(s.name for a in assets for s in a.blendshapes))
+    budgets.check_shape_memory(len(order), total, file=file)
+    worlds = [a.document.local_to_world for a in assets]
+    names = _piece_names([str(p.GetPath()) for p in prims])
+    points, counts_all, indices_all, groups = [], [], [], {}
+    for k, (asset, world) in enumerate(zip(assets, worlds)):
+        mesh, span = asset.mesh, np.arange(starts[k], starts[k + 1])
+        points.append(mesh.points @ world[:3, :3] + world[3, :3])
+        counts_all.append(mesh.face_vertex_counts)
+        indices_all.append(mesh.face_vertex_indices + starts[k])
+        groups[names[k]] = span
+        groups.setdefault(asset.document.mesh_path, span)
+        for group, vertices in mesh.groups.items():
+            groups[f"{names[k]}/{group}"] = vertices + starts[k]
+    shapes = [_merged_shape(name, assets, worlds, starts) for name in order]
+    metadata = dict(assets[0].metadata)
+    metadata.pop("landmarks", None)
+    metadata["usd"] = {**metadata["usd"], "mesh": [a.document.mesh_path for a in assets]}
+    landmarks: dict[str, int] = {}
+    weights: dict[str, float] = {}
+    for k, asset in enumerate(assets):
+        for fdp, index in (asset.metadata.get("landmarks") or {}).items():
+            if fdp in landmarks:
+                raise AssetError(f"feature point {fdp} is on two meshes",
+                                 file=file, field=f"{asset.document.mesh_path}."
+                                 f"{LANDMARK_FDPS_ATTR}")
+            landmarks[fdp] = index + starts[k]
+        for shape, weight in (asset.metadata.get("default_weights") or {}).items():
+            weights.setdefault(shape, weight)
+    if landmarks:
+        metadata["landmarks"] = landmarks
+    metadata.pop("default_weights", None)
+    if weights:
+        metadata["default_weights"] = weights
+    parts = tuple(dataclasses.replace(a.document, shape_digests={
+        s.name: shape_digest(_slice(s, starts[k], starts[k + 1]))
+        for s in shapes}) for k, a in enumerate(assets))
+    document = UsdAvatarDocument(assets[0].document.path, assets[0].document.stage_metadata,
+                                 parts, tuple(names), starts)
+    default = stage.GetDefaultPrim()
+    face = Mesh(np.vstack(points), np.concatenate(counts_all), np.concatenate(indices_all),
+                name=default.GetName() if default else Path(file).stem, groups=groups,
+                source=file)
+    return FaceAsset(face, tuple(shapes), file, "usd", document, metadata)
+
+
+def _piece_names(paths: list[str]) -> list[str]:
+    """Each mesh's prim name, or its path where two meshes share the name."""
+    names = [Sdf.Path(p).name for p in paths]
+    return [n if names.count(n) == 1 else p for n, p in zip(names, paths)]
+
+
+def _slice(shape: BlendShape, start: int, stop: int) -> BlendShape:
+    """One mesh's part of a shape of the face (deltas, normal offsets, inbetweens)."""
+    metadata = dict(shape.metadata)
+    if metadata.get("normal_offsets") is not None:
+        metadata["normal_offsets"] = np.asarray(metadata["normal_offsets"])[start:stop]
+    if metadata.get("inbetweens"):
+        metadata["inbetweens"] = [
+            {**ib, "offsets": np.asarray(ib["offsets"])[start:stop],
+             "normal_offsets": None if ib.get("normal_offsets") is None
+             else np.asarray(ib["normal_offsets"])[start:stop]}
+            for ib in metadata["inbetweens"]]
+    return BlendShape(shape.name, shape.deltas[start:stop], metadata)
+
+
+def _merged_shape(name: str, assets: list[FaceAsset], worlds: list[np.ndarray],
+                  starts: tuple[int, ...]) -> BlendShape:
+    """Shape ``name`` over every mesh, in world space (read_prims)."""
+    total = starts[-1]
+    deltas = np.zeros((total, 3))
+    normals = None
+    inbetweens: dict[float, dict[str, Any]] = {}
+    metadata: dict[str, Any] = {}
+    own = [next((s for s in a.blendshapes if s.name == name), None) for a in assets]
+    for shape in own:
+        for ib in (shape.metadata.get("inbetweens") or ()) if shape else ():
+            inbetweens.setdefault(ib["weight"], {"name": ib["name"], "weight": ib["weight"],
+                                                 "offsets": np.zeros((total, 3)),
+                                                 "normal_offsets": None})
+    for k, (shape, world) in enumerate(zip(own, worlds)):
+        if shape is None:
+            continue
+        span = slice(starts[k], starts[k + 1])
+        linear, turn = world[:3, :3], _rotation(world[:3, :3])
+        for key, value in shape.metadata.items():
+            if key not in ("normal_offsets", "inbetweens"):
+                metadata.setdefault(key, value)
+        deltas[span] = shape.deltas @ linear
+        shape_normals = shape.metadata.get("normal_offsets")
+        if shape_normals is not None:
+            normals = np.zeros((total, 3)) if normals is None else normals
+            normals[span] = np.asarray(shape_normals) @ turn
+        given = {ib["weight"]: ib for ib in shape.metadata.get("inbetweens") or ()}
+        for weight, merged in inbetweens.items():
+            ib = given.get(weight)
+            offsets = ib["offsets"] if ib else weight * shape.deltas
+            merged["offsets"][span] = np.asarray(offsets) @ linear
+            ib_normals = ib.get("normal_offsets") if ib else (
+                None if shape_normals is None else weight * np.asarray(shape_normals))
+            if ib_normals is not None:
+                if merged["normal_offsets"] is None:
+                    merged["normal_offsets"] = np.zeros((total, 3))
+                merged["normal_offsets"][span] = np.asarray(ib_normals) @ turn
+    if normals is not None:
+        metadata["normal_offsets"] = normals
+    if inbetweens:
+        metadata["inbetweens"] = [inbetweens[w] for w in sorted(inbetweens)]
+    return BlendShape(name, deltas, metadata)
+
+
+def _rotation(linear: np.ndarray) -> np.ndarray:
+    """The rotation of a linear map (polar decomposition): how normal offsets turn."""
+    u, _, vt = np.linalg.svd(linear)
+    return u @ vt
+
+
 def read_usd(path: Path, options: ReadOptions) -> FaceAsset:
+    """Read the face (module doc of io/usd.py): one mesh, or the asset's meshes as one face."""
     file = str(path)
     if options.blendshapes:
         raise AssetError("a USD file holds its own blendshapes; separate shape files are for OBJ",
@@ -637,8 +859,7 @@ def read_usd(path: Path, options: ReadOptions) -> FaceAsset:
     stage = open_stage(path)
     try:
         with _usd_warnings_held():
-            prim = find_mesh(stage, options.mesh, file)
-            return read_prim(prim, file)
+            return read_prims(find_meshes(stage, options.mesh, file), file)
     except Tf.ErrorException as exc:  # a value the file claims but cannot deliver (crate data)
         raise AssetError(f"cannot read: {_usd_message(exc)}", file=file) from None
 

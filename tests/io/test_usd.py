@@ -240,20 +240,21 @@ def _two_plain_meshes(path: Path) -> Path:
     return path
 
 
-def test_several_meshes_and_no_path_is_an_error_listing_them(tmp_path):
+def test_several_meshes_and_no_path_are_read_as_one_face_or_one_by_name(tmp_path):
+    """The whole asset (tests/io/test_usd_avatar.py), or the one mesh the selector names."""
     path = _two_plain_meshes(tmp_path / "two.usda")
-    with pytest.raises(AssetError) as error:
-        read_face(path)
-    assert str(path) in str(error.value)
-    assert "/Root/A" in str(error.value) and "/Root/B" in str(error.value)
+    both = read_face(path)
+    assert [p.mesh_path for p in both.document.parts] == ["/Root/A", "/Root/B"]
+    assert both.mesh.vertex_count == 6
     assert read_face(path, ReadOptions(mesh="B")).document.mesh_path == "/Root/B"
+    assert read_face(path, ReadOptions(mesh=["/Root/A", "B"])).mesh.vertex_count == 6
 
 
 @pytest.mark.parametrize("selector, words", [
     ("/Root/C", ["no prim at /Root/C"]),
     ("/Root", ["/Root is a", "not a Mesh"]),
     ("C", ["0 meshes are named 'C'", "/Root/A"]),
-    (["/Root/A", "/Root/B"], ["one mesh at a time"]),
+    (["/Root/A", "/Root/C"], ["no prim at /Root/C"]),
 ])
 def test_a_bad_mesh_selector_names_what_is_there(tmp_path, selector, words):
     path = _two_plain_meshes(tmp_path / "two.usda")
