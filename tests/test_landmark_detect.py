@@ -209,9 +209,10 @@ def test_detect_chooses_one_mesh_of_a_multi_mesh_usd_stage(tmp_path, capsys):
         mesh.CreateFaceVertexIndicesAttr([int(i) for i in np.asarray(f).ravel()])
     stage.Save()
     out = tmp_path / "two.landmarks.json"
-    # two meshes and no --mesh: the reader asks which, before any detection
-    assert main(["landmarks", "detect", str(path), "-o", str(out), "-q"]) == 2
-    assert "choose one by prim path" in capsys.readouterr().err and not out.exists()
+    # two meshes and no --mesh: the stage is read whole (issue 9), box and face, as a glTF is
+    from fmc_pipeline.io import read_face
+
+    assert read_face(path).mesh.vertex_count == len(box_v) + len(face_v)
     assert main(["landmarks", "detect", str(path), "--mesh", "/Head/Face", "-o", str(out),
                  "-q"]) == 0
     document = json.loads(out.read_text())

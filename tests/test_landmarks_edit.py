@@ -16,7 +16,7 @@ import pytest
 import trimesh
 
 from fmc_pipeline.cloning.contours import MeshGraph, find_opening
-from fmc_pipeline.errors import AssetError, ConfigError, LandmarkError
+from fmc_pipeline.errors import ConfigError, LandmarkError
 from fmc_pipeline.io import read_face
 from fmc_pipeline.landmarks import load_landmarks
 from fmc_pipeline.landmarks.edit import default_output, open_session, views
@@ -223,11 +223,11 @@ def _multi_mesh_glb(tmp_path) -> Path:
 
 
 @pytest.mark.parametrize("make, selector, whole", [
-    (_multi_mesh_obj, "head", 476), (_multi_mesh_usd, "/Root/head", None),
+    (_multi_mesh_obj, "head", 476), (_multi_mesh_usd, "/Root/head", 476),
     (_multi_mesh_glb, "head", 476)])
 def test_opens_multi_mesh_files_by_mesh_name(tmp_path, make, selector, whole):
     """--mesh picks one mesh of a file as a config's target.mesh does; the sample's points fit
-    it. Without --mesh, OBJ and glTF give the whole file (head and box), USD asks for one."""
+    it. Without --mesh, every format gives the whole file (head and box)."""
     path = make(tmp_path)
     session = open_session(path, mesh=selector, landmarks=MP_LANDMARKS,
                            output=tmp_path / "o.json")
@@ -239,11 +239,7 @@ def test_opens_multi_mesh_files_by_mesh_name(tmp_path, make, selector, whole):
     assert json.loads((tmp_path / "o.json").read_text())["mesh"] == selector
     again = open_session(path, mesh=selector, landmarks=tmp_path / "o.json")
     assert again.findings() == [] and again.landmarks == session.landmarks
-    if whole is None:
-        with pytest.raises(AssetError, match="choose one by prim path"):
-            open_session(path, output=tmp_path / "o.json")
-    else:
-        assert open_session(path, output=tmp_path / "o.json").points.shape == (whole, 3)
+    assert open_session(path, output=tmp_path / "o.json").points.shape == (whole, 3)
 
 
 @pytest.mark.parametrize("face, landmarks", [(OBJ, MP_LANDMARKS), (USDA, MP_LANDMARKS),
