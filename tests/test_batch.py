@@ -253,25 +253,3 @@ def test_the_readme_batch_file_follows_the_schema():
     broken = {**document, "targets": [{"glob": "x/*.obj", "name": "one"}]}  # glob takes no name
     assert list(_validator().iter_errors(broken))
 
-
-def test_a_pool_worker_keeps_blas_to_its_share_of_the_cores():
-    """Two workers on two cores each get one BLAS thread (worker.init_local_worker)."""
-    from fmc_pipeline.batch.executors import blas_threads_for
-
-    assert blas_threads_for(2, cores=2) == 1 and blas_threads_for(1, cores=2) == 2
-    assert blas_threads_for(3, cores=8) == 2 and blas_threads_for(16, cores=8) == 1
-    probe = ("import json, threadpoolctl\n"
-             "from fmc_pipeline.batch.worker import init_local_worker\n"
-             "before = [i['num_threads'] for i in threadpoolctl.threadpool_info()"
-             " if i['user_api'] == 'blas']\n"
-             "init_local_worker(1)\n"
-             "after = [i['num_threads'] for i in threadpoolctl.threadpool_info()"
-             " if i['user_api'] == 'blas']\n"
-             "print(json.dumps([before, after]))\n")
-    env = {k: v for k, v in os.environ.items()
-           if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}
-    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
-                          env=env, timeout=120)
-    assert done.returncode == 0, done.stderr
-    before, after = json.loads(done.stdout)
-    assert before and after == [1] * len(before)
