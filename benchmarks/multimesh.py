@@ -195,6 +195,23 @@ def build_usd_avatar(folder: Path, skin: RemeshedIct | None = None) -> dict:
     return {**built, "usd": path}
 
 
+def build_obj_avatar(folder: Path, skin: RemeshedIct | None = None) -> dict:
+    """The same avatar as one OBJ, ``avatar.obj``: an ``o`` object per part, in world-space
+    centimetres (OBJ says nothing of units), no shapes. Returns as :func:`build_avatar` does,
+    with "obj" for the file."""
+    built = build_avatar(folder, skin)
+    avatar = read_face(built["gltf"])
+    lines = [f"v {x!r} {y!r} {z!r}" for x, y, z in (avatar.mesh.points / CENTIMETRE).tolist()]
+    triangles = avatar.mesh.triangles() + 1
+    for name, vertices in avatar.document.mesh_pieces():
+        lines.append(f"o {name}")
+        lines += [f"f {a} {b} {c}" for a, b, c in
+                  triangles[np.isin(triangles[:, 0] - 1, vertices)].tolist()]
+    path = folder / "avatar.obj"
+    path.write_text("\n".join(lines) + "\n")
+    return {**built, "obj": path}
+
+
 SOURCE_LEFT_EYE = "9409:10979"
 EYE_TURN = 12.0  # degrees: how far write_turning_source's left eye turns on eyeLookOut_L
 
@@ -226,13 +243,13 @@ def write_turning_source(folder: Path) -> Path:
 def write_config(folder: Path, built: dict, outputs=("out/avatar.glb", "out/avatar.usda"),
                  shapes=SHAPES, source: Path | None = None) -> Path:
     """The one run: skin cloned, the eyes rigid with the source's eyes, the teeth rigid tooth by
-    tooth, the eye occlusion following the skin, the hat static (onto the USD avatar when
-    ``built`` has one; from ``source``, default the shipped ICT sample)."""
+    tooth, the eye occlusion following the skin, the hat static (onto the USD or OBJ avatar
+    when ``built`` has one; from ``source``, default the shipped ICT sample)."""
     config = {"version": 1,
               "source": {"path": str(source or SAMPLE / "ict_face.glb"),
                          "landmarks": str(SAMPLE / "ict_face.landmarks.json"),
                          "include": list(shapes)},
-              "target": {"path": built.get("usd", built["gltf"]).name,
+              "target": {"path": built.get("usd", built.get("obj", built["gltf"])).name,
                          "landmarks": built["landmarks"].name},
               "parts": [{"name": "eyeLeft", "source": [SOURCE_LEFT_EYE], "target": ["eyeLeft"]},
                         {"name": "eyeRight", "source": ["10979:12549"], "target": ["eyeRight"]},

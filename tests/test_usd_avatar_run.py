@@ -5,7 +5,8 @@ GLB, a standalone USD and a USD layer over the asset.
 
 The same avatar as glTF is the known answer: the USD run must clone exactly what the glTF run
 clones (the clone is the same up to units). The source's left eye turns on eyeLookOut_L
-(``write_turning_source``), so the rigid eye has something to follow.
+(``write_turning_source``), so the rigid eye has something to follow. The same avatar as an
+OBJ of one object per part gets the same roles and the same clone.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from pxr import Usd, UsdGeom, UsdSkel
 from benchmarks.multimesh import (
     CENTIMETRE,
     EYE_TURN,
+    build_obj_avatar,
     build_usd_avatar,
     write_config,
     write_turning_source,
@@ -66,6 +68,14 @@ def usd_runs(tmp_path_factory) -> dict:
     runs["geometry_report"] = run(load_config(_config(geometry, built_g, source,
                                                       geometry=True)))
     runs["geometry_out"] = geometry / "out" / "avatar.glb"
+    obj = tmp_path_factory.mktemp("obj_avatar")
+    built_o = build_obj_avatar(obj)
+    config = _config(obj, built_o, source, geometry=True)
+    document = yaml.safe_load(config.read_text())
+    document["outputs"] = document["outputs"][:2]  # no layer: the target is no USD
+    config.write_text(yaml.safe_dump(document))
+    runs["obj_report"] = run(load_config(config))
+    runs["obj_out"] = {name: obj / name for name in OUTPUTS[:2]}
     return runs
 
 
@@ -136,3 +146,21 @@ def test_the_geometry_gives_the_usd_avatar_the_hand_written_roles(usd_runs):
     by_geometry = {s.name: s.deltas for s in read_face(usd_runs["geometry_out"]).blendshapes}
     for name, deltas in by_config.items():
         np.testing.assert_allclose(by_geometry[name], deltas, rtol=0, atol=1e-9, err_msg=name)
+
+
+def test_an_obj_avatar_split_by_its_objects_gets_the_same_roles_and_clone(usd_runs):
+    """OBJ objects are meshes as glTF nodes and USD prims are (ObjDocument.mesh_pieces): the
+    roles from the geometry, the clone (the OBJ in centimetres, written so), and every mesh
+    written to the GLB and the USD."""
+    roles = usd_runs["obj_report"]["mesh_roles"]
+    assert {name: entry["role"] for name, entry in roles.items()} == \
+        {name: entry["role"] for name, entry in usd_runs["geometry_report"]["mesh_roles"]
+         .items()}
+    glb = read_face(usd_runs["obj_out"]["out/avatar.glb"])
+    assert [name for name, _ in glb.document.mesh_pieces()] == MESHES
+    answer = {s.name: s.deltas for s in read_face(usd_runs["geometry_out"]).blendshapes}
+    for shape in glb.blendshapes:
+        np.testing.assert_allclose(shape.deltas * CENTIMETRE, answer[shape.name], rtol=0,
+                                   atol=2e-7, err_msg=shape.name)
+    stage = Usd.Stage.Open(str(usd_runs["obj_out"]["out/avatar.usda"]))
+    assert [p.GetName() for p in stage.Traverse() if p.IsA(UsdGeom.Mesh)] == MESHES

@@ -1587,9 +1587,9 @@ def build_gltf(path: Path, asset: FaceAsset, options: dict[str, Any]) -> GltfBui
             # The reader checked what it read; parts it never touched may still be broken.
             raise OutputError(f"the source glTF {asset.document.source} is malformed outside "
                               f"its meshes ({type(exc).__name__}: {exc})", file=str(path)) from exc
-    meshes = getattr(asset.document, "mesh_pieces", None)  # a USD asset read whole
+    meshes = getattr(asset.document, "mesh_pieces", None)  # a USD asset read whole, OBJ objects
     if meshes is not None and not options.get("pieces") and \
-            asset.document.vertex_count == asset.mesh.vertex_count:
+            asset.document.vertex_count == asset.mesh.vertex_count and len(meshes()) > 1:
         options = {**options, "pieces": meshes()}  # every mesh its own node, as in the asset
     frame = to_gltf_frame(asset)
     if frame is not None:  # e.g. a USD asset in centimetres: written in metres, Y-up (units.py)

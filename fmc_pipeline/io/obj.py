@@ -73,6 +73,39 @@ class ObjDocument:
         """Number of ``v`` statements in the file (before any selection)."""
         return len(self.vertex_lines)
 
+    def mesh_pieces(self) -> list[tuple[str, np.ndarray]]:
+        """The file's meshes, as a glTF's nodes are (for the role defaults, cloning/roles.py,
+        and the writers of other formats): the ``o`` objects, else the ``g`` groups, else the
+        ``usemtl`` materials, the first kind that splits the whole file into two or more
+        pieces sharing no vertex (every face under exactly one name of that kind, every vertex
+        used); (name, vertex indices) each, in first-seen order. Groups that share vertices
+        (materials meeting at a seam, a face in two ``g`` groups) are no pieces: [] (the file
+        is then one mesh), as for a read of some of the file's groups."""
+        if self.source_face_indices is not None or not len(self.face_counts):
+            return []
+        n = self.vertex_count
+        corner_face = np.repeat(np.arange(len(self.face_counts)), self.face_counts)
+        corner_state = self.face_states[corner_face]
+        for kind in range(3):
+            labels = [(obj, grp[0] if len(grp) == 1 else None, mtl)[kind]
+                      for obj, grp, mtl, _ in self.states]
+            used = np.unique(self.face_states)
+            if any(not labels[s] for s in used):
+                continue
+            names = list(dict.fromkeys(labels[s] for s in used))
+            if len(names) < 2:
+                continue
+            label_of_state = np.array([names.index(x) if x in names else -1 for x in labels])
+            label = label_of_state[corner_state]
+            low = np.full(n, len(names))
+            high = np.full(n, -1)
+            np.minimum.at(low, self.face_vertices, label)
+            np.maximum.at(high, self.face_vertices, label)
+            if (high < 0).any() or (low != high).any():
+                continue
+            return [(name, np.flatnonzero(low == k)) for k, name in enumerate(names)]
+        return []
+
 
 @dataclass
 class _Scan:

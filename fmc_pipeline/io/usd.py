@@ -269,12 +269,13 @@ def _identifier(name: str | None, fallback: str) -> str:
 def mesh_pieces(asset: FaceAsset) -> list[tuple[str, np.ndarray]]:
     """The meshes a standalone stage holds: one per node instance of a face read from glTF
     (named after its mesh; every mesh of the avatar stays its own prim, as in the GLB), one per
-    mesh of a USD asset read whole (UsdAvatarDocument), else the one mesh. (name, sorted
+    mesh of a USD asset read whole (UsdAvatarDocument) or object of an OBJ that its objects
+    split (ObjDocument.mesh_pieces), else the one mesh. (name, sorted
     vertex indices of ``asset.mesh``) each."""
     document, n = asset.document, asset.mesh.vertex_count
-    if not hasattr(document, "mesh_pieces") or document.vertex_count != n:
-        return [(asset.mesh.name, np.arange(n))]
-    return document.mesh_pieces()
+    pieces = document.mesh_pieces() if hasattr(document, "mesh_pieces") and \
+        document.vertex_count == n else []
+    return pieces if len(pieces) > 1 else [(asset.mesh.name, np.arange(n))]
 
 
 def _piece_faces(mesh_model, indices: np.ndarray, name: str, path: Path

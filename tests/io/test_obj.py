@@ -209,6 +209,37 @@ def test_o_g_usemtl_become_groups_and_select_non_contiguous_vertices(tmp_path):
         "eye": [1, 3, 4]}
 
 
+def test_the_first_kind_of_group_that_splits_the_file_gives_its_meshes(tmp_path):
+    """ObjDocument.mesh_pieces: objects, else groups, else materials, the first that splits
+    the file into pieces sharing no vertex; overlapping groups are no pieces."""
+    quads = "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 5 5 5\nv 6 5 5\nv 5 6 5\nv 9 9 9\n"
+
+    def pieces(text):
+        return [(n, v.tolist()) for n, v in read(write(tmp_path, quads + text))
+                .document.mesh_pieces()]
+
+    # objects split it (their groups overlap: 'g skin' in both)
+    assert pieces("o head\ng skin\nf 1 2 3\no hat\ng skin\nf 4 5 6\nf 5 6 7\n") == [
+        ("head", [0, 1, 2]), ("hat", [3, 4, 5, 6])]
+    # one object: the groups split it
+    assert pieces("o all\ng a\nf 1 2 3\ng b\nf 4 5 6 7\n") == [("a", [0, 1, 2]),
+                                                                   ("b", [3, 4, 5, 6])]
+    # materials meeting at a seam (vertex 3) and a face in two groups: no pieces
+    assert pieces("usemtl a\nf 1 2 3\nusemtl b\nf 3 4 5\nf 5 6 7\n") == []
+    assert pieces("g a b\nf 1 2 3\ng c\nf 4 5 6 7\n") == []
+    # a vertex no face uses, or a face under no name: no pieces
+    assert pieces("o a\nf 1 2 3\no b\nf 4 5 6\n") == []
+    assert pieces("f 1 2 3\no b\nf 4 5 6 7\n") == []
+    # a read of some groups is one mesh
+    selected = read(write(tmp_path, quads + "o a\nf 1 2 3\no b\nf 4 5 6 7\n"), mesh="b")
+    assert selected.document.mesh_pieces() == []
+
+
+@needs_ict
+def test_ict_materials_share_seams_so_its_obj_is_one_mesh(ict):
+    assert ict.document.mesh_pieces() == []  # M_Face and M_BackHead share the seam's vertices
+
+
 def test_selecting_nothing_or_in_a_file_without_groups_is_an_error(tmp_path):
     path = write(tmp_path, TRIANGLE + "usemtl skin\nf 1 2 3\n")
     with pytest.raises(AssetError, match=r"mesh: empty selection; available: skin"):
