@@ -240,6 +240,22 @@ def write_turning_source(folder: Path) -> Path:
     return path
 
 
+SOURCE_MESHES = {"face": "0:9409", "eyeLeft": SOURCE_LEFT_EYE, "eyeRight": "10979:12549"}
+SOURCE_ROLES = {"face": "skin", "eyeLeft": "rigid", "eyeRight": "rigid"}
+
+
+def write_split_source(folder: Path, source: Path | None = None) -> Path:
+    """The ICT sample (or ``source``) as a GLB of three meshes, SOURCE_MESHES (the face region
+    and the two eyeballs, its README's vertex ranges): a multi-mesh source, whose eyes the
+    role rules must find (source.auto_roles) as the hand-written part ranges name them."""
+    face = read_face(source or SAMPLE / "ict_face.glb")
+    pieces = [(name, np.arange(*(int(x) for x in span.split(":"))))
+              for name, span in SOURCE_MESHES.items()]
+    path = folder / "split_source.glb"
+    write_face(path, FaceAsset(face.mesh, face.blendshapes), {"pieces": pieces})
+    return path
+
+
 def write_config(folder: Path, built: dict, outputs=("out/avatar.glb", "out/avatar.usda"),
                  shapes=SHAPES, source: Path | None = None) -> Path:
     """The one run: skin cloned, the eyes rigid with the source's eyes, the teeth rigid tooth by
@@ -288,7 +304,8 @@ def world_boxes(path: Path) -> dict[str, list[list[float]]]:
 def roles_check() -> list[tuple[str, str, str, str, str]]:
     """(head, part, role chosen by hand, role found, why) for every part of the small
     production head (benchmarks/head.py) and of ICT's raw full head (its OBJ cut by the
-    README's vertex ranges): where the role rules of cloning/roles.py were chosen."""
+    README's vertex ranges): where the role rules of cloning/roles.py were chosen; and, as a
+    source, the shipped ICT sample cut into its face and eyeballs (SOURCE_MESHES)."""
     from fmc_pipeline.cloning.roles import default_roles
     from fmc_pipeline.landmarks import load_landmarks
 
@@ -309,6 +326,15 @@ def roles_check() -> list[tuple[str, str, str, str, str]]:
     for name, choice in default_roles(head.mesh.points, head.mesh.triangles(), meshes,
                                       marks).items():
         rows.append(("raw full head", name, HEAD_ROLES.get(name, "skin"), choice.role,
+                     choice.reason))
+    # the source side (source.auto_roles): the shipped ICT sample cut into its three meshes
+    sample = read_face(SAMPLE / "ict_face.glb")
+    marks = load_landmarks(SAMPLE / "ict_face.landmarks.json").points
+    meshes = {n: np.arange(*(int(x) for x in span.split(":")))
+              for n, span in SOURCE_MESHES.items()}
+    for name, choice in default_roles(sample.mesh.points, sample.mesh.triangles(), meshes,
+                                      marks).items():
+        rows.append(("ICT sample as a source", name, SOURCE_ROLES[name], choice.role,
                      choice.reason))
     return rows
 

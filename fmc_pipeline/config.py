@@ -69,7 +69,7 @@ class FaceSpec:
     fap_table: Path | None = None  # hand-edited FAP table (file) or "preset:NAME" for the rig
     landmark_checks: bool = True  # the geometric plausibility checks (landmarks/checks.py)
     landmarks_auto: bool = False  # landmarks: auto - detect them (landmarks/detect.py)
-    auto_roles: bool = True  # target: meshes no part names get a role from their geometry
+    auto_roles: bool = True  # meshes no part names get a role from their geometry
 
 
 @dataclass(frozen=True)

@@ -56,6 +56,7 @@ class Job:
     # target meshes' roles: mesh -> {"role", "why", "from"}; the geometry's picks are parts too
     mesh_roles: dict[str, dict] = field(default_factory=dict)
     auto_parts: tuple[tuple[str, str], ...] = ()  # (part name, role) chosen from the geometry
+    source_mesh_roles: dict[str, dict] = field(default_factory=dict)  # PreparedSource's
     # what clones of this source worked out from it alone (a batch worker's, per source)
     source_cache: SourceCache | None = None
 
@@ -227,6 +228,8 @@ class PreparedSource:
     rig_solve: dict | None = None
     # the clone's source side, filled by the first target and reused by the next
     clone_cache: SourceCache = field(default_factory=SourceCache)
+    # source meshes' roles (source.auto_roles): mesh -> {"role", "why", "from"}
+    mesh_roles: dict[str, dict] = field(default_factory=dict)
 
 
 @_within_asset_roots
@@ -234,15 +237,64 @@ def prepare_source(config: Config) -> PreparedSource:
     """Read and check the source face and its parts (synthesizing its shapes if asked)."""
     source = load_face(config.source, "source",
                        detected_to=detected_landmarks_path(config, config.source, "source"))
+    source_parts = _part_vertices(config, source, "source")
+    mesh_roles = _source_mesh_roles(config, source, source_parts)
     # Nothing is written into the source's file: its document (a GLB's whole buffer, hundreds
     # of MB for a rig of hundreds of shapes) is not kept.
     source = dataclasses.replace(source, asset=dataclasses.replace(source.asset, document=None))
-    source_parts = _part_vertices(config, source, "source")
     warnings: list[str] = []
     rig_solve: dict | None = None
     if config.source.synthesize:
         source, rig_solve = _synthesized(source, source_parts, warnings)
-    return PreparedSource(source, source_parts, tuple(warnings), rig_solve)
+    return PreparedSource(source, source_parts, tuple(warnings), rig_solve,
+                          mesh_roles=mesh_roles)
+
+
+def _mesh_pieces(face: LoadedFace) -> dict[str, np.ndarray]:
+    """The file's meshes (its document's ``mesh_pieces``: glTF nodes, a USD asset's meshes,
+    OBJ objects), when it has two or more."""
+    document = face.asset.document
+    if not hasattr(document, "mesh_pieces") or \
+            document.vertex_count != face.asset.mesh.vertex_count:
+        return {}
+    pieces = dict(document.mesh_pieces())
+    return pieces if len(pieces) > 1 else {}
+
+
+def _source_mesh_roles(config: Config, source: LoadedFace, parts: dict[str, np.ndarray]
+                       ) -> dict[str, dict]:
+    """Each mesh of a multi-mesh source with its role: the config's part when one covers it,
+    else (``source.auto_roles``) the geometry's, by the target's rules (cloning/roles.py). A
+    mesh that is not skin becomes a source part named after it (added to ``parts``): left out
+    of the skin the target binds to, and a rigid eye there turns the target's eye in its
+    socket (:func:`_source_eyes`). Skin needs no part."""
+    meshes = _mesh_pieces(source)
+    if not meshes:
+        return {}
+    named = np.zeros(source.asset.mesh.vertex_count, dtype=bool)
+    for vertices in parts.values():
+        named[vertices] = True
+    out: dict[str, dict] = {}
+    free = [name for name, vertices in meshes.items() if not named[vertices].any()]
+    for name in meshes:
+        if name not in free:
+            out[name] = {"role": "part", "why": "a source part of the config covers it",
+                         "from": "config"}
+    if not free:
+        return out
+    if not config.source.auto_roles:
+        return {**out, **{n: {"role": "skin", "why": "no part names it (source.auto_roles: "
+                                                     "false)", "from": "config"} for n in free}}
+    from .cloning.roles import default_roles
+
+    mesh = source.asset.mesh
+    chosen = default_roles(mesh.points, mesh.triangles(), meshes, dict(source.landmarks.points))
+    for name in free:
+        choice = chosen[name]
+        out[name] = {"role": choice.role, "why": choice.reason, "from": "geometry"}
+        if choice.role != "skin":
+            parts[name if name not in parts else f"{name}_mesh"] = meshes[name]
+    return {n: out[n] for n in meshes}
 
 
 @_within_asset_roots
@@ -276,7 +328,9 @@ def prepare(config: Config, prepared: PreparedSource | None = None) -> Job:
     target_parts = _part_vertices(config, target, "target")
     mesh_roles, auto_parts = _mesh_roles(config, target, target_parts, source, source_parts)
     return Job(source, target, names, source_parts, target_parts, tuple(warnings), output_names,
-               rig_solve, mesh_roles, auto_parts, prepared.clone_cache if reused else None)
+               rig_solve, mesh_roles, auto_parts,
+               source_cache=prepared.clone_cache if reused else None,
+               source_mesh_roles=prepared.mesh_roles)
 
 
 def _mesh_roles(config: Config, target: LoadedFace, parts: dict[str, np.ndarray],
@@ -509,6 +563,7 @@ def run(config: Config, progress: Progress | None = None,
         "renamed": dict(job.renamed),
         "replaced_target_blendshapes": replaced,
         **({"mesh_roles": job.mesh_roles} if job.mesh_roles else {}),
+        **({"source_mesh_roles": job.source_mesh_roles} if job.source_mesh_roles else {}),
         "kept_target_blendshapes": [s.name for s in kept],
         "outputs": [],
         "warnings": [*job.warnings, *result.warnings],

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 import yaml
 
-from benchmarks.multimesh import build_avatar, write_config
+from benchmarks.multimesh import SOURCE_ROLES, build_avatar, write_config, write_split_source
 from fmc_pipeline.config import load_config
 from fmc_pipeline.io import read_face
 from fmc_pipeline.pipeline import run
@@ -74,6 +74,35 @@ def test_the_default_roles_clone_what_the_hand_written_config_clones(ict_runs):
     # and that is not nothing: the teeth go down with the jaw, the eye occlusion with the lid
     assert np.abs(by_geometry["jawOpen"][groups["teeth"]]).max() > 0.01
     assert np.abs(by_geometry["eyeBlink_L"][groups["occlusion"]]).max() > 0.002
+
+
+def test_a_multi_mesh_source_needs_no_parts_either(ict_runs, tmp_path):
+    """The ICT sample as three meshes (face, two eyeballs) and the avatar with no parts at all:
+    the source's eyes are found (source_mesh_roles) and left out of its skin as the
+    hand-written ranges leave them, the target's eyes pair with them, and the clone is the
+    hand-written config's."""
+    built = build_avatar(tmp_path)
+    config = write_config(tmp_path, built, outputs=("out/avatar.glb",),
+                          source=write_split_source(tmp_path))
+    document = yaml.safe_load(config.read_text())
+    del document["parts"]
+    config.write_text(yaml.safe_dump(document))
+    report = run(load_config(config))
+    assert {n: e["role"] for n, e in report["source_mesh_roles"].items()} == SOURCE_ROLES
+    assert all(e["from"] == "geometry" for e in report["source_mesh_roles"].values())
+    roles = report["mesh_roles"]
+    assert "turns with the source's eye" in roles["eyeLeft"]["why"]
+    _, by_config, _ = ict_runs["config"]
+    by_geometry, _ = _deltas(tmp_path / "out" / "avatar.glb")
+    for name, deltas in by_config.items():
+        np.testing.assert_allclose(by_geometry[name], deltas, rtol=0, atol=1e-9, err_msg=name)
+    # off: the eyeballs are skin, the target's eyes have no source eye to turn with
+    document["source"]["auto_roles"] = False
+    config.write_text(yaml.safe_dump(document))
+    off = run(load_config(config))
+    assert {n: e["role"] for n, e in off["source_mesh_roles"].items()} == dict.fromkeys(
+        SOURCE_ROLES, "skin")
+    assert off["mesh_roles"]["eyeLeft"]["role"] == "static"
 
 
 def test_on_the_mediapipe_avatar_the_hat_is_static_and_the_brows_follow(tmp_path, capsys):
