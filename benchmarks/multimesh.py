@@ -20,6 +20,7 @@ Every mesh also carries the avatar's own ``jawOpen`` (ICT's jawOpen.obj, sampled
 a cloned ``jawOpen`` replaces it, and the report says so.
 
     python -m benchmarks.multimesh [--skin-vertices 4000] [--json benchmarks/results/multimesh.json]
+    python -m benchmarks.multimesh --usd   # the same avatar as one USD stage (build_usd_avatar)
 
 prints per mesh: vertices, role, the largest motion of each shape (static: exactly 0), and the
 world-space bounding boxes of the GLB and the USD output, read back (they must agree).
@@ -349,6 +350,8 @@ def main(argv=None) -> int:
     parser.add_argument("--folder", type=Path, default=REPO / "benchmarks" / "results" /
                         "multimesh")
     parser.add_argument("--json", type=Path)
+    parser.add_argument("--usd", action="store_true",
+                        help="the avatar as one USD stage (build_usd_avatar), not glTF")
     parser.add_argument("--roles", action="store_true",
                         help="only the role rules on the production and the raw full head")
     args = parser.parse_args(argv)
@@ -367,7 +370,7 @@ def main(argv=None) -> int:
 
         data = ict()
         skin = complete(remesh(data.points[:SKIN], data.skin_triangles, args.skin_vertices))
-    built = build_avatar(args.folder, skin)
+    built = (build_usd_avatar if args.usd else build_avatar)(args.folder, skin)
     started = time.perf_counter()
     report = run(load_config(write_config(args.folder, built)))
     seconds = time.perf_counter() - started
