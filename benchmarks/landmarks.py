@@ -10,7 +10,9 @@
    the rows say so; identities 1004-1006, the full head and the MediaPipe face are held out.
 2. What it costs the clone: benchmark cases (benchmarks/cases.py) cloned with the known
    feature points, with points detected on both faces, and with the source's known points and
-   the target's detected ones (a rigged source, a new target); motion error side by side.
+   the target's detected ones (a rigged source, a new target); motion error side by side, and
+   how differently the two detections miss (the median "disagreement" of the two faces' offsets
+   from their known points, in each face's frame: what the clone's error follows).
 3. Time: ``import mediapipe`` on its own, then detection of a ~10k-vertex head (ICT remeshed
    to 10,000 skin vertices plus its eyes), median of 3 runs after a first one that builds the
    model; wall clock and CPU time.
@@ -128,12 +130,33 @@ def _motion(case, source_points: dict, target_points: dict) -> float:
     return float(metrics["overall"]["motion"])
 
 
+def offsets(vertices: np.ndarray, known: dict[str, int], found, fdps) -> dict:
+    """FDP -> (3,) the detected point minus the known one in the face's own frame (left, up,
+    gaze), in eye-corner distances."""
+    scale = float(np.linalg.norm(vertices[known["3.7"]] - vertices[known["3.12"]]))
+    frame = np.stack([np.cross(found.up, found.gaze), found.up, found.gaze])
+    return {f: frame @ (vertices[found.points[f]] - vertices[known[f]]) / scale
+            for f in fdps if f in known and f in found.points}
+
+
+def disagreement(case, source, target) -> float:
+    """Median over the fitted FDPs of how differently the two detections miss: |offset on the
+    source - offset on the target|, each in its face's frame and eye-corner distance. A clone
+    follows this, not the accuracy: points detected on the source and copied by index onto the
+    warp case's target (same mesh) cost 1.27 % motion error against 1.20 % with the known ones,
+    while detected on each face they cost 3.18 % (decision 017)."""
+    a = offsets(case.source.points, dict(case.source.landmarks), source, case.fit_fdps)
+    b = offsets(case.target.points, dict(case.target.landmarks), target, case.fit_fdps)
+    return float(np.median([np.linalg.norm(a[f] - b[f]) for f in a if f in b]))
+
+
 def motion(names: list[str]) -> list[dict]:
     rows = []
     for name in names:
         case = CASES[name]()
-        detected_source = detect_landmarks(case.source.points, case.source.triangles).points
-        detected_target = detect_landmarks(case.target.points, case.target.triangles).points
+        source_found = detect_landmarks(case.source.points, case.source.triangles)
+        target_found = detect_landmarks(case.target.points, case.target.triangles)
+        detected_source, detected_target = source_found.points, target_found.points
         known = _motion(case, dict(case.source.landmarks), dict(case.target.landmarks))
         missing = sorted(set(REQUIRED_FDPS) - (set(detected_source) & set(detected_target)))
         detected = None if missing else _motion(case, detected_source, detected_target)
@@ -147,7 +170,8 @@ def motion(names: list[str]) -> list[dict]:
                      "target_detected_motion": target_only,
                      "target_ratio": target_only / known
                      if target_only is not None and known > 1e-9 else None,
-                     "target_required_median": summary(error)["required_median"]})
+                     "target_required_median": summary(error)["required_median"],
+                     "disagreement": disagreement(case, source_found, target_found)})
         shown = f"{detected:.2f} %" if detected is not None else f"not placed: {missing}"
         print(f"  {name}: motion {known:.2f} % known, {shown} detected on both, "
               f"{target_only if target_only is None else round(target_only, 2)} % detected "
@@ -200,8 +224,8 @@ def print_tables(record: dict) -> None:
               f"{r['seconds']:.1f} |")
     if record["motion"]:
         print("\n| case | motion error, known points | detected on both faces | ratio | "
-              "known on the source, detected on the target | ratio |")
-        print("|---|---|---|---|---|---|")
+              "known on the source, detected on the target | ratio | disagreement |")
+        print("|---|---|---|---|---|---|---|")
         for r in record["motion"]:
             ratio = "-" if r["ratio"] is None else f"{r['ratio']:.2f}x"
             shown = (f"{r['detected_motion']:.2f} %" if r["detected_motion"] is not None
@@ -210,8 +234,10 @@ def print_tables(record: dict) -> None:
             target_shown = "-" if target is None else f"{target:.2f} %"
             target_ratio = ("-" if r.get("target_ratio") is None
                             else f"{r['target_ratio']:.2f}x")
+            apart = ("-" if r.get("disagreement") is None
+                     else f"{100 * r['disagreement']:.2f} %")
             print(f"| {r['case']} | {r['known_motion']:.2f} % | {shown} | {ratio} | "
-                  f"{target_shown} | {target_ratio} |")
+                  f"{target_shown} | {target_ratio} | {apart} |")
     t = record["timing"]
     if t:
         cpu = f", {t['cpu_s']:.2f} s of CPU" if "cpu_s" in t else ""

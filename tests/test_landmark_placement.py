@@ -75,3 +75,65 @@ def test_brow_rays_start_from_their_landmark_moved_across_the_image():
     # every brow point moves up (MediaPipe puts them low); the ray table points at the copies
     assert all(y > 0 for _, y in detect.BIAS.values())
     assert {detect._RAY[f] for f in detect.BIAS} == set(range(478, 478 + len(detect.BIAS)))
+
+
+def _slit_face():
+    """A face plane (z = 0, 0.05 apart) with a mouth slit |x| < 0.275, |y| < 0.04: its rim is
+    x = +-0.3 at the ends and y = +-0.05 above and below."""
+    step, half = 0.05, 1.0
+    count = int(round(2 * half / step)) + 1
+    axis = np.linspace(-half, half, count)
+    x, y = np.meshgrid(axis, axis)
+    grid = np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], axis=1)
+    keep = ~((np.abs(grid[:, 0]) < 0.275) & (np.abs(grid[:, 1]) < 0.04))
+    index = np.full(len(grid), -1)
+    index[keep] = np.arange(keep.sum())
+    faces = []
+    for row in range(count - 1):
+        for col in range(count - 1):
+            a, b = row * count + col, row * count + col + 1
+            c, d = a + count, b + count
+            if min(index[[a, b, c, d]]) >= 0:
+                faces += [(index[a], index[b], index[d]), (index[a], index[d], index[c])]
+    return grid[keep], np.array(faces)
+
+
+def _hits_at(scene, rays_per_view: list[dict[int, tuple[float, float]]]) -> detect._Hits:
+    """One view per dict: ray index -> (x, y) of a ray along -z; every other ray misses."""
+    hits = detect._Hits()
+    count = 478 + len(detect.BIAS)
+    for rays in rays_per_view:
+        origins = np.tile([50.0, 50.0, 5.0], (count, 1))
+        for ray, (x, y) in rays.items():
+            origins[ray] = [x, y, 5.0]
+        directions = np.tile([0.0, 0.0, -1.0], (count, 1))
+        cast = scene.cast(origins, directions)
+        hits.points.append(cast.point)
+        hits.triangles.append(cast.triangle)
+        hits.facing.append(cast.facing)
+        hits.origins.append(origins)
+        hits.directions.append(directions)
+    return hits
+
+
+def test_a_corner_keeps_its_skin_hits_and_a_contour_point_pools_them_with_the_rim():
+    """2.4 (inner lip corner): two views land on the skin past the slit's end, three look
+    through the slit; the skin hits give the corner (the rim beside the rays through it would
+    be the upper or lower lip, 0.1 from it). 2.2 (upper inner lip): three views through the slit
+    snap to the upper rim at x = 0, 0.05, 0.1, two land on the skin above at x = 0.1, 0.15;
+    the median of all five is at x = 0.1 (of the rim alone it would be 0.05)."""
+    from fmc_pipeline.landmarks.render import Scene
+
+    vertices, faces = _slit_face()
+    scene = Scene(vertices, faces)
+    corner, lip = detect._RAY["2.4"], detect._RAY["2.2"]
+    views = [{corner: (0.31, 0.01), lip: (0.1, 0.07)}, {corner: (0.31, -0.01), lip: (0.15, 0.07)},
+             {corner: (0.2, 0.0), lip: (0.0, 0.0)}, {corner: (0.2, 0.01), lip: (0.05, 0.0)},
+             {corner: (0.2, -0.01), lip: (0.1, 0.0)}]
+    points, diagnostics, _ = detect._place(scene, _hits_at(scene, views), 1.0,
+                                           np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0]))
+    assert np.allclose(vertices[points["2.4"]], [0.3, 0.0, 0.0])
+    assert diagnostics["2.4"].snapped == "nearest vertex"
+    assert diagnostics["2.4"].views == 2
+    assert np.allclose(vertices[points["2.2"]], [0.1, 0.05, 0.0])
+    assert diagnostics["2.2"].snapped == "opening boundary"

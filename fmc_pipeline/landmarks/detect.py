@@ -29,8 +29,11 @@ eye-corner distance, with misses over the openings):
 4. *Map and snap.* MediaPipe index -> FDP as on the canonical face, where vertex i is landmark i
    (configs/sample/mediapipe_face.landmarks.json, docs/landmarks.md); the nearest skin vertex,
    each FDP its own; the nose tip the most frontal skin vertex near it; the jaw corners
-   (2.13/2.14, on the outline) are not detected. Eye and inner-lip points whose rays pass
-   through an opening of the mesh snap to the opening's boundary; the pupils (refined iris
+   (2.13/2.14, on the outline) are not detected. Eye and inner-lip points whose rays mostly
+   pass through an opening of the mesh take the opening's boundary beside those rays, pooled
+   with the views that landed on the skin (one view more or less then moves the point a
+   little instead of switching how it is placed); eye and lip corners keep their skin hits
+   whenever they have any (CORNER_FDPS); the pupils (refined iris
    centres) to the front pole of the eye mesh they hit, and are left out when the eyes are not
    separate meshes.
 
@@ -101,6 +104,12 @@ _RAY = {**{f: i for f, i in MEDIAPIPE_INDEX.items() if f not in BIAS},
         **{f: 478 + k for k, f in enumerate(BIAS)}}
 OPENING_FDPS = frozenset({"2.2", "2.3", "2.4", "2.5", "2.6", "2.7", "2.8", "2.9",
                           "3.1", "3.2", "3.3", "3.4", "3.7", "3.8", "3.11", "3.12"})
+# Corners of the eyes and of the inner lips: where the lids or lips meet, so a ray near one lands
+# on the skin on one side or the other; the snap beside a ray through the opening (front-most
+# vertex, above or below it) has no side for them and took a lid vertex 5-7 % of the eye-corner
+# distance off (3.12 on the warped ICT face, identity 1004, the full head) where most views
+# looked through the eye. A corner keeps its skin hits whenever it has any (decision 017).
+CORNER_FDPS = frozenset({"2.4", "2.5", "3.7", "3.8", "3.11", "3.12"})
 # Landmarks that give the face's frame: eye corners, chin (152) and forehead top (10).
 _LEFT_EYE, _RIGHT_EYE, _CHIN, _TOP = (263, 362), (33, 133), 152, 10
 
@@ -498,9 +507,11 @@ def _place(scene: Scene, hits: _Hits, scale: float, up: np.ndarray,
             # through the opening: past the skin onto another mesh, nothing, or the inside
             through = (hit_component != skin) | (facing[:, index] < 0)
             candidates = points[good & ~through, index]
-            if fdp in OPENING_FDPS and through.sum() > (good & ~through).sum():
+            corner_on_skin = fdp in CORNER_FDPS and len(candidates)
+            if fdp in OPENING_FDPS and through.sum() > len(candidates) and not corner_on_skin:
                 # Most rays pass through the opening (a slit or a hole): take the front-most
-                # skin vertex beside each ray, on the side of the opening the FDP belongs to.
+                # skin vertex beside each ray, on the side of the opening the FDP belongs to,
+                # pooled with the rays that did land on the skin (module docstring, 4).
                 side = 1.0 if fdp in UPPER_FDPS else -1.0 if fdp in LOWER_FDPS else 0.0
                 snapped = []
                 for reach in (1, 2, 4):  # a coarse mesh's edge may sit further from the ray
@@ -514,7 +525,8 @@ def _place(scene: Scene, hits: _Hits, scale: float, up: np.ndarray,
                     snapped = [i for i in snapped if i is not None]
                     if snapped:
                         break
-                candidates = scene.vertices[snapped] if snapped else candidates
+                if snapped:
+                    candidates = np.concatenate([candidates, scene.vertices[snapped]])
                 how = "opening boundary"
         if not len(candidates):
             continue
