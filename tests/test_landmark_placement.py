@@ -137,3 +137,40 @@ def test_a_corner_keeps_its_skin_hits_and_a_contour_point_pools_them_with_the_ri
     assert diagnostics["2.4"].views == 2
     assert np.allclose(vertices[points["2.2"]], [0.1, 0.05, 0.0])
     assert diagnostics["2.2"].snapped == "opening boundary"
+
+
+def test_the_nose_base_is_the_deepest_point_behind_the_chord_from_nose_tip_to_upper_lip():
+    """A midline profile (y up, z out of the face) extruded across x: nose tip (0.5, 1.0),
+    subnasale corner (0.2, 0.6), upper lip (0.0, 0.8). A dent beside the midline (x = 0.6, a
+    "nostril") is deeper but not on the chord's plane, so the rays do not see it."""
+    from fmc_pipeline.landmarks.render import Scene
+
+    profile = np.array([[0.9, 0.4], [0.5, 1.0], [0.2, 0.6], [0.0, 0.8], [-0.5, 0.4]])
+    ys = np.concatenate([np.linspace(a[0], b[0], 13)[:-1] for a, b in zip(profile, profile[1:])]
+                        + [profile[-1:, 0]])
+    zs = np.interp(-ys, -profile[:, 0], profile[:, 1])
+    xs = np.linspace(-1.0, 1.0, 21)
+    x, row = np.meshgrid(xs, np.arange(len(ys)))
+    vertices = np.stack([x.ravel(), ys[row.ravel()], zs[row.ravel()]], axis=1)
+    dent = (np.abs(vertices[:, 0] - 0.6) < 0.15) & (np.abs(vertices[:, 1] - 0.2) < 0.15)
+    vertices[dent, 2] -= 0.5
+    faces = []
+    for r in range(len(ys) - 1):
+        for c in range(len(xs) - 1):
+            a, b = r * len(xs) + c, r * len(xs) + c + 1
+            faces += [(a, b + len(xs), b), (a, a + len(xs), b + len(xs))]
+    scene = Scene(vertices, np.array(faces))
+    up, gaze = np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0])
+    facing = scene.face_normals[:, 2].mean()
+    assert facing > 0  # the profile's triangles face the viewer
+    combined = {"9.3": (np.array([0.0, 0.5, 1.0]), 9, 0.0, "most frontal", 4),
+                "8.1": (np.array([0.0, 0.0, 0.8]), 9, 0.0, "nearest vertex", 0),
+                "9.15": (np.array([0.0, 0.35, 0.85]), 7, 0.01, "nearest vertex", 2)}
+    on_skin = np.ones(len(scene.faces), dtype=bool)
+    point, count, spread, how, index = detect._nose_base(scene, on_skin, combined, up, gaze)
+    assert np.allclose(point, [0.0, 0.2, 0.6], atol=0.02)
+    assert (count, spread, how, index) == (7, 0.01, "nose base", 2)
+    # no corner behind the chord (a straight stretch of the profile): the detected point stays
+    straight = {**combined, "9.3": (np.array([0.0, 0.0, 0.8]), 9, 0.0, "most frontal", 4),
+                "8.1": (np.array([0.0, -0.4, 0.48]), 9, 0.0, "nearest vertex", 0)}
+    assert detect._nose_base(scene, on_skin, straight, up, gaze)[3] == "nearest vertex"

@@ -28,7 +28,8 @@ eye-corner distance, with misses over the openings):
    median (another surface in front: hidden).
 4. *Map and snap.* MediaPipe index -> FDP as on the canonical face, where vertex i is landmark i
    (configs/sample/mediapipe_face.landmarks.json, docs/landmarks.md); the nearest skin vertex,
-   each FDP its own; the nose tip the most frontal skin vertex near it; the jaw corners
+   each FDP its own; the nose tip the most frontal skin vertex near it, the nose base (9.15)
+   the concave corner of the profile between it and the upper lip; the jaw corners
    (2.13/2.14, on the outline) are not detected. Eye and inner-lip points whose rays mostly
    pass through an opening of the mesh take the opening's boundary beside those rays, pooled
    with the views that landed on the skin (one view more or less then moves the point a
@@ -134,6 +135,7 @@ FRONTAL = 0.7              # a face found in a view must look at it within ~45 d
 FACE_MARGIN = 0.25          # framing around the detected face, of its extent
 NOSE_REACH = 0.25           # x eye-corner distance: the nose tip is the most frontal skin
 #                             vertex this near the detected one (decision 017)
+NOSE_BASE_RAYS = 41         # rays along the chord nose tip - upper lip that find 9.15
 
 
 @dataclass(frozen=True)
@@ -147,7 +149,7 @@ class PointDiagnostics:
     spread: float       # median distance of those hits from their median, x eye-corner dist.
     offset: float       # from the combined point to the chosen vertex, x eye-corner distance
     snapped: str        # "nearest vertex" | "opening boundary" | "eye front pole" |
-    #                     "most frontal" (the nose tip)
+    #                     "most frontal" (the nose tip) | "nose base" (9.15)
 
 
 @dataclass(frozen=True)
@@ -535,6 +537,8 @@ def _place(scene: Scene, hits: _Hits, scale: float, up: np.ndarray,
     if gaze is not None and "9.3" in combined:
         combined["9.3"] = _nose_tip(scene.vertices, skin_vertices, combined["9.3"], gaze,
                                     NOSE_REACH * scale)
+    if gaze is not None and all(f in combined for f in ("9.15", "9.3", "8.1")):
+        combined["9.15"] = _nose_base(scene, tri_component == skin, combined, up, gaze)
     return _assign(scene, combined, component, skin_vertices, skin_tree, scale, up)
 
 
@@ -549,6 +553,38 @@ def _nose_tip(vertices: np.ndarray, skin: np.ndarray, placed: tuple, gaze: np.nd
         return placed
     tip = vertices[near[np.argmax(vertices[near] @ gaze)]]
     return tip, count, spread, "most frontal", index
+
+
+def _nose_base(scene: Scene, on_skin: np.ndarray, combined: dict, up: np.ndarray,
+               gaze: np.ndarray, rays: int = NOSE_BASE_RAYS) -> tuple:
+    """9.15 is the concave corner of the midline profile between the nose tip 9.3 and the
+    upper lip 8.1 (subnasale; the rule the sample's points were derived by, docs/landmarks.md).
+    Rays from the front and below (45 degrees: the corner faces that way) through the chord
+    9.3-8.1, the hit deepest behind the chord. MediaPipe's landmark 2 lands on the columella or
+    the lip, up to 13 % of the eye-corner distance off (identity 1004); rays through the
+    chord see only the midline's outside, never the inside of a nostril (decision 017)."""
+    placed = combined["9.15"]
+    tip, lip = combined["9.3"][0], combined["8.1"][0]
+    chord = lip - tip
+    length = float(np.linalg.norm(chord))
+    if length <= 0:
+        return placed
+    chord = chord / length
+    direction = -(gaze - up) / np.linalg.norm(gaze - up)
+    along = tip + np.outer(np.linspace(0.05, 0.95, rays), lip - tip)
+    hits = scene.cast(along - direction * 2 * length, np.tile(direction, (rays, 1)))
+    ok = (hits.triangle >= 0) & (hits.facing > 0)
+    ok[ok] &= on_skin[hits.triangle[ok]]
+    if not ok.any():
+        return placed
+    rel = hits.point[ok] - tip
+    across = rel - np.outer(rel @ chord, chord)
+    outward = gaze - chord * float(gaze @ chord)  # in the profile's plane, out of the face
+    depth = -(across @ (outward / np.linalg.norm(outward)))
+    if depth.max() <= 0.01 * length:
+        return placed  # no concave corner: keep the detected point
+    _, count, spread, _, index = placed
+    return hits.point[ok][int(np.argmax(depth))], count, spread, "nose base", index
 
 
 def _stop(vertices: np.ndarray, pool: np.ndarray, hit: np.ndarray, origin: np.ndarray,
