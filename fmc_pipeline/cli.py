@@ -9,7 +9,6 @@ errors.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import threading
 from collections.abc import Sequence
@@ -342,29 +341,10 @@ def _stopped(interrupt: KeyboardInterrupt) -> int:
     return 143 if name == "SIGTERM" else 130
 
 
-# The BLAS thread-count variables a user may set; when none is, a fresh process uses one thread.
-_BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS")
-
-
-def _one_blas_thread() -> None:
-    """One BLAS thread unless the environment says otherwise, set before numpy loads BLAS.
-
-    The method's dense products and solves are small (G's 60-odd centres by a few thousand
-    points, a 63 x 63 system), so BLAS threads cost more in waking and waiting than they give:
-    measured on a whole run (ICT's 53 shapes onto its 50 % remesh, writing .glb + .usdc), one
-    thread took 0.82x the CPU and 0.87x the wall time of the default two, with the same bytes
-    written. Child processes inherit it; a batch's pool workers set their own share
-    (batch/worker.py). Called in a process that has loaded numpy already (a test, a script
-    calling :func:`main`), it changes nothing.
-    """
-    if "numpy" in sys.modules or any(name in os.environ for name in _BLAS_THREAD_VARIABLES):
-        return
-    os.environ["OPENBLAS_NUM_THREADS"] = "1"
-    os.environ["MKL_NUM_THREADS"] = "1"
-
-
 def main(argv: Sequence[str] | None = None) -> int:
-    _one_blas_thread()
+    from .blas_threads import one_thread_before_numpy
+
+    one_thread_before_numpy()
     try:
         args = build_parser().parse_args(argv)
     except SystemExit as done:  # --help, --version, or a usage error (argparse printed it)

@@ -1,6 +1,6 @@
-"""BLAS threads: one per run by default (cli._one_blas_thread), each batch worker's share of the
-cores (batch/worker.py); the user's own setting always wins. Checked in fresh processes, with
-threadpoolctl reading the loaded BLAS libraries' real thread counts."""
+"""BLAS threads (fmc_pipeline/blas_threads.py): one for a run and for each batch worker, unless
+the user's environment sets a count. Checked in fresh processes, with threadpoolctl reading the
+loaded BLAS libraries' real thread counts."""
 
 import json
 import os
@@ -9,9 +9,8 @@ import sys
 
 import numpy as np
 
-from fmc_pipeline.batch.executors import blas_threads_for
+from fmc_pipeline.blas_threads import VARIABLES
 
-VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 REPORT = ("import json, threadpoolctl\n"
           "print(json.dumps([i['num_threads'] for i in threadpoolctl.threadpool_info()"
           " if i['user_api'] == 'blas']))\n")
@@ -43,10 +42,10 @@ def test_main_in_a_process_with_numpy_loaded_leaves_the_environment_alone(monkey
     assert not any(name in os.environ for name in VARIABLES)
 
 
-def test_a_pool_worker_keeps_blas_to_its_share_of_the_cores():
-    """Two workers on two cores each get one BLAS thread (worker.init_local_worker)."""
-    assert blas_threads_for(2, cores=2) == 1 and blas_threads_for(1, cores=2) == 2
-    assert blas_threads_for(3, cores=8) == 2 and blas_threads_for(16, cores=8) == 1
+def test_a_pool_worker_uses_one_blas_thread_unless_the_user_sets_one():
+    """The worker starts with numpy loaded (the forkserver imported the pipeline), so the limit
+    is set through threadpoolctl (worker.init_local_worker)."""
     start = "import numpy, scipy.linalg\nfrom fmc_pipeline.batch.worker import init_local_worker\n"
     assert min(_blas_threads(start)) >= 2
-    assert set(_blas_threads(start + "init_local_worker(1)\n")) == {1}
+    assert set(_blas_threads(start + "init_local_worker()\n")) == {1}
+    assert set(_blas_threads(start + "init_local_worker()\n", OPENBLAS_NUM_THREADS="2")) == {2}

@@ -28,18 +28,13 @@ def core_count() -> int:
         return os.cpu_count() or 1
 
 
-def blas_threads_for(workers: int, cores: int | None = None) -> int:
-    """BLAS threads per worker when ``workers`` share the machine's cores."""
-    return max(1, (cores or core_count()) // workers)
-
-
 class LocalPool:
     """A pool of worker processes on this machine.
 
     Workers are forked from a forkserver that has imported the pipeline once, so each starts in
     milliseconds and none inherits the driver's threads. A worker that dies (killed for memory)
     breaks a ``ProcessPoolExecutor``; its unfinished items then get one more try on a new pool,
-    and fail if they break that one too. Each worker's BLAS gets its share of the cores
+    and fail if they break that one too. Each worker's BLAS gets one thread
     (worker.init_local_worker), so the workers never ask for more threads than there are cores.
     """
 
@@ -53,8 +48,7 @@ class LocalPool:
         context = multiprocessing.get_context("forkserver")
         context.set_forkserver_preload(["fmc_pipeline.batch.worker"])
         return ProcessPoolExecutor(max_workers=size, mp_context=context,
-                                   initializer=init_local_worker,
-                                   initargs=(blas_threads_for(size),))
+                                   initializer=init_local_worker)
 
     def run(self, payloads: list[Payload]) -> Iterator[dict[str, Any]]:
         tries = {p["name"]: 0 for p in payloads}

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from .. import budgets
+from ..blas_threads import one_thread_now
 from ..config import config_from_data
 from ..io import trust
 from ..outputs import clean
@@ -33,28 +34,17 @@ _EXIT_ON_INTERRUPT = False
 _BLAS_LIMIT = None
 
 
-def init_local_worker(blas_threads: int | None = None) -> None:
+def init_local_worker() -> None:
     """A local pool worker: Ctrl-C is the driver's to handle; the driver's SIGTERM (stopping
     the batch) ends the item being run cleanly (its staged files removed), then the process.
-
-    blas_threads : the worker's share of the cores for BLAS/LAPACK (threadpoolctl). The matrix
-        products and solves of a clone are small (G's 60-odd centres), so BLAS threads mostly
-        wait for each other, and two workers on two cores each starting two threads fight over
-        them: measured on the batch benchmark's items, 1.55 s of CPU an item with the default
-        threads against 1.17 s with one, the same bytes written. Dask's nanny sets the same
-        limit (``OPENBLAS_NUM_THREADS=1``) for its workers.
-    """
+    BLAS gets one thread unless the environment says otherwise (fmc_pipeline/blas_threads.py;
+    the forkserver loaded numpy before the worker started, so threadpoolctl sets it; Dask's
+    nanny starts its workers with ``OPENBLAS_NUM_THREADS=1`` already)."""
     global _EXIT_ON_INTERRUPT, _BLAS_LIMIT
     _EXIT_ON_INTERRUPT = True
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, _interrupt)
-    if blas_threads is not None:
-        try:
-            from threadpoolctl import threadpool_limits
-        except ImportError:  # an environment installed before it was a dependency: the
-            return           # default threads are slower, never wrong
-        # kept: the limit holds while the object lives (it is never restored in a worker)
-        _BLAS_LIMIT = threadpool_limits(limits=blas_threads, user_api="blas")
+    _BLAS_LIMIT = one_thread_now()  # kept: the limit holds while the object lives
 
 
 def _interrupt(signum, frame) -> None:
