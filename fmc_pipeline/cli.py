@@ -91,6 +91,11 @@ def _run(args) -> int:
     if chosen:
         _say(args.quiet, "mesh roles from the geometry (the report says why; parts override): "
                          + ", ".join(f"{mesh} {role}" for mesh, role in chosen.items()))
+    chosen = {m: r["role"] for m, r in report.get("source_mesh_roles", {}).items()
+              if r["from"] == "geometry"}
+    if chosen:
+        _say(args.quiet, "source mesh roles from the geometry (not skin: a source part): "
+                         + ", ".join(f"{mesh} {role}" for mesh, role in chosen.items()))
     for warning in report["warnings"]:
         _say(args.quiet, f"warning: {warning}")
     detected = list(report.get("landmarks_detected", {}).values())

@@ -76,7 +76,7 @@ def test_the_default_roles_clone_what_the_hand_written_config_clones(ict_runs):
     assert np.abs(by_geometry["eyeBlink_L"][groups["occlusion"]]).max() > 0.002
 
 
-def test_a_multi_mesh_source_needs_no_parts_either(ict_runs, tmp_path):
+def test_a_multi_mesh_source_needs_no_parts_either(ict_runs, tmp_path, capsys):
     """The ICT sample as three meshes (face, two eyeballs) and the avatar with no parts at all:
     the source's eyes are found (source_mesh_roles) and left out of its skin as the
     hand-written ranges leave them, the target's eyes pair with them, and the clone is the
@@ -87,7 +87,12 @@ def test_a_multi_mesh_source_needs_no_parts_either(ict_runs, tmp_path):
     document = yaml.safe_load(config.read_text())
     del document["parts"]
     config.write_text(yaml.safe_dump(document))
-    report = run(load_config(config))
+    from fmc_pipeline.cli import main
+
+    assert main(["run", str(config)]) == 0
+    assert ("source mesh roles from the geometry (not skin: a source part): face skin, "
+            "eyeLeft rigid, eyeRight rigid") in capsys.readouterr().out
+    report = json.loads(load_config(config).report.read_text())
     assert {n: e["role"] for n, e in report["source_mesh_roles"].items()} == SOURCE_ROLES
     assert all(e["from"] == "geometry" for e in report["source_mesh_roles"].values())
     roles = report["mesh_roles"]

@@ -729,12 +729,15 @@ def read_prims(prims: Sequence[Usd.Prim], file: str | None = None) -> FaceAsset:
     stage = prims[0].GetStage()
     root = stage.GetRootLayer()
     file = file or (root.realPath or root.identifier)
-    assets = [read_prim(prim, file) for prim in prims]
+    assets, names_seen, total = [], {}, 0
+    for prim in prims:  # the budgets count the whole asset, mesh by mesh as it is read
+        assets.append(read_prim(prim, file))
+        total += assets[-1].mesh.vertex_count
+        names_seen.update(dict.fromkeys(s.name for s in assets[-1].blendshapes))
+        budgets.check_shape_memory(len(names_seen), total, file=file)
     counts = [a.mesh.vertex_count for a in assets]
     starts = tuple(int(x) for x in np.concatenate([[0], np.cumsum(counts)]))
-    total = starts[-1]
-    order = list(dict.fromkeys(s.name for a in assets for s in a.blendshapes))
-    budgets.check_shape_memory(len(order), total, file=file)
+    order = list(names_seen)
     worlds = [a.document.local_to_world for a in assets]
     names = _piece_names([str(p.GetPath()) for p in prims])
     points, counts_all, indices_all, groups = [], [], [], {}

@@ -9,6 +9,7 @@ the inbetween) and ``hat`` (no shapes, at the root of the asset).
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -16,6 +17,7 @@ import numpy as np
 import pytest
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
 
+from fmc_pipeline import budgets
 from fmc_pipeline.errors import AssetError
 from fmc_pipeline.io import ReadOptions, read_face, write_face
 from fmc_pipeline.io.trust import allowed_roots
@@ -187,6 +189,16 @@ def test_a_feature_point_on_two_meshes_is_refused(tmp_path):
         read_face(path)
     assert str(error.value).startswith(f"{path}: /Asset/Head/Eyes/eye.{LANDMARK_FDPS_ATTR}:")
     assert "feature point 2.1 is on two meshes" in str(error.value)
+
+
+def test_the_budgets_count_the_whole_asset(asset_file):
+    """Each mesh (16 points) is within a 40-vertex budget, the three together are not."""
+    with budgets.using(dataclasses.replace(budgets.Budgets(), vertices=40)):
+        assert read_face(asset_file, ReadOptions(mesh="face")).mesh.vertex_count == 16
+        with pytest.raises(AssetError) as error:
+            read_face(asset_file)
+    assert str(error.value) == (f"{asset_file}: vertices: 48 exceeds the vertices limit of 40 "
+                                "(raise it with --limit vertices=N if the input is trusted)")
 
 
 def _cloned(asset: FaceAsset) -> FaceAsset:
