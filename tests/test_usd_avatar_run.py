@@ -30,6 +30,7 @@ from fmc_pipeline.cloning.rigid import fit_rigid
 from fmc_pipeline.config import load_config
 from fmc_pipeline.io import read_face
 from fmc_pipeline.io.trust import allowed_roots
+from fmc_pipeline.landmarks import load_landmarks
 from fmc_pipeline.pipeline import run
 
 OUTPUTS = ("out/avatar.glb", "out/avatar.usda", "out/layer.usda")
@@ -95,6 +96,11 @@ def test_every_mesh_is_read_cloned_and_written(usd_runs):
         assert all(shapes in ([], sorted(report["blendshapes"])) for shapes in lists.values())
         assert lists["hat"] == [] and lists["skin"] == lists["eyeLeft"] == lists["teeth"] \
             == sorted(report["blendshapes"]), name
+    # every mesh carries its own feature points (the pupils on the eyes): they read back whole
+    marks = dict(load_landmarks(usd_runs["built"]["landmarks"]).points)
+    for name in ("out/avatar.usda", "out/layer.usda"):
+        with allowed_roots([usd_runs["folder"]]):
+            assert read_face(usd_runs["out"][name]).metadata["landmarks"] == marks, name
     # the layer writes over every mesh that had shapes (the right eye had its own jawOpen);
     # the standalone stage gives none to a mesh no shape moves
     layer = Usd.Stage.Open(str(usd_runs["out"]["out/layer.usda"]))

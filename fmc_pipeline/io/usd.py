@@ -66,7 +66,8 @@ Writing (writer options; the pipeline passes ``outputs[k].options``)
     mesh some shape moves carries the whole shape list (one consistent set per mesh, as the
     glTF writer gives every mesh the same targets), all bound to the first mesh's Skeleton and
     SkelAnimation; a mesh no shape moves (a static hat, hair) gets no shapes and no binding.
-    The feature points go on the mesh that holds them all (the skin).
+    Each mesh carries the feature points on it (the skin most, the eyes their pupils); the
+    reader puts them together again.
     A USD asset read whole is written the same way, one Mesh prim per mesh, each back in its
     own space under its own local-to-world matrix (``xformOp:transform``), with its own
     attributes and primvars.
@@ -97,7 +98,8 @@ Writing (writer options; the pipeline passes ``outputs[k].options``)
     its root layer; ``up_axis`` / ``meters_per_unit`` only fill in what the target lacks.
     A USD asset read whole gets such opinions over each of its meshes that a shape moves or
     that had shapes (each in its own space; a static mesh without shapes is left as it is),
-    the meshes of one SkelRoot bound to the first one's Skeleton and animation.
+    the meshes of one SkelRoot bound to the first one's Skeleton and animation, each mesh with
+    the feature points on it.
     The target file is never modified. Needs a target read from USD (else
     :class:`OutputError`); ``.usdz`` packages the layer with the target inside.
 
@@ -308,14 +310,17 @@ def _shaped_pieces(asset: FaceAsset, pieces) -> list[bool]:
     return shaped
 
 
-def _landmark_piece(landmarks, pieces) -> int | None:
-    """The mesh holding every feature point (the skin), if one does."""
+def _piece_landmarks(landmarks, indices: np.ndarray) -> tuple[list[str], np.ndarray] | None:
+    """The feature points on one mesh (``indices``: its sorted vertices of the face), local
+    to it; None when it has none. Each mesh carries its own (the pupils on the eyes), and the
+    reader puts them together again."""
     if landmarks is None:
         return None
-    for k, (_, indices) in enumerate(pieces):
-        if np.isin(landmarks[1], indices).all():
-            return k
-    return None
+    inside = np.isin(landmarks[1], indices)
+    if not inside.any():
+        return None
+    return ([f for f, keep in zip(landmarks[0], inside) if keep],
+            np.searchsorted(indices, landmarks[1][inside]))
 
 
 def build_standalone(asset: FaceAsset, options: Mapping[str, Any], path: Path
@@ -354,7 +359,6 @@ def _build_standalone(asset: FaceAsset, options: Mapping[str, Any], path: Path
     pieces = mesh_pieces(asset) if document is None else [(document.mesh_name,
                                                             np.arange(mesh_model.vertex_count))]
     shaped = _shaped_pieces(asset, pieces)
-    landmark_piece = _landmark_piece(landmarks, pieces)
     taken: set[str] = set()
     paths: list[Sdf.Path] = []
     prims: list[tuple[Usd.Prim, np.ndarray, list[Sdf.Path]]] = []
@@ -392,9 +396,9 @@ def _build_standalone(asset: FaceAsset, options: Mapping[str, Any], path: Path
                 primvar.Set(pv.value)
                 if pv.indices is not None:
                     primvar.SetIndices(pv.indices)
-        if landmarks is not None and (whole or k == landmark_piece):
-            local = np.searchsorted(indices, landmarks[1])
-            _author_landmarks(mesh.GetPrim(), (landmarks[0], local))
+        marks = _piece_landmarks(landmarks, indices)
+        if marks is not None:
+            _author_landmarks(mesh.GetPrim(), marks)
         if not shaped[k]:
             prims.append((mesh.GetPrim(), indices, []))
             continue
@@ -539,17 +543,16 @@ def _author_avatar(stage: Usd.Stage, asset: FaceAsset, document: UsdAvatarDocume
     """Layer mode over every mesh of a USD asset read whole: each mesh some shape moves, or
     that had shapes, gets the whole shape list in its own space (a shape it holds unchanged
     keeps its prim); a mesh neither moved nor shaped (static hair, a hat) is left as it is.
-    Meshes under one SkelRoot share the first one's Skeleton and SkelAnimation. The feature
-    points go on the mesh that holds them all."""
+    Meshes under one SkelRoot share the first one's Skeleton and SkelAnimation. Each mesh
+    carries the feature points on it."""
     if document.vertex_count != asset.mesh.vertex_count:
         raise OutputError(f"the face has {asset.mesh.vertex_count} vertices but the target's "
                           f"meshes have {document.vertex_count}", file=str(path), field="mesh")
     landmarks = _landmark_values(asset, path)
     pieces = document.mesh_pieces()
-    home = _landmark_piece(landmarks, pieces)
     skeletons: dict[Sdf.Path, Sdf.Path] = {}  # SkelRoot -> the skeleton its meshes share
     groups = []
-    for k, ((_, indices), part) in enumerate(zip(pieces, document.parts)):
+    for (_, indices), part in zip(pieces, document.parts):
         prim = _target_mesh(stage, part, len(indices), path)
         shapes = _sliced_shapes(asset, indices)
         moved = any(np.any(s.deltas) for s in shapes)
@@ -570,11 +573,10 @@ def _author_avatar(stage: Usd.Stage, asset: FaceAsset, document: UsdAvatarDocume
             if skeleton and root is not None:
                 skeletons.setdefault(root, skeleton.GetPath())
             groups.append((paths, len(indices)))
-        if landmarks is not None and k == home:
-            local_marks = (landmarks[0], np.searchsorted(indices, landmarks[1]))
-            if _read_landmarks(prim, len(indices), str(part.path)) != dict(
-                    zip(local_marks[0], local_marks[1].tolist())):
-                _author_landmarks(prim, local_marks)
+        marks = _piece_landmarks(landmarks, indices)
+        if marks is not None and _read_landmarks(prim, len(indices), str(part.path)) != dict(
+                zip(marks[0], marks[1].tolist())):
+            _author_landmarks(prim, marks)
     return groups
 
 
