@@ -127,6 +127,8 @@ class RegisterOptions:
     max_distance: float = 0.3  # x the target's ENS0
     contour_weight: float = 0.0  # lip and lid lines paired by arc length; 0 = off
     spacing: float = 0.2  # between the deformation graph's nodes, x the target's ENS0
+    fine_spacing: float = 0.14  # a last pass on a finer graph; 0 = none
+    fine_stiffness: tuple[float, ...] = (3.0, 1.0)
 
 
 @dataclass(frozen=True)
@@ -898,8 +900,9 @@ def _same_file(a: Path, b: Path) -> bool:
 def _register_options(data: dict) -> dict:
     """cloning.register's keys (schema-checked) as RegisterOptions fields."""
     types = {"enabled": bool, "iterations": int, "landmark_weight": float, "max_distance": float,
-             "contour_weight": float, "spacing": float}
+             "contour_weight": float, "spacing": float, "fine_spacing": float}
     out = {k: types[k](v) for k, v in data.items() if k in types}
-    if "stiffness" in data:
-        out["stiffness"] = tuple(float(v) for v in data["stiffness"])
+    for key in ("stiffness", "fine_stiffness"):
+        if key in data:
+            out[key] = tuple(float(v) for v in data[key])
     return out

@@ -297,6 +297,29 @@ def test_registration_is_pinned_between_people_and_on_a_remeshed_warp():
     assert error < SMALL_WARP_REMESH_REGISTERED_BOUND, error
 
 
+def test_the_fine_registration_pass_pays_between_people_and_waits_for_a_fine_enough_target():
+    """The last registration pass on a finer graph (decision 005) runs only onto another face,
+    and only where the target's median edge is at most 0.75x its spacing: the 2k CI target
+    (edges 0.14 ENS0) is too coarse for the default 0.14, and at 0.19 it runs and lowers the
+    error (measured when pinned: 7.23 -> 6.53 %)."""
+    people = case_small_people(stored_people_remesh())
+    errors = {}
+    for spacing in (0.14, 0.19):
+        result = clone(people.source, people.target, people.shapes, people.fit_fdps,
+                       CloneSettings(register_fine_spacing=spacing))
+        assert result.report["registration"]["fine_pass"] == (spacing == 0.19)
+        errors[spacing] = _motion(people, result.deltas)["motion"]
+    assert errors[0.19] < 0.95 * errors[0.14], errors
+    assert errors[0.19] < 7.2, errors  # 6.53 + 10 %
+    # a smooth deformation of the source needs no finer graph: the coarse one fits it (the
+    # cubic map's residual is under auto_residual), so the pass is not run however fine
+    warp = case_small_warp_remesh(_small())
+    result = clone(warp.source, warp.target, warp.shapes, warp.fit_fdps,
+                   CloneSettings(register_fine_spacing=0.25))
+    assert result.report["transport"]["smooth_map_residual"] < 0.01
+    assert not result.report["registration"]["fine_pass"]
+
+
 def test_sliding_feature_points_earns_its_keep_on_a_coarse_target():
     """Decision 004: with the target's feature points held on their vertices, G bends to reach
     their quantisation error (3.49 % against 1.66 % when pinned)."""

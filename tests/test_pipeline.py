@@ -93,7 +93,7 @@ def test_every_cloning_option_reaches_the_core(workspace):
                "smoothing": 0.5, "transport": "rotation", "auto_residual": 0.02,
                "register": {"enabled": False, "stiffness": [10, 1], "iterations": 2,
                             "landmark_weight": 0.5, "max_distance": 0.2, "contour_weight": 3,
-                            "spacing": 0.3},
+                            "spacing": 0.3, "fine_spacing": 0.1, "fine_stiffness": [2, 0.5]},
                "interior": {"enabled": False, "max_distance": 0.5, "fade": 2.0, "width": 0.2},
                "contact": False}
     settings = settings_from(load_config(workspace.config(cloning=cloning)))
@@ -104,6 +104,7 @@ def test_every_cloning_option_reaches_the_core(workspace):
         projection_closest_ratio=0.0, transport="rotation", auto_residual=0.02, register=False,
         register_stiffness=(10.0, 1.0), register_iterations=2, register_landmark_weight=0.5,
         register_max_distance=0.2, register_contour_weight=3.0, register_spacing=0.3,
+        register_fine_spacing=0.1, register_fine_stiffness=(2.0, 0.5),
         interior=False, interior_max_distance=0.5, interior_fade=2.0, interior_width=0.2,
         contact=False)
     defaults = CloneSettings()

@@ -88,6 +88,9 @@ class CloneSettings:
     register_max_distance: float = 0.3
     register_contour_weight: float = 0.0
     register_spacing: float = 0.2
+    # then a finer graph (0 = none), at its own stiffness levels, where the target is fine enough
+    register_fine_spacing: float = 0.14
+    register_fine_stiffness: tuple[float, ...] = (3.0, 1.0)
     # How motion is carried (docs/decisions/006): "morph" (through G, the paper), "registered"
     # (G composed with the registration's local linear map), "rotation" (the source delta turned
     # into G's local frame, its length kept), "smooth" (through the Jacobian of a cubic
@@ -355,6 +358,8 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
     # of the target skin onto it (section 6; the paper projects onto the fitted source).
     fitted_source = rbf(source.points)
     registered = fitted_source
+    fine_pass = False
+    coarse_residual = None
     if settings.register:
         landmark_vertices = np.array(sorted(pairs.fixed))
         registration = register(
@@ -370,6 +375,34 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
                         target_openings, target.points, source_fapu)
             if settings.register_contour_weight > 0 else None)
         registered = registration.points
+        # A last pass on a finer graph from where the coarse one left off, at low stiffness
+        # only, where the target is another face, not a smooth deformation of the source (the
+        # cubic map of `transport: auto` leaves more than auto_residual): between people the
+        # coarse graph cannot shape the lips, lids and nose sides (its lips were worse than
+        # without the registration on people_1002), while on a warp or a remesh the coarse
+        # graph already fits and a finer one moved a mouth corner (remesh 200 %: worst vertex
+        # 0.25 -> 0.65 % of the diagonal; decision 005). And only onto a target whose mesh is
+        # finer than that graph (median edge at most 0.75x its spacing): a graph as fine as the
+        # target's mesh follows its facets (the CI-size 2k targets, edges 0.14-0.16 ENS0, lost
+        # 10-80 % with it).
+        coarse_residual = (smooth_map(source.points, registered, source_triangles).residual
+                           / target_fapu.ens0)
+        fine_spacing = settings.register_fine_spacing * target_fapu.ens0
+        edges = target_triangles[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+        if fine_spacing > 0 and coarse_residual > settings.auto_residual and \
+                0.75 * fine_spacing >= float(np.median(
+                row_lengths(target.points[edges[:, 0]] - target.points[edges[:, 1]]))):
+            fine = tuple(settings.register_fine_stiffness)
+            registered = register(
+                registered, source_triangles, target_surface,
+                (landmark_vertices, np.array([pairs.fixed[v] for v in landmark_vertices])),
+                list(zip(source_labels, target_labels)),
+                RegisterSettings(fine, settings.register_iterations,
+                                 settings.register_landmark_weight * fine[0]
+                                 / settings.register_stiffness[0],
+                                 settings.register_max_distance * target_fapu.ens0,
+                                 spacing=fine_spacing)).points
+            fine_pass = True
     registered_at = time.perf_counter()
     fitted_surface = Surface(registered, source_triangles)
     target_vertices = np.flatnonzero(target_skin)
@@ -401,7 +434,10 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
         # carries motion through its own Jacobian (the polynomial's: G's without its local
         # wiggles at the feature points); another face keeps the motion's length (rotation).
         smooth = smooth_map(source.points, registered, source_triangles)
-        residual = smooth.residual / target_fapu.ens0
+        # decided on the coarse registration's map when there is one (the fine pass runs only
+        # for another face, and would fit it closer)
+        residual = (smooth.residual / target_fapu.ens0 if coarse_residual is None
+                    else coarse_residual)
         chosen = ("smooth" if settings.transport == "smooth"
                   or residual <= settings.auto_residual else "rotation")
         transport_report = {"chosen": chosen, "smooth_map_residual": residual}
@@ -522,6 +558,7 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
                   for part in parts},
         "timings_s": {"fit": fitted_at - started, "register": registered_at - fitted_at,
                       "clone": finished - fitted_at},
+        "registration": {"enabled": settings.register, "fine_pass": fine_pass},
         "transport": transport_report,
         "fapu": {"source": source_fapu.to_dict(), "target": target_fapu.to_dict()},
         "contours": {face.label: {name: {"slit": o.slit, "upper": len(o.upper),
