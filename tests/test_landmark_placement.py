@@ -174,3 +174,36 @@ def test_the_nose_base_is_the_deepest_point_behind_the_chord_from_nose_tip_to_up
     straight = {**combined, "9.3": (np.array([0.0, 0.0, 0.8]), 9, 0.0, "most frontal", 4),
                 "8.1": (np.array([0.0, -0.4, 0.48]), 9, 0.0, "nearest vertex", 0)}
     assert detect._nose_base(scene, on_skin, straight, up, gaze)[3] == "nearest vertex"
+
+
+def test_the_ala_is_the_widest_nose_point_in_front_of_its_base_and_near_the_detected_one():
+    """A nose ridge z = 1 - (x / 0.3)^2 (|x| < 0.3) on a cheek at z = 0, 0.02 apart; the alar
+    base 9.5 at depth 0.2: the widest vertex in front of it is x = 0.26 (0.3 sqrt(0.8) = 0.268).
+    A cheek bump in front of the base at x = 0.32-0.4 (a detected base too deep lets it in) lies
+    beyond the detected point + ALA_SLACK and is not taken; heights outside 9.15-9.3 are not
+    searched."""
+    axis = np.round(np.arange(-0.6, 0.6001, 0.02), 6)
+    x, y = np.meshgrid(axis, axis)
+    vertices = np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], axis=1)
+    ridge = np.abs(vertices[:, 0]) < 0.3
+    vertices[ridge, 2] = 1 - (vertices[ridge, 0] / 0.3) ** 2
+    cheek = (vertices[:, 0] >= 0.32) & (vertices[:, 0] <= 0.4)
+    vertices[cheek, 2] = 0.4
+    skin = np.arange(len(vertices))
+    up, gaze, left = np.eye(3)[1], np.eye(3)[2], np.eye(3)[0]
+    combined = {"9.1": (np.array([0.25, 0.0, 0.3]), 6, 0.01, "nearest vertex", 331),
+                "9.5": (np.array([0.2, -0.1, 0.2]), 8, 0.01, "nearest vertex", 327),
+                "9.15": (np.array([0.0, -0.1, 0.8]), 5, 0.0, "nose base", 2),
+                "9.3": (np.array([0.0, 0.1, 1.0]), 9, 0.0, "most frontal", 4)}
+    point, count, spread, how, index = detect._ala(vertices, skin, combined, "9.1", "9.5", left,
+                                                   up, gaze, 1.0)
+    assert np.isclose(point[0], 0.26) and -0.1 <= point[1] <= 0.1
+    assert (count, spread, how, index) == (6, 0.01, "ala", 331)
+    # the mirror side: outward is -left
+    mirrored = {f: (c[0] * [-1, 1, 1], *c[1:]) for f, c in combined.items()}
+    assert np.isclose(detect._ala(vertices, skin, mirrored, "9.1", "9.5", -left, up, gaze,
+                                  1.0)[0][0], -0.26)
+    # nothing in front of the base within reach: the detected point stays
+    deep = {**combined, "9.5": (np.array([0.2, -0.1, 2.0]), 8, 0.01, "nearest vertex", 327)}
+    assert detect._ala(vertices, skin, deep, "9.1", "9.5", left, up, gaze, 1.0)[3] == \
+        "nearest vertex"

@@ -29,7 +29,8 @@ eye-corner distance, with misses over the openings):
 4. *Map and snap.* MediaPipe index -> FDP as on the canonical face, where vertex i is landmark i
    (configs/sample/mediapipe_face.landmarks.json, docs/landmarks.md); the nearest skin vertex,
    each FDP its own; the nose tip the most frontal skin vertex near it, the nose base (9.15)
-   the concave corner of the profile between it and the upper lip; the jaw corners
+   the concave corner of the profile between it and the upper lip, the alae (9.1/9.2) the
+   widest point of the nose in front of its base; the jaw corners
    (2.13/2.14, on the outline) are not detected. Eye and inner-lip points whose rays mostly
    pass through an opening of the mesh take the opening's boundary beside those rays, pooled
    with the views that landed on the skin (one view more or less then moves the point a
@@ -136,6 +137,9 @@ FACE_MARGIN = 0.25          # framing around the detected face, of its extent
 NOSE_REACH = 0.25           # x eye-corner distance: the nose tip is the most frontal skin
 #                             vertex this near the detected one (decision 017)
 NOSE_BASE_RAYS = 41         # rays along the chord nose tip - upper lip that find 9.15
+ALA_REACH = 0.25            # x eye-corner distance: the ala (9.1/9.2) is searched this near
+#                             the detected point ...
+ALA_SLACK = 0.02            # ... and no more than this lateral of it (decision 017)
 
 
 @dataclass(frozen=True)
@@ -149,7 +153,7 @@ class PointDiagnostics:
     spread: float       # median distance of those hits from their median, x eye-corner dist.
     offset: float       # from the combined point to the chosen vertex, x eye-corner distance
     snapped: str        # "nearest vertex" | "opening boundary" | "eye front pole" |
-    #                     "most frontal" (the nose tip) | "nose base" (9.15)
+    #                     "most frontal" (the nose tip) | "nose base" (9.15) | "ala"
 
 
 @dataclass(frozen=True)
@@ -539,6 +543,11 @@ def _place(scene: Scene, hits: _Hits, scale: float, up: np.ndarray,
                                     NOSE_REACH * scale)
     if gaze is not None and all(f in combined for f in ("9.15", "9.3", "8.1")):
         combined["9.15"] = _nose_base(scene, tri_component == skin, combined, up, gaze)
+    if gaze is not None:
+        for ala, base, side in (("9.1", "9.5", 1.0), ("9.2", "9.4", -1.0)):
+            if all(f in combined for f in (ala, base, "9.15", "9.3")):
+                combined[ala] = _ala(scene.vertices, skin_vertices, combined, ala, base,
+                                     side * np.cross(up, gaze), up, gaze, scale)
     return _assign(scene, combined, component, skin_vertices, skin_tree, scale, up)
 
 
@@ -585,6 +594,29 @@ def _nose_base(scene: Scene, on_skin: np.ndarray, combined: dict, up: np.ndarray
         return placed  # no concave corner: keep the detected point
     _, count, spread, _, index = placed
     return hits.point[ok][int(np.argmax(depth))], count, spread, "nose base", index
+
+
+def _ala(vertices: np.ndarray, skin: np.ndarray, combined: dict, ala: str, base: str,
+         outward: np.ndarray, up: np.ndarray, gaze: np.ndarray, scale: float) -> tuple:
+    """9.1/9.2 (nostril outer border) is the widest point of the ala: the most lateral skin
+    vertex between the heights of 9.15 and 9.3 in front of the alar base 9.5/9.4 (the rule the
+    sample's points were derived by, docs/landmarks.md), within ALA_REACH of the detected point
+    and at most ALA_SLACK more lateral than it. MediaPipe's 331/102 sit in the alar-facial
+    groove, 5-11 % of the eye-corner distance behind the ala on every face measured; the bound
+    keeps a cheek that bulges in front of a detected base that is too deep (identity 1002)
+    out (decision 017)."""
+    placed = combined[ala]
+    point = vertices[skin]
+    low, high = sorted((float(combined["9.15"][0] @ up), float(combined["9.3"][0] @ up)))
+    lateral = point @ outward
+    near = ((np.linalg.norm(point - placed[0], axis=1) <= ALA_REACH * scale)
+            & (point @ up >= low) & (point @ up <= high)
+            & (point @ gaze >= float(combined[base][0] @ gaze))
+            & (lateral <= float(placed[0] @ outward) + ALA_SLACK * scale))
+    if not near.any():
+        return placed
+    _, count, spread, _, index = placed
+    return point[np.flatnonzero(near)[np.argmax(lateral[near])]], count, spread, "ala", index
 
 
 def _stop(vertices: np.ndarray, pool: np.ndarray, hit: np.ndarray, origin: np.ndarray,
