@@ -602,9 +602,9 @@ def _ala(vertices: np.ndarray, skin: np.ndarray, combined: dict, ala: str, base:
     vertex between the heights of 9.15 and 9.3 in front of the alar base 9.5/9.4 (the rule the
     sample's points were derived by, docs/landmarks.md), within ALA_REACH of the detected point
     and at most ALA_SLACK more lateral than it. MediaPipe's 331/102 sit in the alar-facial
-    groove, 5-11 % of the eye-corner distance behind the ala on every face measured; the bound
-    keeps a cheek that bulges in front of a detected base that is too deep (identity 1002)
-    out (decision 017)."""
+    groove, up to 11 % of the eye-corner distance off (median 7 % over the faces measured),
+    mostly behind the ala; the bound keeps out a cheek that bulges in front of a detected base
+    that is too deep (identity 1002) (decision 017)."""
     placed = combined[ala]
     point = vertices[skin]
     low, high = sorted((float(combined["9.15"][0] @ up), float(combined["9.3"][0] @ up)))
