@@ -87,6 +87,27 @@ def manifest_lines(path: Path) -> list[dict]:
 
 # --------------------------------------------------------------------- executors and manifest
 
+def test_local_dask_workers_start_without_the_nannys_malloc_trim_threshold():
+    """Dask's nanny starts workers with MALLOC_TRIM_THRESHOLD_ set, which turns off glibc's
+    adaptive mmap threshold (a clone ran 1.45x slower there); the LocalCluster of a batch
+    starts its workers without it, keeps Dask's one BLAS thread, and puts the setting back."""
+    import functools
+
+    import dask
+
+    from fmc_pipeline.batch.executors import NANNY_TRIM, DaskExecutor
+
+    executor = DaskExecutor(workers=1)  # imports distributed, which adds its config
+    before = dask.config.get(NANNY_TRIM)
+    try:
+        client = executor._connect()
+        trim = client.run(functools.partial(os.getenv, "MALLOC_TRIM_THRESHOLD_"))
+        blas = client.run(functools.partial(os.getenv, "OPENBLAS_NUM_THREADS"))
+    finally:
+        executor.stop()
+    assert list(trim.values()) == [None] and list(blas.values()) == ["1"]
+    assert before is not None and dask.config.get(NANNY_TRIM) == before
+
 def test_dask_and_local_pools_make_byte_identical_outputs_and_one_failure_stops_nothing(farm):
     local2 = cli("batch", str(batch_file(farm, "local2.yaml", "out2")), "--workers", "2",
                  cwd=farm)

@@ -85,6 +85,14 @@ class LocalPool:
         self._pool = None
 
 
+# Dask's nanny starts workers with MALLOC_TRIM_THRESHOLD_=65536 (to hand freed memory back
+# sooner). Setting it turns off glibc's adaptive mmap threshold, so every array over 128 KiB is
+# mapped and unmapped afresh: a clone's temporaries then ran 1.45x slower in a Dask worker than
+# in a pool worker (2.0 vs 1.37 s an item, benchmarks.batch's targets). Workers of the
+# LocalCluster made here start without it; workers of a farm's cluster: see README "Build farm".
+NANNY_TRIM = "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_"
+
+
 class DaskExecutor:
     """Items as Dask futures: on the scheduler at ``scheduler``, or on a LocalCluster of
     ``workers`` processes. Dask does the scheduling, the retries of items whose worker died, and
@@ -114,10 +122,13 @@ class DaskExecutor:
         if self.scheduler:
             self._client = Client(self.scheduler)
         else:
+            import dask
+
             # no dashboard: it would need bokeh and a free port on a shared machine
-            self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1,
-                                         processes=True, dashboard_address=None,
-                                         scheduler_port=0)
+            with dask.config.set({NANNY_TRIM: None}):
+                self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1,
+                                             processes=True, dashboard_address=None,
+                                             scheduler_port=0)
             self._client = Client(self._cluster)
         return self._client
 
