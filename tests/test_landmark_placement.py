@@ -107,12 +107,7 @@ def _hits_at(scene, rays_per_view: list[dict[int, tuple[float, float]]]) -> dete
         for ray, (x, y) in rays.items():
             origins[ray] = [x, y, 5.0]
         directions = np.tile([0.0, 0.0, -1.0], (count, 1))
-        cast = scene.cast(origins, directions)
-        hits.points.append(cast.point)
-        hits.triangles.append(cast.triangle)
-        hits.facing.append(cast.facing)
-        hits.origins.append(origins)
-        hits.directions.append(directions)
+        hits.add_view(scene.cast(origins, directions), origins, directions)
     return hits
 
 

@@ -417,6 +417,14 @@ class _Hits:
     origins: list[np.ndarray] = field(default_factory=list)
     directions: list[np.ndarray] = field(default_factory=list)
 
+    def add_view(self, cast, origins: np.ndarray, directions: np.ndarray) -> None:
+        """One view's cast rays (a :meth:`Scene.cast` result) and the rays themselves."""
+        self.points.append(cast.point)
+        self.triangles.append(cast.triangle)
+        self.facing.append(cast.facing)
+        self.origins.append(origins)
+        self.directions.append(directions)
+
 
 def _placement_hits(scene: Scene, model: _FaceMesh, up, gaze, centre, half, size, scale,
                     step: Progress) -> tuple[_Hits, int]:
@@ -439,12 +447,7 @@ def _placement_hits(scene: Scene, model: _FaceMesh, up, gaze, centre, half, size
         used += 1
         origins, directions = camera.rays(marks[:, 0], marks[:, 1])
         origins, directions = _shifted_rays(camera, origins, directions)
-        cast = scene.cast(origins, directions)
-        hits.points.append(cast.point)
-        hits.triangles.append(cast.triangle)
-        hits.facing.append(cast.facing)
-        hits.origins.append(origins)
-        hits.directions.append(directions)
+        hits.add_view(scene.cast(origins, directions), origins, directions)
     if not used:
         raise AssetError(f"the face found while searching is lost in all {len(VIEWS)} "
                          f"placement views")
