@@ -1,6 +1,6 @@
 """The build farm's throughput: one source onto 20 targets, four ways, whole processes timed.
 
-    python -m benchmarks.batch [--targets 20] [--repeat 3] [--json PATH]
+    python -m benchmarks.batch [--targets 20] [--repeat 3] [--ways W,W] [--json PATH]
 
 Targets: the ICT skin remeshed to ~50 % (a new seed each, as the suite's remesh_50) and each of
 those smoothly warped (the suite's warp), written as OBJ + landmarks files; the source is the
@@ -119,26 +119,32 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.batch", description=__doc__)
     parser.add_argument("--targets", type=int, default=20)
     parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--ways", default=",".join(WAYS),
+                        help="a subset of " + ", ".join(WAYS) + " (batch_1 is the outputs' "
+                             "reference, so it always runs)")
     parser.add_argument("--json", type=Path, default=RESULTS / "batch-latest.json")
     args = parser.parse_args(argv)
+    ways = tuple(w for w in WAYS if w in {"batch_1", *args.ways.split(",")})
     with tempfile.TemporaryDirectory(prefix="fmc-batch-bench-") as temp:
         root = Path(temp)
         (root / "targets").mkdir()
         names = make_targets(root / "targets", args.targets)
-        for way in WAYS:
+        for way in ways:
             out = "out_sequential" if way == "sequential" else f"out_{way}"
             document = batch_document(root, out, dask=way.startswith("dask"))
             (root / f"{way}.yaml").write_text(yaml.safe_dump(document, sort_keys=False))
-        _cli("batch", "plan", str(root / "sequential.yaml"), "-o", str(root / "plan"), cwd=root)
-        runs: dict[str, list[dict]] = {way: [] for way in WAYS}
+        if "sequential" in ways:
+            _cli("batch", "plan", str(root / "sequential.yaml"), "-o", str(root / "plan"),
+                 cwd=root)
+        runs: dict[str, list[dict]] = {way: [] for way in ways}
         for repeat in range(args.repeat):
-            order = WAYS[repeat % len(WAYS):] + WAYS[:repeat % len(WAYS)]
+            order = ways[repeat % len(ways):] + ways[:repeat % len(ways)]
             for way in order:
                 runs[way].append(run_way(way, root))
                 sys.stderr.write(f"repeat {repeat + 1}: {way} {runs[way][-1]['wall_s']:.1f} s\n")
         reference = _outputs(root / "out_batch_1")
         identical = {way: _outputs(root / ("out_sequential" if way == "sequential"
-                                           else f"out_{way}")) == reference for way in WAYS}
+                                           else f"out_{way}")) == reference for way in ways}
     record = summarise(runs, len(names), identical)
     record["machine"] = machine()
     record["command"] = "python -m benchmarks.batch " + " ".join(argv or sys.argv[1:])
@@ -159,10 +165,12 @@ def summarise(runs: dict[str, list[dict]], targets: int, identical: dict[str, bo
                      "median_item_pipeline_s": round(item, 3),
                      "overhead_per_item_s": round(wall * workers / targets - item, 3),
                      "outputs_identical_to_batch_1": identical[way]}
-    base = rows["sequential"]["wall_s"]
+    base = rows["sequential"]["wall_s"] if "sequential" in rows else None
     for row in rows.values():
-        row["speedup_vs_sequential"] = round(base / row["wall_s"], 2)
-    rows["dask_2"]["vs_batch_2"] = round(rows["dask_2"]["wall_s"] / rows["batch_2"]["wall_s"], 3)
+        row["speedup_vs_sequential"] = round(base / row["wall_s"], 2) if base else None
+    if "dask_2" in rows and "batch_2" in rows:
+        rows["dask_2"]["vs_batch_2"] = round(rows["dask_2"]["wall_s"] / rows["batch_2"]["wall_s"],
+                                             3)
     return {"targets": targets, "repeats": len(next(iter(runs.values()))), "ways": rows}
 
 
@@ -177,12 +185,16 @@ def table(record: dict) -> str:
               "identical outputs |")
     lines = [header, "|---|---|---|---|---|---|"]
     for way, row in record["ways"].items():
+        speedup = row["speedup_vs_sequential"]
         lines.append(f"| {way} | {row['wall_s']:.1f} | {row['targets_per_min']:.1f} | "
-                     f"{row['speedup_vs_sequential']:.2f}x | {row['overhead_per_item_s']:.2f} | "
+                     f"{f'{speedup:.2f}x' if speedup else '-'} | "
+                     f"{row['overhead_per_item_s']:.2f} | "
                      f"{'yes' if row['outputs_identical_to_batch_1'] else 'NO'} |")
-    dask = record["ways"]["dask_2"]["vs_batch_2"]
-    lines.append(f"\n{record['targets']} targets, {record['repeats']} repeats; Dask wall / local "
-                 f"pool wall (2 workers): {dask:.2f}")
+    line = f"\n{record['targets']} targets, {record['repeats']} repeats"
+    if "vs_batch_2" in record["ways"].get("dask_2", {}):
+        line += (f"; Dask wall / local pool wall (2 workers): "
+                 f"{record['ways']['dask_2']['vs_batch_2']:.2f}")
+    lines.append(line)
     return "\n".join(lines)
 
 

@@ -87,26 +87,47 @@ def manifest_lines(path: Path) -> list[dict]:
 
 # --------------------------------------------------------------------- executors and manifest
 
-def test_local_dask_workers_start_without_the_nannys_malloc_trim_threshold():
+def test_local_dask_workers_start_without_malloc_trim_and_the_cluster_polls_less():
     """Dask's nanny starts workers with MALLOC_TRIM_THRESHOLD_ set, which turns off glibc's
     adaptive mmap threshold (a clone ran 1.45x slower there); the LocalCluster of a batch
-    starts its workers without it, keeps Dask's one BLAS thread, and puts the setting back."""
+    starts its workers without it, keeps Dask's one BLAS thread, polls less (QUIET_LOCAL_CLUSTER)
+    and puts the settings back."""
     import functools
 
     import dask
 
-    from fmc_pipeline.batch.executors import NANNY_TRIM, DaskExecutor
+    from fmc_pipeline.batch.executors import NANNY_TRIM, QUIET_LOCAL_CLUSTER, DaskExecutor
 
     executor = DaskExecutor(workers=1)  # imports distributed, which adds its config
     before = dask.config.get(NANNY_TRIM)
+    tick = "distributed.admin.tick.interval"
+    tick_before = dask.config.get(tick)
     try:
         client = executor._connect()
         trim = client.run(functools.partial(os.getenv, "MALLOC_TRIM_THRESHOLD_"))
         blas = client.run(functools.partial(os.getenv, "OPENBLAS_NUM_THREADS"))
+        worker_tick = client.run(functools.partial(dask.config.get, tick))
+        stealing = client.run_on_scheduler(
+            lambda dask_scheduler: "stealing" in dask_scheduler.extensions)
     finally:
         executor.stop()
     assert list(trim.values()) == [None] and list(blas.values()) == ["1"]
     assert before is not None and dask.config.get(NANNY_TRIM) == before
+    # the quieter polling reaches the workers and the scheduler, and the driver's config is back
+    assert list(worker_tick.values()) == [QUIET_LOCAL_CLUSTER[tick]] != [tick_before]
+    assert stealing is False and dask.config.get(tick) == tick_before
+
+
+def test_the_batch_driver_does_not_import_the_pipeline():
+    """Workers import the pipeline; the driver only hashes and hands out payloads, so it must
+    not pay for numpy's linear algebra and scipy before any worker starts."""
+    code = ("import sys, fmc_pipeline.cli, fmc_pipeline.batch.command, "
+            "fmc_pipeline.batch.executors\n"
+            "print(sorted(m for m in ('scipy', 'fmc_pipeline.pipeline', 'fmc_pipeline.batch.worker')"
+            " if m in sys.modules))")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                            check=True)
+    assert result.stdout.strip() == "[]"
 
 def test_dask_and_local_pools_make_byte_identical_outputs_and_one_failure_stops_nothing(farm):
     local2 = cli("batch", str(batch_file(farm, "local2.yaml", "out2")), "--workers", "2",

@@ -16,9 +16,24 @@ from typing import Any
 
 from ..errors import ConfigError
 from .manifest import failed_entry, one_line
-from .worker import init_local_worker, run_item
 
 Payload = dict[str, Any]
+
+
+# The driver hands workers these two by name, so it never imports the pipeline itself (numpy's
+# linear algebra, scipy: 0.37 s here, before any worker could start); the workers import it.
+def run_item(payload: Payload) -> dict[str, Any]:
+    """:func:`fmc_pipeline.batch.worker.run_item`, imported in the worker."""
+    from .worker import run_item as run
+
+    return run(payload)
+
+
+def init_local_worker() -> None:
+    """:func:`fmc_pipeline.batch.worker.init_local_worker`, imported in the worker."""
+    from .worker import init_local_worker as init
+
+    init()
 
 
 def core_count() -> int:
@@ -91,6 +106,16 @@ class LocalPool:
 # in a pool worker (2.0 vs 1.37 s an item, benchmarks.batch's targets). Workers of the
 # LocalCluster made here start without it; workers of a farm's cluster: see README "Build farm".
 NANNY_TRIM = "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_"
+# The LocalCluster's scheduler and nannies live in the driver's process and share the cores with
+# the workers. Dask's defaults poll for a dashboard and a cluster of many short tasks: a tick every
+# 20 ms in every process, system metrics every 0.5 s, each worker's memory every 0.1 s, work
+# stealing every 0.1 s. A batch's items take seconds each, so these run less often.
+QUIET_LOCAL_CLUSTER = {
+    "distributed.admin.tick.interval": "500ms",
+    "distributed.admin.system-monitor.interval": "5s",
+    "distributed.worker.memory.monitor-interval": "500ms",
+    "distributed.scheduler.work-stealing": False,
+}
 
 
 class DaskExecutor:
@@ -125,7 +150,7 @@ class DaskExecutor:
             import dask
 
             # no dashboard: it would need bokeh and a free port on a shared machine
-            with dask.config.set({NANNY_TRIM: None}):
+            with dask.config.set({NANNY_TRIM: None, **QUIET_LOCAL_CLUSTER}):
                 self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1,
                                              processes=True, dashboard_address=None,
                                              scheduler_port=0)
