@@ -107,6 +107,7 @@ def test_local_dask_workers_start_without_malloc_trim_and_the_cluster_polls_less
         trim = client.run(functools.partial(os.getenv, "MALLOC_TRIM_THRESHOLD_"))
         blas = client.run(functools.partial(os.getenv, "OPENBLAS_NUM_THREADS"))
         worker_tick = client.run(functools.partial(dask.config.get, tick))
+        profiling = client.run(lambda dask_worker: "profile" in dask_worker.periodic_callbacks)
         stealing = client.run_on_scheduler(
             lambda dask_scheduler: "stealing" in dask_scheduler.extensions)
     finally:
@@ -115,6 +116,7 @@ def test_local_dask_workers_start_without_malloc_trim_and_the_cluster_polls_less
     assert before is not None and dask.config.get(NANNY_TRIM) == before
     # the quieter polling reaches the workers and the scheduler, and the driver's config is back
     assert list(worker_tick.values()) == [QUIET_LOCAL_CLUSTER[tick]] != [tick_before]
+    assert list(profiling.values()) == [False]  # no stack sampling every 10 ms
     assert stealing is False and dask.config.get(tick) == tick_before
 
 

@@ -106,11 +106,16 @@ class LocalPool:
 # in a pool worker (2.0 vs 1.37 s an item, benchmarks.batch's targets). Workers of the
 # LocalCluster made here start without it; workers of a farm's cluster: see README "Build farm".
 NANNY_TRIM = "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_"
-# The LocalCluster's scheduler and nannies live in the driver's process and share the cores with
-# the workers. Dask's defaults poll for a dashboard and a cluster of many short tasks: a tick every
-# 20 ms in every process, system metrics every 0.5 s, each worker's memory every 0.1 s, work
-# stealing every 0.1 s. A batch's items take seconds each, so these run less often.
+# Dask's defaults suit a dashboard and many short tasks; a batch's items take seconds each.
+# * Each worker's profiler samples the running task's stack every 10 ms: on benchmarks.batch's
+#   20 targets it cost 1.3-1.5 s of the workers' CPU and 0.8 s of the wall (15.3 vs 16.1 s,
+#   four alternating runs), so it is off (the dashboard's profile page stays empty).
+# * The LocalCluster's scheduler and nannies live in the driver's process and share the cores
+#   with the workers: a tick every 20 ms in every process, system metrics every 0.5 s, each
+#   worker's memory every 0.1 s, work stealing every 0.1 s. Polling less cut the driver's CPU
+#   from 1.6 to 1.25 s on the same batch.
 QUIET_LOCAL_CLUSTER = {
+    "distributed.worker.profile.enabled": False,
     "distributed.admin.tick.interval": "500ms",
     "distributed.admin.system-monitor.interval": "5s",
     "distributed.worker.memory.monitor-interval": "500ms",
