@@ -123,10 +123,10 @@ def test_local_dask_workers_start_without_malloc_trim_and_the_cluster_polls_less
 def test_the_batch_driver_does_not_import_the_pipeline():
     """Workers import the pipeline; the driver only hashes and hands out payloads, so it must
     not pay for numpy's linear algebra and scipy before any worker starts."""
+    heavy = ("scipy", "fmc_pipeline.pipeline", "fmc_pipeline.batch.worker")
     code = ("import sys, fmc_pipeline.cli, fmc_pipeline.batch.command, "
             "fmc_pipeline.batch.executors\n"
-            "print(sorted(m for m in ('scipy', 'fmc_pipeline.pipeline', 'fmc_pipeline.batch.worker')"
-            " if m in sys.modules))")
+            f"print(sorted(m for m in {heavy!r} if m in sys.modules))")
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                             check=True)
     assert result.stdout.strip() == "[]"
