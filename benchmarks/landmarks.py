@@ -23,6 +23,7 @@ Prints tables and writes benchmarks/results/landmarks-latest.json.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import statistics
 import sys
@@ -36,7 +37,7 @@ if __package__ in (None, ""):  # python benchmarks/landmarks.py
 import numpy as np  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
-from fmc_pipeline.cloning.clone import Face, clone  # noqa: E402
+from fmc_pipeline.cloning.clone import CloneSettings, Face, clone  # noqa: E402
 from fmc_pipeline.evaluate import evaluate  # noqa: E402
 from fmc_pipeline.io import read_face  # noqa: E402
 from fmc_pipeline.landmarks import REQUIRED_FDPS, load_landmarks  # noqa: E402
@@ -45,6 +46,7 @@ from fmc_pipeline.landmarks.detect import detect_landmarks  # noqa: E402
 from .cases import CASES, ROOT, SAMPLE, _with_eyes, remeshed_ict  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
+DEFAULTS = CloneSettings()  # the tool's clone settings (--smoothing changes one)
 SHARED = ROOT.parent / "shared" / "data"
 FACES = {
     "ict_face": (SAMPLE / "ict_face.glb", SAMPLE / "ict_face.landmarks.json"),
@@ -119,13 +121,14 @@ def _accuracy_row(name, vertices, pose, seconds, found, known) -> dict:
     return row
 
 
-def _motion(case, source_points: dict, target_points: dict) -> float:
+def _motion(case, source_points: dict, target_points: dict,
+            settings: CloneSettings = DEFAULTS) -> float:
     fdps = tuple(f for f in case.fit_fdps if f in source_points and f in target_points)
     source = Face(case.source.points, case.source.triangles, source_points, case.source.parts,
                   case.source.label)
     target = Face(case.target.points, case.target.triangles, target_points, case.target.parts,
                   case.target.label)
-    result = clone(source, target, case.shapes, fdps, parts=case.parts)
+    result = clone(source, target, case.shapes, fdps, settings, parts=case.parts)
     metrics = evaluate(case.target.points, case.reference, result.deltas, vertices=case.skin)
     return float(metrics["overall"]["motion"])
 
@@ -150,19 +153,21 @@ def disagreement(case, source, target) -> float:
     return float(np.median([np.linalg.norm(a[f] - b[f]) for f in a if f in b]))
 
 
-def motion(names: list[str]) -> list[dict]:
+def motion(names: list[str], settings: CloneSettings = DEFAULTS) -> list[dict]:
     rows = []
     for name in names:
         case = CASES[name]()
         source_found = detect_landmarks(case.source.points, case.source.triangles)
         target_found = detect_landmarks(case.target.points, case.target.triangles)
         detected_source, detected_target = source_found.points, target_found.points
-        known = _motion(case, dict(case.source.landmarks), dict(case.target.landmarks))
+        known = _motion(case, dict(case.source.landmarks), dict(case.target.landmarks), settings)
         missing = sorted(set(REQUIRED_FDPS) - (set(detected_source) & set(detected_target)))
-        detected = None if missing else _motion(case, detected_source, detected_target)
+        detected = None if missing else _motion(case, detected_source, detected_target,
+                                                settings)
         target_missing = sorted(set(REQUIRED_FDPS) - set(detected_target))
         target_only = (None if target_missing
-                       else _motion(case, dict(case.source.landmarks), detected_target))
+                       else _motion(case, dict(case.source.landmarks), detected_target,
+                                    settings))
         error = errors(case.target.points, dict(case.target.landmarks), detected_target)
         rows.append({"case": name, "known_motion": known, "detected_motion": detected,
                      "ratio": detected / known if detected is not None and known > 1e-9
@@ -259,9 +264,18 @@ def main(argv=None) -> int:
     parser.add_argument("--parts", default="accuracy,motion,timing",
                         help="which of accuracy, motion, timing to run (comma-separated); the "
                              "others are kept from the last record")
+    parser.add_argument("--cases", help="motion: these benchmark cases (comma-separated) "
+                                         f"instead of {', '.join(MOTION_CASES)}")
+    parser.add_argument("--smoothing", type=float, default=CloneSettings().smoothing,
+                        help="motion: cloning.smoothing for every clone (x ENS0; default "
+                             "%(default)s, the tool's); a record of its own when changed")
     args = parser.parse_args(argv)
     parts = set(args.parts.split(","))
     path = RESULTS / ("landmarks-quick.json" if args.quick else "landmarks-latest.json")
+    settings = CloneSettings()
+    if args.smoothing != settings.smoothing:
+        settings = dataclasses.replace(settings, smoothing=args.smoothing)
+        path = path.with_name(f"{path.stem}-smoothing-{args.smoothing:g}.json")
     record = json.loads(path.read_text()) if path.exists() else {}
     record.setdefault("accuracy", [])
     record.setdefault("motion", [])
@@ -275,7 +289,10 @@ def main(argv=None) -> int:
                               else accuracy(list(POSES)))
     if "motion" in parts:
         print("motion error:", flush=True)
-        record["motion"] = motion(list(QUICK_CASES if args.quick else MOTION_CASES))
+        cases = (args.cases.split(",") if args.cases
+                 else list(QUICK_CASES if args.quick else MOTION_CASES))
+        record["motion"] = motion(cases, settings)
+        record["motion_smoothing"] = settings.smoothing
     print_tables(record)
     RESULTS.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(record, indent=2) + "\n")
