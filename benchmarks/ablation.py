@@ -59,6 +59,10 @@ TRANSPORT_VARIANTS: tuple[tuple[str, dict], ...] = (
                                              "slide_rounds": 0}),
     ("smooth + registration", {"transport": "smooth", "register": True}),
     ("auto + registration (default)", {"transport": "auto", "register": True}),
+    ("auto + registration, smoothing 4", {"transport": "auto", "register": True,
+                                          "smoothing": 4.0}),
+    ("auto + registration, smoothing 8", {"transport": "auto", "register": True,
+                                          "smoothing": 8.0}),
 )
 # ``--table timing``: the registration's cost, each variant run ``--repeat`` times in turn
 # (interleaved, so both see the same load), medians of the clone's own stage timings.
