@@ -38,6 +38,7 @@ import numpy as np  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
 from fmc_pipeline.cloning.clone import CloneSettings, Face, clone  # noqa: E402
+from fmc_pipeline.config import CloningOptions  # noqa: E402
 from fmc_pipeline.evaluate import evaluate  # noqa: E402
 from fmc_pipeline.io import read_face  # noqa: E402
 from fmc_pipeline.landmarks import REQUIRED_FDPS, load_landmarks  # noqa: E402
@@ -47,6 +48,8 @@ from .cases import CASES, ROOT, SAMPLE, _with_eyes, remeshed_ict  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
 DEFAULTS = CloneSettings()  # the tool's clone settings (--smoothing changes one)
+# as a run fits detected points (cloning.detected_smoothing, pipeline.settings_from)
+DETECTED = dataclasses.replace(DEFAULTS, smoothing=CloningOptions().detected_smoothing)
 SHARED = ROOT.parent / "shared" / "data"
 FACES = {
     "ict_face": (SAMPLE / "ict_face.glb", SAMPLE / "ict_face.landmarks.json"),
@@ -153,7 +156,10 @@ def disagreement(case, source, target) -> float:
     return float(np.median([np.linalg.norm(a[f] - b[f]) for f in a if f in b]))
 
 
-def motion(names: list[str], settings: CloneSettings = DEFAULTS) -> list[dict]:
+def motion(names: list[str], settings: CloneSettings = DEFAULTS,
+           detected_settings: CloneSettings = DETECTED) -> list[dict]:
+    """Per case: motion error with the known points (``settings``) and with detected ones
+    (``detected_settings``: a run fits detected points with cloning.detected_smoothing)."""
     rows = []
     for name in names:
         case = CASES[name]()
@@ -163,11 +169,11 @@ def motion(names: list[str], settings: CloneSettings = DEFAULTS) -> list[dict]:
         known = _motion(case, dict(case.source.landmarks), dict(case.target.landmarks), settings)
         missing = sorted(set(REQUIRED_FDPS) - (set(detected_source) & set(detected_target)))
         detected = None if missing else _motion(case, detected_source, detected_target,
-                                                settings)
+                                                detected_settings)
         target_missing = sorted(set(REQUIRED_FDPS) - set(detected_target))
         target_only = (None if target_missing
                        else _motion(case, dict(case.source.landmarks), detected_target,
-                                    settings))
+                                    detected_settings))
         error = errors(case.target.points, dict(case.target.landmarks), detected_target)
         rows.append({"case": name, "known_motion": known, "detected_motion": detected,
                      "ratio": detected / known if detected is not None and known > 1e-9
@@ -266,15 +272,17 @@ def main(argv=None) -> int:
                              "others are kept from the last record")
     parser.add_argument("--cases", help="motion: these benchmark cases (comma-separated) "
                                          f"instead of {', '.join(MOTION_CASES)}")
-    parser.add_argument("--smoothing", type=float, default=CloneSettings().smoothing,
-                        help="motion: cloning.smoothing for every clone (x ENS0; default "
-                             "%(default)s, the tool's); a record of its own when changed")
+    parser.add_argument("--smoothing", type=float,
+                        help="motion: this smoothing (x ENS0) for every clone, known or "
+                             "detected points, in a record of its own (default: as a run, "
+                             f"{DEFAULTS.smoothing:g} for known points, "
+                             f"{DETECTED.smoothing:g} for detected ones)")
     args = parser.parse_args(argv)
     parts = set(args.parts.split(","))
     path = RESULTS / ("landmarks-quick.json" if args.quick else "landmarks-latest.json")
-    settings = CloneSettings()
-    if args.smoothing != settings.smoothing:
-        settings = dataclasses.replace(settings, smoothing=args.smoothing)
+    settings, detected_settings = DEFAULTS, DETECTED
+    if args.smoothing is not None:
+        settings = detected_settings = dataclasses.replace(DEFAULTS, smoothing=args.smoothing)
         path = path.with_name(f"{path.stem}-smoothing-{args.smoothing:g}.json")
     record = json.loads(path.read_text()) if path.exists() else {}
     record.setdefault("accuracy", [])
@@ -291,8 +299,9 @@ def main(argv=None) -> int:
         print("motion error:", flush=True)
         cases = (args.cases.split(",") if args.cases
                  else list(QUICK_CASES if args.quick else MOTION_CASES))
-        record["motion"] = motion(cases, settings)
-        record["motion_smoothing"] = settings.smoothing
+        record["motion"] = motion(cases, settings, detected_settings)
+        record["motion_smoothing"] = {"known": settings.smoothing,
+                                      "detected": detected_settings.smoothing}
     print_tables(record)
     RESULTS.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(record, indent=2) + "\n")

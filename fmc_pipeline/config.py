@@ -159,6 +159,8 @@ class CloningOptions:
     normal_offsets: bool = False
     contours: ContourOptions = field(default_factory=ContourOptions)
     smoothing: float = 2.0  # x ENS0; 0 = the paper's interpolation (docs/decisions/003, 004)
+    # instead of smoothing when either face's feature points were detected (decision 017)
+    detected_smoothing: float = 12.0
     slide_rounds: int = 20  # feature points slide over their one-ring; 0 = off (decision 004)
     projection_closest_ratio: float = 3.0  # 0 = every ray hit kept, as the paper (decision 004)
     register: RegisterOptions = field(default_factory=lambda: RegisterOptions())
@@ -731,7 +733,8 @@ class _Builder:
         contours = data.get("contours", {})
         # Only keys present are passed, so the dataclass defaults stay the one source of truth.
         return CloningOptions(
-            **{k: float(data[k]) for k in ("moving_threshold", "ray_length", "smoothing")
+            **{k: float(data[k]) for k in ("moving_threshold", "ray_length", "smoothing",
+                                           "detected_smoothing")
                if k in data},
             refine=RefineOptions(**{k: _REFINE_TYPES[k](v) for k, v in refine.items()}),
             projection_ray_length=float(projection["ray_length"])

@@ -122,6 +122,10 @@ class Landmarks:
     points: dict[str, int]
     source: str | None = None
     mesh: str | None = None  # the mesh the file says it was made for (its "mesh" key)
+    # The detector that placed the points (the file's "detected_by"); None: placed by hand. A
+    # clone fits detected points more smoothly (cloning.detected_smoothing), and the file says
+    # so, so a run repeated with the file its `landmarks: auto` wrote makes the same bytes.
+    detected_by: str | None = None
 
     def position(self, mesh_points: np.ndarray, fdp: str) -> np.ndarray:
         return mesh_points[self.points[fdp]]

@@ -97,7 +97,7 @@ def load_face(spec: FaceSpec, label: str, *, detected_to: Path | None = None) ->
 
 def _detected(asset: FaceAsset, path: Path, label: str, detected_to: Path | None) -> Landmarks:
     """landmarks: auto - the feature points detected on the face (landmarks/detect.py)."""
-    from .landmarks.detect import detect_landmarks, up_hint
+    from .landmarks.detect import DETECTED_BY, detect_landmarks, up_hint
     from .landmarks.io import REQUIRED_FDPS as required
 
     with blame(path, f"{label}.landmarks"):
@@ -106,7 +106,8 @@ def _detected(asset: FaceAsset, path: Path, label: str, detected_to: Path | None
         if missing:
             raise LandmarkError(f"landmarks: auto could not place the required FDP(s) "
                                 f"{', '.join(missing)}")
-    return Landmarks(found.points, source=str(detected_to or path), mesh=asset.mesh.name)
+    return Landmarks(found.points, source=str(detected_to or path), mesh=asset.mesh.name,
+                     detected_by=DETECTED_BY)
 
 
 def _check_detected_paths(config: Config) -> None:
@@ -482,7 +483,16 @@ def _core_face(face: LoadedFace, parts: dict[str, np.ndarray], label: str) -> Fa
                 parts, label)
 
 
-def settings_from(config: Config) -> CloneSettings:
+def detected_sides(job: Job) -> list[str]:
+    """The faces whose feature points a detector placed (this run's ``landmarks: auto``, or a
+    file whose ``detected_by`` says so)."""
+    return [label for label, face in (("source", job.source), ("target", job.target))
+            if face.landmarks.detected_by is not None]
+
+
+def settings_from(config: Config, detected: bool = False) -> CloneSettings:
+    """The core's settings; ``detected``: either face's feature points were detected, so the
+    fit takes ``cloning.detected_smoothing`` (decision 017)."""
     options = config.cloning
     return CloneSettings(
         moving_threshold=options.moving_threshold, ray_length=options.ray_length,
@@ -491,7 +501,8 @@ def settings_from(config: Config) -> CloneSettings:
         projection_ray_length=options.projection_ray_length,
         normal_offsets=options.normal_offsets, contour_pairs=options.contours.pairs,
         contour_walk=options.contours.walk, contour_spacing=options.contours.spacing,
-        smoothing=options.smoothing, slide_rounds=options.slide_rounds,
+        smoothing=options.detected_smoothing if detected else options.smoothing,
+        slide_rounds=options.slide_rounds,
         projection_closest_ratio=options.projection_closest_ratio,
         register=options.register.enabled, register_stiffness=options.register.stiffness,
         register_iterations=options.register.iterations,
@@ -507,6 +518,14 @@ def settings_from(config: Config) -> CloneSettings:
         contact=options.contact)
 
 
+def _smoothing_report(config: Config, detected: list[str]) -> dict:
+    if detected:
+        return {"value": config.cloning.detected_smoothing, "setting": "detected_smoothing",
+                "why": f"feature points detected on the {' and the '.join(detected)}"}
+    return {"value": config.cloning.smoothing, "setting": "smoothing",
+            "why": "no feature points were detected"}
+
+
 def clone_job(config: Config, job: Job, progress: Progress | None = None) -> CloneResult:
     """The core on a prepared job (nothing is written)."""
     shapes = {s.name: s for s in job.source.asset.blendshapes}
@@ -516,7 +535,7 @@ def clone_job(config: Config, job: Job, progress: Progress | None = None) -> Clo
             _core_face(job.source, job.source_parts, "source"),
             _core_face(job.target, job.target_parts, "target"),
             [(n, shapes[n].deltas) for n in job.names],
-            fitting_fdps(job.source.landmarks), settings_from(config),
+            fitting_fdps(job.source.landmarks), settings_from(config, bool(detected_sides(job))),
             [*(PartPair(p.name, p.motion, p.role) for p in config.parts if p.target),
              *(PartPair(name, "rigid", role) for name, role in job.auto_parts)], progress,
             job.source_cache)
@@ -570,6 +589,7 @@ def run(config: Config, progress: Progress | None = None,
         "outputs": [],
         "warnings": [*job.warnings, *result.warnings],
         **({"rig_solve": job.rig_solve} if job.rig_solve else {}),
+        "smoothing": _smoothing_report(config, detected_sides(job)),
     }
 
     def render(outputs: list[Path]) -> str:

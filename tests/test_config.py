@@ -788,6 +788,7 @@ def test_schema_defaults_equal_the_dataclass_defaults():
     assert "default" not in _schema_at("cloning", "projection", "ray_length")  # = ray_length
     assert cloning.projection_ray_length == cloning.ray_length
     assert default("cloning", "smoothing") == cloning.smoothing
+    assert default("cloning", "detected_smoothing") == cloning.detected_smoothing
     assert default("cloning", "slide_rounds") == cloning.slide_rounds
     assert default("cloning", "projection", "closest_ratio") == cloning.projection_closest_ratio
     assert default("parts", "motion") == PartSpec("n", [], []).motion
@@ -808,8 +809,9 @@ def test_schema_defaults_equal_the_dataclass_defaults():
 def test_every_cloning_option_is_in_the_schema_and_back():
     props = _schema_at("cloning")["properties"]
     assert set(props) == {"moving_threshold", "ray_length", "refine", "projection",
-                          "normal_offsets", "contours", "smoothing", "slide_rounds", "register",
-                          "transport", "auto_residual", "interior", "contact"}
+                          "normal_offsets", "contours", "smoothing", "detected_smoothing",
+                          "slide_rounds", "register", "transport", "auto_residual", "interior",
+                          "contact"}
     assert set(props["register"]["properties"]) == {f.name for f in
                                                     dataclasses.fields(RegisterOptions)}
     assert set(props["projection"]["properties"]) == {"ray_length", "closest_ratio"}
@@ -818,8 +820,9 @@ def test_every_cloning_option_is_in_the_schema_and_back():
     assert set(props["refine"]["properties"]) == {f.name for f in dataclasses.fields(RefineOptions)}
     assert {f.name for f in dataclasses.fields(CloningOptions)} == \
         {"moving_threshold", "ray_length", "refine", "projection_ray_length", "normal_offsets",
-         "contours", "smoothing", "slide_rounds", "projection_closest_ratio", "register",
-         "transport", "auto_residual", "interior", "contact"}
+         "contours", "smoothing", "detected_smoothing", "slide_rounds",
+         "projection_closest_ratio", "register", "transport", "auto_residual", "interior",
+         "contact"}
 
 
 def test_config_fields():

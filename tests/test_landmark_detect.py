@@ -20,7 +20,12 @@ from fmc_pipeline.errors import AssetError
 from fmc_pipeline.io import read_face
 from fmc_pipeline.landmarks import REQUIRED_FDPS, load_landmarks
 from fmc_pipeline.landmarks.checks import check_landmarks
-from fmc_pipeline.landmarks.detect import MEDIAPIPE_INDEX, OUTLINE_FDPS, detect_landmarks
+from fmc_pipeline.landmarks.detect import (
+    DETECTED_BY,
+    MEDIAPIPE_INDEX,
+    OUTLINE_FDPS,
+    detect_landmarks,
+)
 
 MP = SAMPLE / "mediapipe_face.obj"
 KNOWN = load_landmarks(SAMPLE / "mediapipe_face.landmarks.json").points
@@ -106,6 +111,7 @@ def test_detect_command_writes_a_file_that_passes_its_checks_and_a_preview(tmp_p
     assert lines[0].startswith("detected 55 feature points on mediapipe_face (468 vertices)")
     document = json.loads(out.read_text())
     assert document["mesh"] == "mediapipe_face" and len(document["points"]) == 55
+    assert document["detected_by"] == DETECTED_BY
     assert main(["landmarks", "check", str(MP), str(out)]) == 0
     assert picture.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
@@ -156,9 +162,28 @@ def test_landmarks_auto_detects_writes_beside_the_report_and_repeats(workspace, 
     assert report["landmarks_detected"] == {"target": str(detected)}
     points = load_landmarks(detected)
     assert points.mesh == "mediapipe_face" and set(REQUIRED_FDPS) <= set(points.points)
+    assert points.detected_by == DETECTED_BY  # the file says its points were detected ...
+    assert report["smoothing"] == {"value": 12.0, "setting": "detected_smoothing",
+                                   "why": "feature points detected on the target"}
+    # ... so a run repeated with it fits them as detected points too: the same bytes
     again = workspace.small_config("again.yaml", target={
-        "path": "in/mediapipe_face.obj", "landmarks": "out/mediapipe_face.target.landmarks.json"})
+        "path": "in/mediapipe_face.obj", "landmarks": "out/mediapipe_face.target.landmarks.json"},
+        outputs=[{"path": "again/face.glb"}])
     assert main(["validate", "-q", again]) == 0
+    assert main(["run", "-q", again]) == 0
+    first = workspace.path("out/face.glb").read_bytes()
+    assert workspace.path("again/face.glb").read_bytes() == first
+    # the same points without "detected_by" are fitted as typed ones (cloning.smoothing)
+    typed = json.loads(detected.read_text())
+    del typed["detected_by"]
+    workspace.path("in/typed.landmarks.json").write_text(json.dumps(typed))
+    by_hand = workspace.small_config("typed.yaml", target={
+        "path": "in/mediapipe_face.obj", "landmarks": "in/typed.landmarks.json"},
+        outputs=[{"path": "typed/face.glb"}])
+    assert main(["run", "-q", by_hand]) == 0
+    assert json.loads(workspace.path("typed/face.report.json").read_text())["smoothing"][
+        "setting"] == "smoothing"
+    assert workspace.path("typed/face.glb").read_bytes() != first
 
 
 def _face_behind_a_box():

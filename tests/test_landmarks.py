@@ -45,7 +45,7 @@ def test_schema_from_package_resources():
     jsonschema.Draft202012Validator.check_schema(schema)
     assert tuple(schema["properties"]["points"]["propertyNames"]["enum"]) == FDP_IDS
     assert schema["additionalProperties"] is False
-    assert set(schema["properties"]) == {"version", "mesh", "comment", "points"}
+    assert set(schema["properties"]) == {"version", "mesh", "comment", "detected_by", "points"}
 
 
 def test_fdp_sets():
@@ -188,6 +188,23 @@ def test_write_load_round_trip(tmp_path):
     back = load_landmarks(path)
     assert back.points == landmarks.points and back.source == str(path)
     assert [p.name for p in path.parent.iterdir()] == ["out.json"]  # no temp file left
+
+
+def test_a_detected_set_says_so_in_its_file(tmp_path):
+    """detected_by round-trips (a clone fits detected points more smoothly, so a run repeated
+    with the file must know); hand-placed files have no such key."""
+    path = tmp_path / "detected.json"
+    write_landmarks(path, Landmarks({"2.1": 4}, detected_by="a detector"))
+    assert json.loads(path.read_text())["detected_by"] == "a detector"
+    assert load_landmarks(path).detected_by == "a detector"
+    write_landmarks(path, Landmarks({"2.1": 4}))
+    assert "detected_by" not in json.loads(path.read_text())
+    assert load_landmarks(path).detected_by is None
+    for bad in (True, "", 7):
+        path.write_text(json.dumps({"version": 1, "detected_by": bad, "points": {"2.1": 4}}))
+        with pytest.raises(LandmarkError, match="schema violation") as caught:
+            load_landmarks(path)
+        assert caught.value.field == "detected_by"
 
 
 def test_write_refuses_invalid(tmp_path):

@@ -156,6 +156,19 @@ def test_save_is_a_file_load_landmarks_reads(session):
     assert json.loads(path.read_text())["mesh"] == "mediapipe_face"  # kept from the input file
 
 
+def test_save_keeps_the_files_detected_by(tmp_path):
+    """Points a detector placed stay marked as detected when corrected in the editor (they are
+    fitted as such until the user removes the key); a hand-placed file stays unmarked."""
+    detected = tmp_path / "detected.json"
+    document = json.loads(MP_LANDMARKS.read_text())
+    detected.write_text(json.dumps({**document, "detected_by": "a detector"}))
+    session = open_session(OBJ, landmarks=detected, output=tmp_path / "out.json")
+    session.place("2.2", 77)
+    assert load_landmarks(session.save()).detected_by == "a detector"
+    plain = open_session(OBJ, landmarks=MP_LANDMARKS, output=tmp_path / "plain.json")
+    assert load_landmarks(plain.save()).detected_by is None
+
+
 def test_refuses_to_save_over_the_mesh(tmp_path):
     face = tmp_path / "head.obj"
     shutil.copy(OBJ, face)

@@ -56,7 +56,7 @@ def detect(args) -> tuple[list[str], list[str]]:
     """Detect the feature points of a face and write them (and a preview); the same checks as
     ``landmarks check`` run first, so an implausible detection writes nothing."""
     from .checks import check_landmarks, enforce
-    from .detect import detect_landmarks, up_hint
+    from .detect import DETECTED_BY, detect_landmarks, up_hint
     from .io import REQUIRED_FDPS, write_landmarks
 
     output = clean(args.output)
@@ -77,7 +77,8 @@ def detect(args) -> tuple[list[str], list[str]]:
     if missing:
         raise AssetError(f"could not place the required FDP(s) {', '.join(missing)}",
                          file=str(clean(args.face)))
-    landmarks = Landmarks(found.points, source=str(output), mesh=mesh.name)
+    landmarks = Landmarks(found.points, source=str(output), mesh=mesh.name,
+                          detected_by=DETECTED_BY)
     validate_landmarks(landmarks, mesh.vertex_count, mesh_label=mesh.name)
     findings = check_landmarks(mesh.points, mesh.triangles(), found.points)
     warnings = enforce(findings, file=str(output), mesh_label=mesh.name)

@@ -62,6 +62,8 @@ from ..errors import AssetError, FmcError
 from .render import Camera, Scene
 
 Progress = Callable[[str, int, int], None]
+# What a landmarks file's "detected_by" says of the points placed here (model.Landmarks).
+DETECTED_BY = "fmc-pipeline landmarks/detect.py, MediaPipe Face Mesh 0.10.14"
 
 # FDP -> MediaPipe Face Mesh landmark: configs/sample/mediapipe_face.landmarks.json, whose mesh
 # is MediaPipe's canonical face (vertex i = landmark i); a test keeps the two equal.

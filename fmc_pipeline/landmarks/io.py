@@ -2,7 +2,8 @@
 
 Format (``schemas/landmarks.v1.schema.json``)::
 
-    {"version": 1, "mesh": "head", "comment": "...", "points": {"2.1": 1234, "3.5": 88}}
+    {"version": 1, "mesh": "head", "comment": "...", "detected_by": "...",
+     "points": {"2.1": 1234, "3.5": 88}}
 
 Indices are 0-based in the mesh file's own vertex order. Every error names the file and the JSON
 path (``points.2.17``) so a user can fix the file without reading code.
@@ -81,7 +82,8 @@ def load_landmarks(path: str | os.PathLike) -> Landmarks:
     _check_document(document, source)
     points = {f: int(document["points"][f]) for f in standard_order(document["points"])}
     mesh = document.get("mesh")
-    return Landmarks(points=points, source=source, mesh=mesh if isinstance(mesh, str) else None)
+    return Landmarks(points=points, source=source, mesh=mesh if isinstance(mesh, str) else None,
+                     detected_by=document.get("detected_by"))
 
 
 def _parse_json(text: str, source: str):
@@ -187,12 +189,15 @@ def _ordered_items(landmarks: Landmarks) -> list[tuple[str, int]]:
 
 def write_landmarks(path: str | os.PathLike, landmarks: Landmarks, *, mesh: str | None = None,
                     comment: str | None = None) -> None:
-    """Write a v1 file atomically, points in standard order (readable diffs)."""
+    """Write a v1 file atomically, points in standard order (readable diffs); a detected set
+    (``landmarks.detected_by``) says so in the file."""
     document: dict = {"version": FORMAT_VERSION}
     if mesh is not None:
         document["mesh"] = mesh
     if comment is not None:
         document["comment"] = comment
+    if landmarks.detected_by is not None:
+        document["detected_by"] = landmarks.detected_by
     document["points"] = dict(_ordered_items(landmarks))
     _check_document(document, str(path))  # never write a file load_landmarks would refuse
     try:

@@ -31,9 +31,10 @@ def open_session(face: Path, *, mesh: str | None = None, landmarks: Path | None 
     if len(points) == 0 or len(asset.mesh.triangles()) == 0:
         raise AssetError("has no triangles to show", file=str(face))
     start: dict[str, int] = {}
-    named = comment = None
+    named = comment = detected_by = None
     if landmarks is not None:
-        start = dict(load_landmarks(landmarks).points)
+        loaded = load_landmarks(landmarks)
+        start, detected_by = dict(loaded.points), loaded.detected_by
         named, comment = file_mesh_name(landmarks)
         outside = [f"{f} -> {i}" for f, i in start.items() if i >= len(points)]
         if outside:
@@ -45,7 +46,7 @@ def open_session(face: Path, *, mesh: str | None = None, landmarks: Path | None 
                        protected=[face, *side_files(face)],
                        # the OBJ reader names a selected mesh after the file's first object
                        mesh_name=mesh if isinstance(mesh, str) else asset.mesh.name,
-                       file_mesh_name=named, comment=comment)
+                       file_mesh_name=named, comment=comment, detected_by=detected_by)
 
 
 def detector_for(session: EditSession):
@@ -55,9 +56,10 @@ def detector_for(session: EditSession):
         return None
 
     def detect() -> tuple[dict[str, int], tuple[str, ...]]:
-        from ..detect import detect_landmarks
+        from ..detect import DETECTED_BY, detect_landmarks
 
         found = detect_landmarks(session.points, session.triangles)
+        session.detected_by = DETECTED_BY
         return dict(found.points), tuple(found.missing)
     return detect
 

@@ -74,6 +74,7 @@ class EditSession:
     def __init__(self, points: np.ndarray, triangles: np.ndarray, landmarks: dict[str, int], *,
                  output: Path, protected: list[Path], mesh_name: str | None = None,
                  file_mesh_name: str | None = None, comment: str | None = None,
+                 detected_by: str | None = None,
                  checks: Callable[..., list[Finding]] = run_checks):
         self.points = np.asarray(points, dtype=np.float64)
         self.triangles = np.asarray(triangles, dtype=np.int64)
@@ -83,6 +84,7 @@ class EditSession:
         self.mesh_name = mesh_name
         self.file_mesh_name = file_mesh_name
         self.comment = comment
+        self.detected_by = detected_by  # kept from the file, or set by the detect button
         self._checks = checks
         self._history: list[dict[str, int]] = []
         self.saved = dict(self.landmarks)
@@ -245,7 +247,8 @@ class EditSession:
         """Write the file atomically (a temp file renamed over it: never a half file)."""
         self._refuse_protected(self.output)
         write_landmarks(self.output, Landmarks(points=dict(self.landmarks),
-                                               source=str(self.output)),
+                                               source=str(self.output),
+                                               detected_by=self.detected_by),
                         mesh=self.mesh_name or self.file_mesh_name, comment=self.comment)
         self.saved = dict(self.landmarks)
         return self.output
