@@ -26,6 +26,7 @@ Example: clone ICT's shapes onto the MediaPipe face into a new layer over the ta
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -33,6 +34,7 @@ import numpy as np
 from pxr import Sdf, Usd
 
 from .cloning.clone import CloneSettings, Face, PartPair, clone
+from .config import CloningOptions
 from .errors import AssetError, LandmarkError
 from .io.usd_author import author_shapes, shape_spec
 from .io.usd_read import read_prim
@@ -123,10 +125,19 @@ def _landmarks(given, asset, label: str, stage: Usd.Stage) -> Landmarks:
     if points is None:
         raise LandmarkError(f"the {label} mesh has no fmc:landmarks attributes and none were "
                             f"given ({label}_landmarks=)", file=file)
-    landmarks = Landmarks({str(k): int(v) for k, v in dict(points).items()}, source=file)
+    landmarks = Landmarks({str(k): int(v) for k, v in dict(points).items()}, source=file,
+                          detected_by=getattr(given, "detected_by", None))
     validate_landmarks(landmarks, asset.mesh.vertex_count, required=REQUIRED_FDPS,
                        mesh_label=label)
     return landmarks
+
+
+def _default_settings(source: Landmarks, target: Landmarks) -> CloneSettings:
+    """A run's defaults: detected feature points on either face are fitted with
+    ``cloning.detected_smoothing`` (pipeline.settings_from), so clone_prims and ``run`` agree."""
+    if source.detected_by is None and target.detected_by is None:
+        return CloneSettings()
+    return dataclasses.replace(CloneSettings(), smoothing=CloningOptions().detected_smoothing)
 
 
 def _parts(given: Mapping[str, Any] | None, asset, label: str) -> dict[str, np.ndarray]:
@@ -190,7 +201,7 @@ def clone_prims(source_stage: Usd.Stage, source_mesh_path: str | Sdf.Path,
         Face(target_asset.mesh.points, target_asset.mesh.triangles(), dict(target_lm.points),
              parts["target"], "target"),
         [(s.name, s.deltas) for s in source.blendshapes], fitting_fdps(source_lm),
-        settings or CloneSettings(),
+        settings or _default_settings(source_lm, target_lm),
         [PartPair(name) for name in parts["source"] if name in parts["target"]])
     origin = f"{source_stage.GetRootLayer().identifier}:{source_mesh_path}"
     cloned = [BlendShape(s.name, result.deltas[s.name],

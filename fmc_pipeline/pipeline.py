@@ -309,6 +309,12 @@ def prepare(config: Config, prepared: PreparedSource | None = None) -> Job:
     reused = prepared is not None
     prepared = prepared or prepare_source(config)
     source, source_parts, warnings = prepared.face, dict(prepared.parts), list(prepared.warnings)
+    if reused and source.detected is not None:
+        # A source prepared for an earlier item: its detected points go beside this item's
+        # report, not the item's that prepared it.
+        detected = detected_landmarks_path(config, config.source, "source")
+        source = dataclasses.replace(source, detected=detected, landmarks=dataclasses.replace(
+            source.landmarks, source=str(detected)))
     rig_solve = prepared.rig_solve
     target = load_face(config.target, "target",
                        detected_to=detected_landmarks_path(config, config.target, "target"))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import re
 from pathlib import Path
@@ -13,10 +14,11 @@ from pxr import Sdf, Tf, Usd, UsdGeom, UsdSkel, UsdValidation, Vt
 from fmc_pipeline import authoring
 from fmc_pipeline.authoring import author_blendshapes, clone_prims
 from fmc_pipeline.cloning.clone import CloneSettings, Face, clone
+from fmc_pipeline.config import CloningOptions
 from fmc_pipeline.errors import AssetError, LandmarkError, OutputError
 from fmc_pipeline.io import read_face, write_face
 from fmc_pipeline.landmarks import fitting_fdps, load_landmarks
-from fmc_pipeline.model import BlendShape, FaceAsset
+from fmc_pipeline.model import BlendShape, FaceAsset, Landmarks
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE = REPO / "configs" / "sample"
@@ -232,6 +234,35 @@ def test_clone_prims_authors_what_the_core_clones(usd_faces):
     data = prim.GetAllAuthoredMetadata()["customData"]
     assert data["source_shape"] == source_asset.blendshapes[0].name
     assert data["cloned_from"].endswith("ict_face.usda:/Face/ict_face")
+
+
+def test_clone_prims_fits_detected_points_as_a_run_does(usd_faces):
+    """Landmarks that say they were detected get cloning.detected_smoothing, as in ``run``."""
+    source = Usd.Stage.Open(str(usd_faces / "ict_face.usda"))
+    target = Usd.Stage.Open(Sdf.Layer.OpenAsAnonymous(str(usd_faces / "mediapipe_face.usda")))
+    tgt_lm = load_landmarks(SAMPLE / "mediapipe_face.landmarks.json")
+    detected = Landmarks(dict(tgt_lm.points), detected_by="a detector")
+    clone_prims(source, "/Face/ict_face", target, "/Face/mediapipe_face",
+                target_landmarks=detected, source_parts={"eyes": range(9409, 12549)})
+    source_asset = read_face(usd_faces / "ict_face.usda")
+    target_asset = read_face(usd_faces / "mediapipe_face.usda")
+    src_lm = load_landmarks(SAMPLE / "ict_face.landmarks.json")
+    jaw = [s for s in source_asset.blendshapes if s.name == "jawOpen"]
+
+    def core(smoothing):
+        return clone(
+            Face(source_asset.mesh.points, source_asset.mesh.triangles(), dict(src_lm.points),
+                 {"eyes": np.arange(9409, 12549)}, "source"),
+            Face(target_asset.mesh.points, target_asset.mesh.triangles(),
+                 dict(tgt_lm.points), label="target"),
+            [(s.name, s.deltas) for s in jaw], fitting_fdps(src_lm),
+            dataclasses.replace(CloneSettings(), smoothing=smoothing), []).deltas["jawOpen"]
+
+    authored = usdskel_points(target, "/Face/mediapipe_face", {"jawOpen": 1.0})
+    base = neutral(target, "/Face/mediapipe_face")
+    scale = float(np.abs(base).max())
+    assert_f32_close(authored, base + core(CloningOptions().detected_smoothing), scale=scale)
+    assert np.abs(core(CloneSettings().smoothing) - (authored - base)).max() > 1e-4 * scale
 
 
 def test_clone_prims_needs_landmarks(usd_faces):

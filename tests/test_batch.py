@@ -120,6 +120,27 @@ def test_local_dask_workers_start_without_malloc_trim_and_the_cluster_polls_less
     assert stealing is False and dask.config.get(tick) == tick_before
 
 
+def test_a_detected_source_is_written_beside_each_items_report(farm):
+    """source landmarks: auto in a batch: one worker detects once and keeps the source, and
+    every item still writes the detected points beside its own report and names them there."""
+    path = batch_file(farm, "auto.yaml", "outa", broken=False, shapes=["jawOpen"])
+    document = yaml.safe_load(path.read_text())
+    document["source"]["landmarks"] = "auto"
+    path.write_text(yaml.safe_dump(document, sort_keys=False))
+    done = cli("batch", str(path), "--workers", "1", "-q", cwd=farm)
+    assert done.returncode == 0, done.stderr
+    entries = manifest_lines(farm / "outa" / "auto.manifest.jsonl")
+    assert len(entries) == 3 and len({e["worker"] for e in entries}) == 1
+    written = set()
+    for name in ("ann", "bob", "cid"):
+        report = json.loads((farm / "outa" / name / f"{name}.report.json").read_text())
+        detected = Path(report["landmarks_detected"]["source"])
+        assert detected.parent == farm / "outa" / name and detected.is_file(), name
+        assert report["smoothing"]["setting"] == "detected_smoothing"
+        written.add(detected.read_text())
+    assert len(written) == 1  # the same detection, written three times
+
+
 def test_the_batch_driver_does_not_import_the_pipeline():
     """Workers import the pipeline; the driver only hashes and hands out payloads, so it must
     not pay for numpy's linear algebra and scipy before any worker starts."""

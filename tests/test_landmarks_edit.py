@@ -167,6 +167,11 @@ def test_save_keeps_the_files_detected_by(tmp_path):
     assert load_landmarks(session.save()).detected_by == "a detector"
     plain = open_session(OBJ, landmarks=MP_LANDMARKS, output=tmp_path / "plain.json")
     assert load_landmarks(plain.save()).detected_by is None
+    # a detector's proposal marks the file; undoing it unmarks it again
+    plain.replace_all({"2.1": 5, "2.2": 6}, "a detector")
+    assert load_landmarks(plain.save()).detected_by == "a detector"
+    assert plain.undo() and load_landmarks(plain.save()).detected_by is None
+    assert load_landmarks(plain.save()).points == load_landmarks(MP_LANDMARKS).points
 
 
 def test_refuses_to_save_over_the_mesh(tmp_path):

@@ -23,6 +23,7 @@ from playwright.sync_api import sync_playwright
 
 from fmc_pipeline.io import read_face
 from fmc_pipeline.landmarks import REQUIRED_FDPS
+from fmc_pipeline.landmarks.detect import DETECTED_BY
 from fmc_pipeline.landmarks.edit import detector_for, open_session, views
 from fmc_pipeline.landmarks.edit.page import EditorPage
 from fmc_pipeline.mpeg4.fdps import FDPS
@@ -228,20 +229,21 @@ def test_place_a_point_by_clicking_in_chromium(workspace, tmp_path):
 
             # The detector's proposal, for review: every required point placed, the checks
             # pass, each point near the known one; Undo takes the whole proposal back.
-            before = dict(session.landmarks)
+            before, marked = dict(session.landmarks), session.detected_by
             page.get_by_role("button", name="Detect all points").click()
             page.get_by_text("review them; Undo takes the whole proposal back").wait_for(
                 timeout=180_000)
             page.get_by_text("Checks: all pass.").wait_for()
             detected = dict(session.landmarks)
             assert set(REQUIRED_FDPS) <= set(detected)
+            assert session.detected_by == DETECTED_BY  # a save would say they were detected
             eye_corners = np.linalg.norm(points[truth["3.7"]] - points[truth["3.12"]])
             for fdp in REQUIRED_FDPS:
                 gap = np.linalg.norm(points[detected[fdp]] - points[truth[fdp]])
                 assert gap < 0.25 * eye_corners, fdp
             page.get_by_role("button", name="Undo").click()
             page.get_by_text("Undone.").wait_for()
-            assert session.landmarks == before
+            assert session.landmarks == before and session.detected_by == marked
             browser.close()
     finally:
         editor.stop()

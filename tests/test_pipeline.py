@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -90,13 +91,17 @@ def test_every_cloning_option_reaches_the_core(workspace):
                "refine": {"enabled": True, "pairs_per_round": 7, "max_rounds": 3,
                           "min_spacing": 0.01},
                "contours": {"walk": "greedy", "pairs": True, "spacing": 0.1},
-               "smoothing": 0.5, "transport": "rotation", "auto_residual": 0.02,
+               "smoothing": 0.5, "detected_smoothing": 7.0, "transport": "rotation",
+               "auto_residual": 0.02,
                "register": {"enabled": False, "stiffness": [10, 1], "iterations": 2,
                             "landmark_weight": 0.5, "max_distance": 0.2, "contour_weight": 3,
                             "spacing": 0.3, "fine_spacing": 0.1, "fine_stiffness": [2, 0.5]},
                "interior": {"enabled": False, "max_distance": 0.5, "fade": 2.0, "width": 0.2},
                "contact": False}
-    settings = settings_from(load_config(workspace.config(cloning=cloning)))
+    config = load_config(workspace.config(cloning=cloning))
+    settings = settings_from(config)
+    # detected feature points on either face: the same, but detected_smoothing
+    assert settings_from(config, detected=True) == dataclasses.replace(settings, smoothing=7.0)
     assert settings == CloneSettings(
         moving_threshold=0.002, ray_length=0.25, refine=True, pairs_per_round=7, max_rounds=3,
         min_spacing=0.01, projection_ray_length=0.5, normal_offsets=True, contour_pairs=True,

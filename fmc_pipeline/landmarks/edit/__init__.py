@@ -59,8 +59,7 @@ def detector_for(session: EditSession):
         from ..detect import DETECTED_BY, detect_landmarks
 
         found = detect_landmarks(session.points, session.triangles)
-        session.detected_by = DETECTED_BY
-        return dict(found.points), tuple(found.missing)
+        return dict(found.points), tuple(found.missing), DETECTED_BY
     return detect
 
 

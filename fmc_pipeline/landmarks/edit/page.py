@@ -45,8 +45,9 @@ def _viser():
 class EditorPage:
     """One viser server showing one :class:`EditSession`; ``url`` is where to point a browser.
 
-    detector : None, or a function () -> (points, missing) proposing FDP -> vertex for the
-        whole face and naming the FDPs it could not place (:func:`.detector_for`).
+    detector : None, or a function () -> (points, missing, detected_by) proposing FDP ->
+        vertex for the whole face, naming the FDPs it could not place and itself (what the
+        saved file's ``detected_by`` says; :func:`.detector_for`).
     """
 
     def __init__(self, session: EditSession, *, title: str, host: str = "127.0.0.1",
@@ -144,8 +145,8 @@ class EditorPage:
 
     def _detect(self) -> str:
         self.status.content = "Detecting (a few seconds)..."
-        proposal, missing = self.detector()
-        self.session.replace_all(proposal)
+        proposal, missing, detected_by = self.detector()
+        self.session.replace_all(proposal, detected_by)
         unplaced = f" It could not place {', '.join(missing)}." if missing else ""
         return (f"Detected {len(proposal)} points: review them; Undo takes the whole proposal "
                 f"back.{unplaced}")

@@ -86,7 +86,8 @@ class EditSession:
         self.comment = comment
         self.detected_by = detected_by  # kept from the file, or set by the detect button
         self._checks = checks
-        self._history: list[dict[str, int]] = []
+        # (points, detected_by) before each step: undoing a detection unmarks the file
+        self._history: list[tuple[dict[str, int], str | None]] = []
         self.saved = dict(self.landmarks)
         self._refuse_protected(self.output)
         mesh = trimesh.Trimesh(self.points, self.triangles, process=False)
@@ -145,24 +146,27 @@ class EditSession:
                                 f"vertices")
         if self.landmarks.get(fdp) == vertex:
             return
-        self._history.append(dict(self.landmarks))
+        self._history.append((dict(self.landmarks), self.detected_by))
         self.landmarks[fdp] = int(vertex)
         self.landmarks = {f: self.landmarks[f] for f in standard_order(self.landmarks)}
 
     def remove(self, fdp: str) -> None:
         if fdp in self.landmarks:
-            self._history.append(dict(self.landmarks))
+            self._history.append((dict(self.landmarks), self.detected_by))
             del self.landmarks[fdp]
 
-    def replace_all(self, landmarks: dict[str, int]) -> None:
-        """Take a whole proposal (the detector's) as one undoable step."""
-        self._history.append(dict(self.landmarks))
+    def replace_all(self, landmarks: dict[str, int], detected_by: str | None = None) -> None:
+        """Take a whole proposal (the detector's, which names itself in ``detected_by``) as one
+        undoable step."""
+        self._history.append((dict(self.landmarks), self.detected_by))
         self.landmarks = {f: int(landmarks[f]) for f in standard_order(landmarks)}
+        if detected_by is not None:
+            self.detected_by = detected_by
 
     def undo(self) -> bool:
         if not self._history:
             return False
-        self.landmarks = self._history.pop()
+        self.landmarks, self.detected_by = self._history.pop()
         return True
 
     def mirror_image(self, vertex: int) -> np.ndarray:
