@@ -118,15 +118,16 @@ def author_blendshapes(stage_or_layer: Usd.Stage | Sdf.Layer, mesh_path: str | S
 
 
 def _landmarks(given, asset, label: str, stage: Usd.Stage) -> Landmarks:
-    points = getattr(given, "points", given)
+    points, detected_by = getattr(given, "points", given), getattr(given, "detected_by", None)
     if points is None:
         points = asset.metadata.get("landmarks")
+        detected_by = asset.metadata.get("landmarks_detected_by")
     file = stage.GetRootLayer().identifier
     if points is None:
         raise LandmarkError(f"the {label} mesh has no fmc:landmarks attributes and none were "
                             f"given ({label}_landmarks=)", file=file)
     landmarks = Landmarks({str(k): int(v) for k, v in dict(points).items()}, source=file,
-                          detected_by=getattr(given, "detected_by", None))
+                          detected_by=detected_by)
     validate_landmarks(landmarks, asset.mesh.vertex_count, required=REQUIRED_FDPS,
                        mesh_label=label)
     return landmarks

@@ -153,7 +153,9 @@ def _landmarks(spec: FaceSpec, asset: FaceAsset, path: Path,
     if not stored:
         raise ConfigError(f"{path.name} stores no feature points; give {label}.landmarks",
                           file=str(path), field=f"{label}.landmarks")
-    return Landmarks(dict(stored), source=str(path)), (path, "fmc:landmarks")
+    return (Landmarks(dict(stored), source=str(path),
+                      detected_by=asset.metadata.get("landmarks_detected_by")),
+            (path, "fmc:landmarks"))
 
 
 def _check_surface(asset: FaceAsset, path: Path) -> None:
@@ -524,6 +526,16 @@ def settings_from(config: Config, detected: bool = False) -> CloneSettings:
         contact=options.contact)
 
 
+def _output_metadata(target: LoadedFace) -> dict:
+    """The target's metadata with the feature points the run used (and whether they were
+    detected), so an annotated output (USD) needs no sidecar file."""
+    metadata = {**target.asset.metadata, "landmarks": dict(target.landmarks.points)}
+    metadata.pop("landmarks_detected_by", None)
+    if target.landmarks.detected_by is not None:
+        metadata["landmarks_detected_by"] = target.landmarks.detected_by
+    return metadata
+
+
 def _smoothing_report(config: Config, detected: list[str]) -> dict:
     if detected:
         return {"value": config.cloning.detected_smoothing, "setting": "detected_smoothing",
@@ -574,8 +586,7 @@ def run(config: Config, progress: Progress | None = None,
     # The target's feature points go along, so an annotated output (USD) needs no sidecar file.
     output_asset = FaceAsset(target.asset.mesh, tuple(kept + cloned), target.asset.path,
                              target.asset.format, target.asset.document,
-                             {**target.asset.metadata,
-                              "landmarks": dict(target.landmarks.points)})
+                             _output_metadata(target))
     report = {
         "fmc_pipeline": __version__,
         "config": str(config.path),

@@ -44,7 +44,9 @@ Reading
         custom uniform int[] fmc:landmarks:indices = [1234, 1240, ...]
 
     pair by position (FDP id -> index into the mesh points) and are read into
-    ``FaceAsset.metadata["landmarks"] = {fdp: index}``. Plain custom attributes rather than
+    ``FaceAsset.metadata["landmarks"] = {fdp: index}``; ``custom uniform string
+    fmc:landmarks:detectedBy`` (metadata ``landmarks_detected_by``) says a detector placed them,
+    as a landmarks file's ``detected_by`` does. Plain custom attributes rather than
     primvars: they are not to be interpolated or handed to renderers, and a DCC ignores them.
 
     A file that is not USD, a truncated crate file, a missing or non-mesh prim path, a mesh
@@ -155,6 +157,7 @@ from .usd_read import (
     _STAGE_KEYS,
     DEFAULT_METERS_PER_UNIT,
     DEFAULT_UP_AXIS,
+    LANDMARK_DETECTED_ATTR,
     LANDMARK_FDPS_ATTR,
     LANDMARK_INDICES_ATTR,
     SUFFIXES,
@@ -252,6 +255,22 @@ def _landmark_values(asset: FaceAsset, path: Path) -> tuple[list[str], np.ndarra
         raise OutputError(f"a landmark index is outside the mesh's 0..{n - 1}", file=str(path),
                           field="metadata.landmarks")
     return fdps, indices
+
+
+def _author_detected_by(prim: Usd.Prim, asset: FaceAsset) -> None:
+    """Say on the mesh whether its feature points were detected (a clone fits detected points
+    more smoothly, so a run on this file must know); over a stage that says otherwise, a
+    layer writes the new value or blocks the old one."""
+    detected_by = asset.metadata.get("landmarks_detected_by")
+    attr = prim.GetAttribute(LANDMARK_DETECTED_ATTR)
+    if detected_by is None:
+        if attr and attr.Get() is not None:
+            attr.Block()
+        return
+    if attr and attr.Get() == detected_by:
+        return
+    prim.CreateAttribute(LANDMARK_DETECTED_ATTR, Sdf.ValueTypeNames.String, True,
+                         Sdf.VariabilityUniform).Set(str(detected_by))
 
 
 def _author_landmarks(prim: Usd.Prim, values: tuple[list[str], np.ndarray]) -> None:
@@ -399,6 +418,7 @@ def _build_standalone(asset: FaceAsset, options: Mapping[str, Any], path: Path
         marks = _piece_landmarks(landmarks, indices)
         if marks is not None:
             _author_landmarks(mesh.GetPrim(), marks)
+            _author_detected_by(mesh.GetPrim(), asset)
         if not shaped[k]:
             prims.append((mesh.GetPrim(), indices, []))
             continue
@@ -522,6 +542,8 @@ def _build_layer(asset: FaceAsset, options: Mapping[str, Any], path: Path
     if landmarks is not None and _read_landmarks(mesh_prim, n, str(target)) != dict(
             zip(landmarks[0], landmarks[1].tolist())):
         _author_landmarks(mesh_prim, landmarks)
+    if landmarks is not None:
+        _author_detected_by(mesh_prim, asset)
     return layer, stage, [(paths, n)], relative
 
 
@@ -577,6 +599,8 @@ def _author_avatar(stage: Usd.Stage, asset: FaceAsset, document: UsdAvatarDocume
         if marks is not None and _read_landmarks(prim, len(indices), str(part.path)) != dict(
                 zip(marks[0], marks[1].tolist())):
             _author_landmarks(prim, marks)
+        if marks is not None:
+            _author_detected_by(prim, asset)
     return groups
 
 

@@ -28,6 +28,9 @@ from . import ReadOptions, trust, usd_crate, usd_probe
 
 LANDMARK_FDPS_ATTR = "fmc:landmarks:fdps"
 LANDMARK_INDICES_ATTR = "fmc:landmarks:indices"
+# what a landmarks file's "detected_by" says (model.Landmarks), kept on the mesh with its points
+LANDMARK_DETECTED_ATTR = "fmc:landmarks:detectedBy"
+DETECTED_BY_LIMIT = 500  # characters, as the landmarks schema allows
 SUFFIXES = (".usd", ".usda", ".usdc", ".usdz")
 DEFAULT_UP_AXIS = "Y"
 DEFAULT_METERS_PER_UNIT = 0.01
@@ -576,6 +579,19 @@ def _read_landmarks(prim: Usd.Prim, n: int, file: str) -> dict[str, int] | None:
     return {f: int(i) for f, i in zip(fdps, indices)}
 
 
+def _read_detected_by(prim: Usd.Prim, file: str) -> str | None:
+    """The detector that placed the prim's feature points, or None (placed by hand)."""
+    attr = prim.GetAttribute(LANDMARK_DETECTED_ATTR)
+    value = _value_at_default(attr) if attr else None
+    if value is None:
+        return None
+    field = f"{prim.GetPath()}.{LANDMARK_DETECTED_ATTR}"
+    if not isinstance(value, str) or not 0 < len(value) <= DETECTED_BY_LIMIT:
+        raise AssetError(f"must be text of 1 to {DETECTED_BY_LIMIT} characters", file=file,
+                         field=field)
+    return value
+
+
 def _skeleton_and_animation(prim: Usd.Prim) -> tuple[Usd.Prim | None, Usd.Prim | None]:
     skeleton = UsdSkel.BindingAPI(prim).GetInheritedSkeleton()
     if not skeleton or not skeleton.GetPrim().IsValid():
@@ -640,6 +656,9 @@ def read_prim(prim: Usd.Prim, file: str | None = None) -> FaceAsset:
     landmarks = _read_landmarks(prim, mesh.vertex_count, file)
     if landmarks is not None:
         metadata["landmarks"] = landmarks
+        detected_by = _read_detected_by(prim, file)
+        if detected_by is not None:
+            metadata["landmarks_detected_by"] = detected_by
     weights = _default_weights(prim)
     if weights:
         metadata["default_weights"] = weights
@@ -753,6 +772,11 @@ def read_prims(prims: Sequence[Usd.Prim], file: str | None = None) -> FaceAsset:
     shapes = [_merged_shape(name, assets, worlds, starts) for name in order]
     metadata = dict(assets[0].metadata)
     metadata.pop("landmarks", None)
+    metadata.pop("landmarks_detected_by", None)
+    detected = [a.metadata["landmarks_detected_by"] for a in assets
+                if "landmarks_detected_by" in a.metadata]
+    if detected:
+        metadata["landmarks_detected_by"] = detected[0]
     metadata["usd"] = {**metadata["usd"], "mesh": [a.document.mesh_path for a in assets]}
     landmarks: dict[str, int] = {}
     weights: dict[str, float] = {}

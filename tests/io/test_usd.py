@@ -25,8 +25,8 @@ from fmc_pipeline.io.usd_read import (
     UsdDocument,
     evaluate_blendshapes,
 )
-from fmc_pipeline.landmarks import load_landmarks
-from fmc_pipeline.model import BlendShape, FaceAsset
+from fmc_pipeline.landmarks import load_landmarks, write_landmarks
+from fmc_pipeline.model import BlendShape, FaceAsset, Landmarks
 
 REPO = Path(__file__).resolve().parents[2]
 DATA = REPO.parent / "shared" / "data" / "usd-openusd-blendshapes"
@@ -1036,6 +1036,49 @@ def test_landmarks_stored_on_usd_assets_replace_the_sidecar_files(tmp_path):
     written = read_face(tmp_path / "out/face.usda")
     assert written.metadata["landmarks"] == load_landmarks(
         SAMPLE / "mediapipe_face.landmarks.json").points
+
+
+def test_detected_feature_points_stay_detected_through_a_usd_output(tmp_path):
+    """A target whose feature points were detected: its USD output says so on the mesh, a run
+    onto that output (no landmarks file) fits them as detected points, a layer over it with
+    typed points blocks the claim, and a malformed claim is refused naming the attribute."""
+    source = {"path": str(SAMPLE / "ict_face.glb"), "include": ["jawOpen"],
+              "landmarks": str(SAMPLE / "ict_face.landmarks.json")}
+    parts = [{"name": "eyes", "source": ["9409:12549"]}]
+    detected = tmp_path / "detected.json"
+    document = load_landmarks(SAMPLE / "mediapipe_face.landmarks.json")
+    write_landmarks(detected, Landmarks(dict(document.points), detected_by="a detector"))
+    usd_copy(SAMPLE / "mediapipe_face.obj", SAMPLE / "mediapipe_face.landmarks.json",
+             tmp_path / "target.usda")
+    report = run_config(tmp_path, {"version": 1, "source": source, "parts": parts,
+                                   "target": {"path": "target.usda", "landmarks": str(detected)},
+                                   "outputs": [{"path": "out/face.usda"}]})
+    assert report["smoothing"]["setting"] == "detected_smoothing"
+    written = read_face(tmp_path / "out/face.usda")
+    assert written.metadata["landmarks_detected_by"] == "a detector"
+    again = run_config(tmp_path, {"version": 1, "source": source, "parts": parts,
+                                  "target": {"path": "out/face.usda"},
+                                  "outputs": [{"path": "again/face.usda"},
+                                              {"path": "again/face.layer.usda",
+                                               "options": {"mode": "layer"}}]})
+    assert again["smoothing"]["setting"] == "detected_smoothing"
+    # typed points over the detected output: the layer takes the claim back
+    typed = run_config(tmp_path, {"version": 1, "source": source, "parts": parts,
+                                  "target": {"path": "out/face.usda", "landmarks": str(
+                                      SAMPLE / "mediapipe_face.landmarks.json")},
+                                  "outputs": [{"path": "typed/face.layer.usda",
+                                               "options": {"mode": "layer"}}]})
+    assert typed["smoothing"]["setting"] == "smoothing"
+    with allowed_roots([tmp_path]):
+        assert "landmarks_detected_by" not in read_face(
+            tmp_path / "typed/face.layer.usda").metadata
+    stage = Usd.Stage.Open(str(tmp_path / "out/face.usda"))
+    mesh = next(p for p in stage.Traverse() if p.IsA(UsdGeom.Mesh))
+    mesh.GetAttribute("fmc:landmarks:detectedBy").Set("x" * 501)
+    stage.GetRootLayer().Export(str(tmp_path / "bad.usda"))
+    with pytest.raises(AssetError, match="must be text of 1 to 500") as caught:
+        read_face(tmp_path / "bad.usda")
+    assert caught.value.field.endswith(".fmc:landmarks:detectedBy")
 
 
 def test_a_target_without_landmarks_anywhere_is_a_config_error(tmp_path):
