@@ -49,7 +49,7 @@ from .cases import CASES, ROOT, SAMPLE, _with_eyes, remeshed_ict  # noqa: E402
 RESULTS = Path(__file__).resolve().parent / "results"
 DEFAULTS = CloneSettings()  # the tool's clone settings (--smoothing changes one)
 # as a run fits detected points (cloning.detected_smoothing, pipeline.settings_from)
-DETECTED = dataclasses.replace(DEFAULTS, smoothing=CloningOptions().detected_smoothing)
+DETECTED = dataclasses.replace(DEFAULTS, smoothing=CloningOptions().smoothing_for(True)[1])
 SHARED = ROOT.parent / "shared" / "data"
 FACES = {
     "ict_face": (SAMPLE / "ict_face.glb", SAMPLE / "ict_face.landmarks.json"),

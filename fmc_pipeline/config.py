@@ -169,6 +169,13 @@ class CloningOptions:
     interior: InteriorOptions = field(default_factory=InteriorOptions)
     contact: bool = True  # openings the source closes close as far on the target (decision 008)
 
+    def smoothing_for(self, detected: bool) -> tuple[str, float]:
+        """(setting, value) of the fit's ridge term: ``detected_smoothing`` when either face's
+        feature points were detected, else ``smoothing`` (decision 017)."""
+        if detected:
+            return "detected_smoothing", self.detected_smoothing
+        return "smoothing", self.smoothing
+
     def __post_init__(self):
         if self.projection_ray_length is None:
             object.__setattr__(self, "projection_ray_length", self.ray_length)

@@ -509,7 +509,7 @@ def settings_from(config: Config, detected: bool = False) -> CloneSettings:
         projection_ray_length=options.projection_ray_length,
         normal_offsets=options.normal_offsets, contour_pairs=options.contours.pairs,
         contour_walk=options.contours.walk, contour_spacing=options.contours.spacing,
-        smoothing=options.detected_smoothing if detected else options.smoothing,
+        smoothing=options.smoothing_for(detected)[1],
         slide_rounds=options.slide_rounds,
         projection_closest_ratio=options.projection_closest_ratio,
         register=options.register.enabled, register_stiffness=options.register.stiffness,
@@ -537,11 +537,10 @@ def _output_metadata(target: LoadedFace) -> dict:
 
 
 def _smoothing_report(config: Config, detected: list[str]) -> dict:
-    if detected:
-        return {"value": config.cloning.detected_smoothing, "setting": "detected_smoothing",
-                "why": f"feature points detected on the {' and the '.join(detected)}"}
-    return {"value": config.cloning.smoothing, "setting": "smoothing",
-            "why": "no feature points were detected"}
+    setting, value = config.cloning.smoothing_for(bool(detected))
+    why = (f"feature points detected on the {' and the '.join(detected)}" if detected
+           else "no feature points were detected")
+    return {"value": value, "setting": setting, "why": why}
 
 
 def clone_job(config: Config, job: Job, progress: Progress | None = None) -> CloneResult:
