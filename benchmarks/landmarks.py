@@ -48,8 +48,9 @@ from .cases import CASES, ROOT, SAMPLE, _with_eyes, remeshed_ict  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
 DEFAULTS = CloneSettings()  # the tool's clone settings (--smoothing changes one)
-# as a run fits detected points (cloning.detected_smoothing, pipeline.settings_from)
-DETECTED = dataclasses.replace(DEFAULTS, smoothing=CloningOptions().smoothing_for(True)[1])
+# as a run fits detected points (cloning.detected_smoothing and detected_mouth_corners,
+# pipeline.settings_from)
+DETECTED = dataclasses.replace(DEFAULTS, **CloningOptions().detected_settings(True))
 SHARED = ROOT.parent / "shared" / "data"
 FACES = {
     "ict_face": (SAMPLE / "ict_face.glb", SAMPLE / "ict_face.landmarks.json"),
@@ -277,6 +278,10 @@ def main(argv=None) -> int:
                              "detected points, in a record of its own (default: as a run, "
                              f"{DEFAULTS.smoothing:g} for known points, "
                              f"{DETECTED.smoothing:g} for detected ones)")
+    parser.add_argument("--mouth-corners", choices=("fit", "points"),
+                        help="motion: where detected clones start the target's lip contours "
+                             f"(default: as a run, {DETECTED.mouth_corners}), in a record of "
+                             "its own")
     args = parser.parse_args(argv)
     parts = set(args.parts.split(","))
     path = RESULTS / ("landmarks-quick.json" if args.quick else "landmarks-latest.json")
@@ -284,6 +289,10 @@ def main(argv=None) -> int:
     if args.smoothing is not None:
         settings = detected_settings = dataclasses.replace(DEFAULTS, smoothing=args.smoothing)
         path = path.with_name(f"{path.stem}-smoothing-{args.smoothing:g}.json")
+    if args.mouth_corners is not None:
+        detected_settings = dataclasses.replace(detected_settings,
+                                                mouth_corners=args.mouth_corners)
+        path = path.with_name(f"{path.stem}-mouth-corners-{args.mouth_corners}.json")
     record = json.loads(path.read_text()) if path.exists() else {}
     record.setdefault("accuracy", [])
     record.setdefault("motion", [])
@@ -302,6 +311,8 @@ def main(argv=None) -> int:
         record["motion"] = motion(cases, settings, detected_settings)
         record["motion_smoothing"] = {"known": settings.smoothing,
                                       "detected": detected_settings.smoothing}
+        record["motion_mouth_corners"] = {"known": settings.mouth_corners,
+                                          "detected": detected_settings.mouth_corners}
     print_tables(record)
     RESULTS.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(record, indent=2) + "\n")

@@ -134,12 +134,11 @@ def _landmarks(given, asset, label: str, stage: Usd.Stage) -> Landmarks:
 
 
 def _default_settings(source: Landmarks, target: Landmarks) -> CloneSettings:
-    """A run's defaults: detected feature points on either face are fitted with
-    ``cloning.detected_smoothing`` (CloningOptions.smoothing_for), so clone_prims and ``run``
-    agree."""
+    """A run's defaults: detected feature points on either face are fitted as a run fits them
+    (CloningOptions.detected_settings: ``detected_smoothing``, ``detected_mouth_corners``), so
+    clone_prims and ``run`` agree."""
     detected = source.detected_by is not None or target.detected_by is not None
-    return dataclasses.replace(CloneSettings(),
-                               smoothing=CloningOptions().smoothing_for(detected)[1])
+    return dataclasses.replace(CloneSettings(), **CloningOptions().detected_settings(detected))
 
 
 def _parts(given: Mapping[str, Any] | None, asset, label: str) -> dict[str, np.ndarray]:

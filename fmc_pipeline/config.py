@@ -161,6 +161,9 @@ class CloningOptions:
     smoothing: float = 2.0  # x ENS0; 0 = the paper's interpolation (docs/decisions/003, 004)
     # instead of smoothing when either face's feature points were detected (decision 017)
     detected_smoothing: float = 12.0
+    # with detected points, where the target's lip contours start: "fit" (where G puts the
+    # source's corners) or "points" (the detected corners); decision 017
+    detected_mouth_corners: str = "fit"
     slide_rounds: int = 20  # feature points slide over their one-ring; 0 = off (decision 004)
     projection_closest_ratio: float = 3.0  # 0 = every ray hit kept, as the paper (decision 004)
     register: RegisterOptions = field(default_factory=lambda: RegisterOptions())
@@ -175,6 +178,12 @@ class CloningOptions:
         if detected:
             return "detected_smoothing", self.detected_smoothing
         return "smoothing", self.smoothing
+
+    def detected_settings(self, detected: bool) -> dict:
+        """The core settings (CloneSettings fields) that depend on whether either face's feature
+        points were detected: one rule for ``run``, batch items and authoring.clone_prims."""
+        return {"smoothing": self.smoothing_for(detected)[1],
+                "mouth_corners": self.detected_mouth_corners if detected else "points"}
 
     def __post_init__(self):
         if self.projection_ray_length is None:
@@ -752,6 +761,8 @@ class _Builder:
             **{k: bool(data[k]) for k in ("normal_offsets", "contact") if k in data},
             contours=ContourOptions(**{k: _CONTOUR_TYPES[k](v) for k, v in contours.items()}),
             **({"transport": str(data["transport"])} if "transport" in data else {}),
+            **({"detected_mouth_corners": str(data["detected_mouth_corners"])}
+               if "detected_mouth_corners" in data else {}),
             **({"auto_residual": float(data["auto_residual"])} if "auto_residual" in data
                else {}),
             register=RegisterOptions(**_register_options(data.get("register", {}))),

@@ -500,7 +500,8 @@ def detected_sides(job: Job) -> list[str]:
 
 def settings_from(config: Config, detected: bool = False) -> CloneSettings:
     """The core's settings; ``detected``: either face's feature points were detected, so the
-    fit takes ``cloning.detected_smoothing`` (decision 017)."""
+    fit takes ``cloning.detected_smoothing`` and the lip contours start at
+    ``cloning.detected_mouth_corners`` (decision 017)."""
     options = config.cloning
     return CloneSettings(
         moving_threshold=options.moving_threshold, ray_length=options.ray_length,
@@ -509,7 +510,7 @@ def settings_from(config: Config, detected: bool = False) -> CloneSettings:
         projection_ray_length=options.projection_ray_length,
         normal_offsets=options.normal_offsets, contour_pairs=options.contours.pairs,
         contour_walk=options.contours.walk, contour_spacing=options.contours.spacing,
-        smoothing=options.smoothing_for(detected)[1],
+        **options.detected_settings(detected),
         slide_rounds=options.slide_rounds,
         projection_closest_ratio=options.projection_closest_ratio,
         register=options.register.enabled, register_stiffness=options.register.stiffness,

@@ -263,6 +263,12 @@ def test_clone_prims_fits_detected_points_as_a_run_does(usd_faces):
     scale = float(np.abs(base).max())
     assert_f32_close(authored, base + core(CloningOptions().detected_smoothing), scale=scale)
     assert np.abs(core(CloneSettings().smoothing) - (authored - base)).max() > 1e-4 * scale
+    # and the lip contours start where the fit says, as in a run (no corner moves on this pair)
+    from fmc_pipeline.authoring import _default_settings
+
+    assert _default_settings(src_lm, detected) == dataclasses.replace(
+        CloneSettings(), smoothing=CloningOptions().detected_smoothing, mouth_corners="fit")
+    assert _default_settings(src_lm, tgt_lm) == CloneSettings()
 
 
 def test_clone_prims_needs_landmarks(usd_faces):

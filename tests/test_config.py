@@ -789,6 +789,7 @@ def test_schema_defaults_equal_the_dataclass_defaults():
     assert cloning.projection_ray_length == cloning.ray_length
     assert default("cloning", "smoothing") == cloning.smoothing
     assert default("cloning", "detected_smoothing") == cloning.detected_smoothing
+    assert default("cloning", "detected_mouth_corners") == cloning.detected_mouth_corners
     assert default("cloning", "slide_rounds") == cloning.slide_rounds
     assert default("cloning", "projection", "closest_ratio") == cloning.projection_closest_ratio
     assert default("parts", "motion") == PartSpec("n", [], []).motion
@@ -810,8 +811,8 @@ def test_every_cloning_option_is_in_the_schema_and_back():
     props = _schema_at("cloning")["properties"]
     assert set(props) == {"moving_threshold", "ray_length", "refine", "projection",
                           "normal_offsets", "contours", "smoothing", "detected_smoothing",
-                          "slide_rounds", "register", "transport", "auto_residual", "interior",
-                          "contact"}
+                          "detected_mouth_corners", "slide_rounds", "register", "transport",
+                          "auto_residual", "interior", "contact"}
     assert set(props["register"]["properties"]) == {f.name for f in
                                                     dataclasses.fields(RegisterOptions)}
     assert set(props["projection"]["properties"]) == {"ray_length", "closest_ratio"}
@@ -820,7 +821,7 @@ def test_every_cloning_option_is_in_the_schema_and_back():
     assert set(props["refine"]["properties"]) == {f.name for f in dataclasses.fields(RefineOptions)}
     assert {f.name for f in dataclasses.fields(CloningOptions)} == \
         {"moving_threshold", "ray_length", "refine", "projection_ray_length", "normal_offsets",
-         "contours", "smoothing", "detected_smoothing", "slide_rounds",
+         "contours", "smoothing", "detected_smoothing", "detected_mouth_corners", "slide_rounds",
          "projection_closest_ratio", "register", "transport", "auto_residual", "interior",
          "contact"}
 
@@ -886,4 +887,18 @@ def test_register_and_transport_keys_reach_the_core(folder):
     assert settings.transport == "auto" and settings.auto_residual == 0.02
     path.write_text(MINIMAL + "cloning:\n  transport: sideways\n")
     with pytest.raises(ConfigError, match="transport"):
+        load_config(path)
+
+
+def test_detected_mouth_corners_reach_the_core_only_for_detected_points(folder):
+    from fmc_pipeline.pipeline import settings_from
+
+    path = folder / "config.yaml"
+    path.write_text(MINIMAL)
+    assert settings_from(load_config(path), detected=True).mouth_corners == "fit"
+    assert settings_from(load_config(path)).mouth_corners == "points"  # typed points: as given
+    path.write_text(MINIMAL + "cloning:\n  detected_mouth_corners: points\n")
+    assert settings_from(load_config(path), detected=True).mouth_corners == "points"
+    path.write_text(MINIMAL + "cloning:\n  detected_mouth_corners: nearest\n")
+    with pytest.raises(ConfigError, match=r"cloning.detected_mouth_corners: .*'nearest'"):
         load_config(path)

@@ -165,6 +165,7 @@ def test_landmarks_auto_detects_writes_beside_the_report_and_repeats(workspace, 
     assert points.detected_by == DETECTED_BY  # the file says its points were detected ...
     assert report["smoothing"] == {"value": 12.0, "setting": "detected_smoothing",
                                    "why": "feature points detected on the target"}
+    assert report["mouth_corners"]["from"] == "fit"  # the lip contours start where G says
     # ... so a run repeated with it fits them as detected points too: the same bytes
     again = workspace.small_config("again.yaml", target={
         "path": "in/mediapipe_face.obj", "landmarks": "out/mediapipe_face.target.landmarks.json"},

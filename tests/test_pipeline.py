@@ -91,7 +91,8 @@ def test_every_cloning_option_reaches_the_core(workspace):
                "refine": {"enabled": True, "pairs_per_round": 7, "max_rounds": 3,
                           "min_spacing": 0.01},
                "contours": {"walk": "greedy", "pairs": True, "spacing": 0.1},
-               "smoothing": 0.5, "detected_smoothing": 7.0, "transport": "rotation",
+               "smoothing": 0.5, "detected_smoothing": 7.0, "detected_mouth_corners": "fit",
+               "transport": "rotation",
                "auto_residual": 0.02,
                "register": {"enabled": False, "stiffness": [10, 1], "iterations": 2,
                             "landmark_weight": 0.5, "max_distance": 0.2, "contour_weight": 3,
@@ -100,8 +101,10 @@ def test_every_cloning_option_reaches_the_core(workspace):
                "contact": False}
     config = load_config(workspace.config(cloning=cloning))
     settings = settings_from(config)
-    # detected feature points on either face: the same, but detected_smoothing
-    assert settings_from(config, detected=True) == dataclasses.replace(settings, smoothing=7.0)
+    # detected feature points on either face: the same, but detected_smoothing and the lip
+    # contours' corners from the fit
+    detected = settings_from(config, detected=True)
+    assert detected == dataclasses.replace(settings, smoothing=7.0, mouth_corners="fit")
     assert settings == CloneSettings(
         moving_threshold=0.002, ray_length=0.25, refine=True, pairs_per_round=7, max_rounds=3,
         min_spacing=0.01, projection_ray_length=0.5, normal_offsets=True, contour_pairs=True,
@@ -114,7 +117,8 @@ def test_every_cloning_option_reaches_the_core(workspace):
         contact=False)
     defaults = CloneSettings()
     unchanged = [name for name in CloneSettings.__dataclass_fields__
-                 if getattr(settings, name) == getattr(defaults, name)]
+                 if getattr(settings, name) == getattr(defaults, name)
+                 and getattr(detected, name) == getattr(defaults, name)]
     assert unchanged == [], f"set these in the test config too: {unchanged}"
 
 

@@ -18,7 +18,7 @@ from ..geometry import face_normals, row_lengths, vertex_normals
 from ..mpeg4.fapu import Fapu, compute_fapu
 from . import contact, interior
 from . import fit as fitting
-from .contours import MeshGraph, Opening, find_openings
+from .contours import MOUTH, MeshGraph, Opening, find_openings
 from .follow import bind_to_skin
 from .project import Projection, project
 from .raycast import Surface
@@ -105,6 +105,10 @@ class CloneSettings:
     interior_width: float = 0.1
     # Openings the source closes are closed by the same fraction on the target (contact.py).
     contact: bool = True
+    # The target's inner-lip corners (2.4/2.5) the lip contours run between: "points", its own
+    # feature points; "fit", the target vertex nearest where the fitted G puts the source's
+    # corners (_corners_from_fit; a run uses it for detected points, decision 017).
+    mouth_corners: str = "points"
 
 
 @dataclass(frozen=True)
@@ -174,6 +178,37 @@ def _distinct_vertices(face: Face, fdps: Sequence[str]) -> None:
             raise LandmarkError(f"{face.label}: feature points {seen[vertex]} and {fdp} are both "
                                 f"vertex {vertex}; each must be its own vertex")
         seen[vertex] = fdp
+
+
+def _corners_from_fit(rbf: HardyRBF, source: Face, target: Face, target_skin: np.ndarray,
+                      target_graph: MeshGraph) -> dict[str, int]:
+    """The target's landmarks with its inner-lip corners moved to the skin vertex nearest where
+    the fit puts the source's corners (each still its own vertex; one on a mesh boundary, a hole's
+    corner, stays on the boundary).
+
+    Why: the lip contours run between the corners, and the upper/lower labels that keep each lip
+    on its own side (regions.side_labels) follow them. Two detections put a corner, deep in its
+    fold, 1-3 % of the eye-corner distance apart, and the labels near it then disagree between
+    the faces: with points detected on both faces, labelling from the known points instead cut
+    the warp case's motion error from 1.41 to 1.15 % (decision 017). G, fitted smoothly on all
+    the points, predicts the target's corner from its neighbours as the source sees them.
+    """
+    landmarks = dict(target.landmarks)
+    boundary = np.zeros(len(target.points), dtype=bool)
+    boundary[np.unique(target_graph.boundary_edges)] = True
+    for fdp in MOUTH["corners"]:
+        if fdp not in source.landmarks or fdp not in landmarks:
+            continue
+        own = landmarks[fdp]
+        allowed = target_skin & (boundary == boundary[own])
+        allowed[[v for f, v in landmarks.items() if f != fdp]] = False
+        candidates = np.flatnonzero(allowed)
+        if not len(candidates):
+            continue
+        goal = rbf(source.points[[source.landmarks[fdp]]])[0]
+        distance = row_lengths(target.points[candidates] - goal)
+        landmarks[fdp] = int(candidates[np.argmin(distance)])
+    return landmarks
 
 
 # Side labels: only a vertex clearly nearer one side takes it (regions.side_labels). Measured on
@@ -318,7 +353,13 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
         ("openings", settings.contour_walk),
         lambda w: find_openings(source_graph, source.landmarks, w, source.label,
                                 settings.contour_walk))
-    target_openings = find_openings(target_graph, target.landmarks, warnings, target.label,
+    target_corners = target.landmarks
+    if settings.mouth_corners == "fit":
+        target_corners = _corners_from_fit(rbf, source, target, target_skin, target_graph)
+    elif settings.mouth_corners != "points":
+        raise CloningError(f"cloning.detected_mouth_corners: unknown {settings.mouth_corners!r}; "
+                           "one of fit, points")
+    target_openings = find_openings(target_graph, target_corners, warnings, target.label,
                                     settings.contour_walk)
     # The paper pairs every source contour vertex with the nearest point of the target's
     # contour. Measured, that costs motion accuracy on every benchmark case (docs/decisions/002):
@@ -458,7 +499,7 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
         bands = {"mouth": 0.5 * source_fapu.mns0, "eye_left": source_fapu.irisd0,
                  "eye_right": source_fapu.irisd0}
         lid_handles = contact.handles(source.points, source.landmarks, target_in_source_frame,
-                                      target.landmarks, target_openings, target_labels, bands)
+                                      target_corners, target_openings, target_labels, bands)
     shut_handles = []
     for handle in [h for h in lid_handles if contact.shut_at_rest(h, source.points)]:
         lid_handles.remove(handle)
@@ -561,6 +602,10 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
         "registration": {"enabled": settings.register, "fine_pass": fine_pass},
         "transport": transport_report,
         "fapu": {"source": source_fapu.to_dict(), "target": target_fapu.to_dict()},
+        "mouth_corners": {"from": settings.mouth_corners,
+                          "moved": {f: int(target_corners[f]) for f in MOUTH["corners"]
+                                    if f in target_corners
+                                    and target_corners[f] != target.landmarks[f]}},
         "contours": {face.label: {name: {"slit": o.slit, "upper": len(o.upper),
                                          "lower": len(o.lower)} for name, o in ops.items()}
                      for face, ops in ((source, source_openings), (target, target_openings))},

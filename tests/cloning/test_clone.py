@@ -190,3 +190,93 @@ def test_too_few_shared_feature_points_is_an_error():
     face = Face(points, triangles, landmarks)
     with pytest.raises(LandmarkError, match="at least 4"):
         clone(face, face, [("none", np.zeros_like(points))], ["2.1", "2.2", "9.3"])
+
+
+def _moved_corner(graph_points, triangles, landmarks, corner, boundary):
+    """A neighbour of ``corner``'s vertex that no feature point holds, on (or off) the mesh's
+    boundary as asked: the corner one vertex off, as two detections place it."""
+    from fmc_pipeline.cloning.contours import MeshGraph
+
+    graph = MeshGraph(graph_points, triangles)
+    on_boundary = set(np.unique(graph.boundary_edges).tolist())
+    taken = set(landmarks.values())
+    return next(int(v) for v in graph.neighbours(landmarks[corner])
+                if int(v) not in taken and (int(v) in on_boundary) == boundary)
+
+
+def test_mouth_corners_from_the_fit_are_where_g_puts_the_sources():
+    """The smooth warp with its 2.4 one vertex off, fitted as detected points are (smoothing
+    12): with ``mouth_corners="fit"`` each lip corner is the skin vertex no other feature point
+    holds nearest where the fitted G puts the source's corner, whichever neighbour the target's
+    file named; with ``"points"`` the corners are the file's."""
+    from fmc_pipeline.cloning.clone import _corners_from_fit, _skin
+    from fmc_pipeline.cloning.contours import MeshGraph
+
+    asset, landmarks, fdps = ict()
+    source = ict_face(label="source")
+    warped = smooth_warp(asset.mesh.points)
+    off = _moved_corner(warped, source.triangles, landmarks, "2.4", boundary=False)
+    picked = [s for s in shapes() if s[0] == "jawOpen"]
+    corners = {}
+    for given in (landmarks["2.4"], off):
+        target = Face(warped, source.triangles, {**landmarks, "2.4": given}, EYE_PARTS, "target")
+        for setting in ("points", "fit"):
+            result = clone(source, target, picked, fdps,
+                           CloneSettings(mouth_corners=setting, smoothing=12.0),
+                           parts=[PartPair(name, "rigid") for name in EYE_PARTS])
+            report = result.report["mouth_corners"]
+            assert report["from"] == setting
+            if setting == "points":
+                assert report["moved"] == {}
+                continue
+            skin = _skin(target, [])[0]
+            taken = [v for f, v in target.landmarks.items() if f not in ("2.4", "2.5")]
+            for fdp in ("2.4", "2.5"):
+                goal = result.rbf(source.points[[landmarks[fdp]]])[0]
+                allowed = np.flatnonzero(skin)
+                allowed = allowed[~np.isin(allowed, taken)]
+                nearest = int(allowed[np.argmin(np.linalg.norm(warped[allowed] - goal, axis=1))])
+                placed = report["moved"].get(fdp, target.landmarks[fdp])
+                assert placed == nearest, fdp
+            corners[given] = report["moved"].get("2.4", given)
+            assert _corners_from_fit(result.rbf, source, target, skin,
+                                     MeshGraph(warped, source.triangles))["2.4"] == corners[given]
+    assert corners[landmarks["2.4"]] == corners[off]  # the file's choice of neighbour is gone
+
+
+def test_mouth_corners_from_the_fit_leave_exact_corners_alone():
+    """An affine copy: G meets every feature point, so no corner moves and the clone is the
+    points' own, to the bit."""
+    asset, _, fdps = ict()
+    matrix = np.array([[1.2, 0.05, 0.0], [0.0, 0.95, 0.1], [0.03, 0.0, 1.05]])
+    target = ict_face(asset.mesh.points @ matrix.T, "target")
+    picked = [s for s in shapes() if s[0] in ("jawOpen", "mouthSmile_R")]
+    results = [clone(ict_face(label="source"), target, picked, fdps,
+                     CloneSettings(mouth_corners=corners, contact=False))
+               for corners in ("points", "fit")]
+    assert results[1].report["mouth_corners"]["moved"] == {}
+    for name, _ in picked:
+        np.testing.assert_array_equal(results[0].deltas[name], results[1].deltas[name])
+
+
+def test_a_corner_on_the_mouths_hole_stays_on_it():
+    """On a face whose lips are a hole's edge, a corner one boundary vertex off comes back to a
+    boundary vertex, so the mouth is still found as the hole (a slit), not walked over."""
+    points, triangles, landmarks, _ = slit_face()
+    off = _moved_corner(points, triangles, landmarks, "2.4", boundary=True)
+    target = Face(points, triangles, {**landmarks, "2.4": off}, label="target")
+    result = clone(Face(points, triangles, landmarks, label="source"), target,
+                   [("none", np.zeros_like(points))], list(landmarks),
+                   CloneSettings(mouth_corners="fit"))
+    assert result.report["mouth_corners"]["moved"] == {"2.4": landmarks["2.4"]}
+    assert result.report["contours"]["target"]["mouth"]["slit"]
+
+
+def test_an_unknown_mouth_corners_setting_is_refused_by_name():
+    from fmc_pipeline.errors import CloningError
+
+    points, triangles, landmarks, _ = slit_face()
+    face = Face(points, triangles, landmarks)
+    with pytest.raises(CloningError, match="detected_mouth_corners: unknown 'nearest'"):
+        clone(face, face, [("none", np.zeros_like(points))], list(landmarks),
+              CloneSettings(mouth_corners="nearest"))
