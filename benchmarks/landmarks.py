@@ -287,7 +287,8 @@ def main(argv=None) -> int:
     path = RESULTS / ("landmarks-quick.json" if args.quick else "landmarks-latest.json")
     settings, detected_settings = DEFAULTS, DETECTED
     if args.smoothing is not None:
-        settings = detected_settings = dataclasses.replace(DEFAULTS, smoothing=args.smoothing)
+        settings = dataclasses.replace(DEFAULTS, smoothing=args.smoothing)
+        detected_settings = dataclasses.replace(DETECTED, smoothing=args.smoothing)
         path = path.with_name(f"{path.stem}-smoothing-{args.smoothing:g}.json")
     if args.mouth_corners is not None:
         detected_settings = dataclasses.replace(detected_settings,

@@ -133,12 +133,29 @@ def _landmarks(given, asset, label: str, stage: Usd.Stage) -> Landmarks:
     return landmarks
 
 
+def _match_detection(source, source_lm: Landmarks, target, target_lm: Landmarks
+                     ) -> tuple[Landmarks, Landmarks]:
+    """A run's ``cloning.detect_both`` (pipeline._match_detection): one face's points detected
+    and the other's typed, the typed face's are detected too, for the fit."""
+    if (source_lm.detected_by is None) == (target_lm.detected_by is None):
+        return source_lm, target_lm
+    from .landmarks.detect import detect_face_landmarks
+
+    label, asset, given = (("source", source, source_lm) if source_lm.detected_by is None
+                           else ("target", target, target_lm))
+    matched = detect_face_landmarks(asset, source=given.source or label, what="detect_both")
+    validate_landmarks(matched, asset.mesh.vertex_count, required=REQUIRED_FDPS,
+                       mesh_label=label)
+    return (matched, target_lm) if label == "source" else (source_lm, matched)
+
+
 def _default_settings(source: Landmarks, target: Landmarks) -> CloneSettings:
     """A run's defaults: detected feature points on either face are fitted as a run fits them
     (CloningOptions.detected_settings: ``detected_smoothing``, ``detected_mouth_corners``), so
     clone_prims and ``run`` agree."""
     detected = source.detected_by is not None or target.detected_by is not None
-    return dataclasses.replace(CloneSettings(), **CloningOptions().detected_settings(detected))
+    return dataclasses.replace(CloneSettings(), **CloningOptions().detected_settings(
+        detected, target.detected_by is not None))
 
 
 def _parts(given: Mapping[str, Any] | None, asset, label: str) -> dict[str, np.ndarray]:
@@ -166,7 +183,8 @@ def clone_prims(source_stage: Usd.Stage, source_mesh_path: str | Sdf.Path,
                 target_landmarks: Mapping[str, int] | Landmarks | None = None,
                 settings: CloneSettings | None = None,
                 source_parts: Mapping[str, Any] | None = None,
-                target_parts: Mapping[str, Any] | None = None) -> list[Sdf.Path]:
+                target_parts: Mapping[str, Any] | None = None,
+                detect_both: bool | None = None) -> list[Sdf.Path]:
     """Clone every blendshape of the source mesh prim onto the target mesh prim.
 
     Both meshes are read as the USD adapter reads them (local space, default time); landmarks
@@ -178,6 +196,9 @@ def clone_prims(source_stage: Usd.Stage, source_mesh_path: str | Sdf.Path,
     source_parts / target_parts : rigid parts, name -> vertex indices or the name of a
         GeomSubset of the mesh (as the config's ``parts``): a part of the source only is kept
         out of the skin fit (ICT's eyes), a part of both moves rigidly with the source's.
+    detect_both : when one prim's landmarks say they were detected (``detected_by``) and the
+        other's do not, detect the other's too and fit detected to detected, as a run does
+        (``cloning.detect_both``, default on; needs the ``[detect]`` extra).
     """
     target = _stage_of(target_stage)
     source_prim = source_stage.GetPrimAtPath(str(source_mesh_path))
@@ -194,6 +215,8 @@ def clone_prims(source_stage: Usd.Stage, source_mesh_path: str | Sdf.Path,
                          file=source_stage.GetRootLayer().identifier, field=str(source_mesh_path))
     source_lm = _landmarks(source_landmarks, source, "source", source_stage)
     target_lm = _landmarks(target_landmarks, target_asset, "target", target)
+    if CloningOptions().detect_both if detect_both is None else detect_both:
+        source_lm, target_lm = _match_detection(source, source_lm, target_asset, target_lm)
     parts = {"source": _parts(source_parts, source, "source"),
              "target": _parts(target_parts, target_asset, "target")}
     result = clone(

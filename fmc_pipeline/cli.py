@@ -98,7 +98,11 @@ def _run(args) -> int:
                          + ", ".join(f"{mesh} {role}" for mesh, role in chosen.items()))
     for warning in report["warnings"]:
         _say(args.quiet, f"warning: {warning}")
-    detected = list(report.get("landmarks_detected", {}).values())
+    for label in report.get("landmarks_matched", {}):
+        _say(args.quiet, f"the {label}'s feature points were detected too, to match the "
+                         f"other face's detected ones (cloning.detect_both)")
+    detected = [*report.get("landmarks_detected", {}).values(),
+                *report.get("landmarks_matched", {}).values()]
     for path in report["outputs"] + [str(clean(config.report))] + detected:
         _say(args.quiet, f"wrote {path}")
     return 0

@@ -164,6 +164,8 @@ class CloningOptions:
     # with detected points, where the target's lip contours start: "fit" (where G puts the
     # source's corners) or "points" (the detected corners); decision 017
     detected_mouth_corners: str = "fit"
+    # one face's points detected, the other's typed: detect the typed face's too for the fit
+    detect_both: bool = True
     slide_rounds: int = 20  # feature points slide over their one-ring; 0 = off (decision 004)
     projection_closest_ratio: float = 3.0  # 0 = every ray hit kept, as the paper (decision 004)
     register: RegisterOptions = field(default_factory=lambda: RegisterOptions())
@@ -179,11 +181,13 @@ class CloningOptions:
             return "detected_smoothing", self.detected_smoothing
         return "smoothing", self.smoothing
 
-    def detected_settings(self, detected: bool) -> dict:
+    def detected_settings(self, detected: bool, target_detected: bool | None = None) -> dict:
         """The core settings (CloneSettings fields) that depend on whether either face's feature
-        points were detected: one rule for ``run``, batch items and authoring.clone_prims."""
+        points were detected (``target_detected``: the target's, default ``detected``): one rule
+        for ``run``, batch items and authoring.clone_prims. A typed target keeps its corners."""
+        target = detected if target_detected is None else target_detected
         return {"smoothing": self.smoothing_for(detected)[1],
-                "mouth_corners": self.detected_mouth_corners if detected else "points"}
+                "mouth_corners": self.detected_mouth_corners if target else "points"}
 
     def __post_init__(self):
         if self.projection_ray_length is None:
@@ -758,7 +762,8 @@ class _Builder:
             **({"projection_closest_ratio": float(projection["closest_ratio"])}
                if "closest_ratio" in projection else {}),
             **{k: int(data[k]) for k in ("slide_rounds",) if k in data},
-            **{k: bool(data[k]) for k in ("normal_offsets", "contact") if k in data},
+            **{k: bool(data[k]) for k in ("normal_offsets", "contact", "detect_both")
+               if k in data},
             contours=ContourOptions(**{k: _CONTOUR_TYPES[k](v) for k, v in contours.items()}),
             **({"transport": str(data["transport"])} if "transport" in data else {}),
             **({"detected_mouth_corners": str(data["detected_mouth_corners"])}

@@ -20,7 +20,7 @@ from . import __version__
 from .cloning.clone import CloneResult, CloneSettings, Face, PartPair, clone
 from .cloning.source_cache import SourceCache
 from .config import Config, FaceSpec, selected_shape_names
-from .errors import AssetError, ConfigError, FmcError, LandmarkError, blame, located
+from .errors import AssetError, ConfigError, FmcError, blame, located
 from .geometry import face_normals
 from .io import ReadOptions, adapter_for, read_face, trust
 from .landmarks import REQUIRED_FDPS, fitting_fdps, load_landmarks, validate_landmarks
@@ -39,6 +39,14 @@ class LoadedFace:
     spec: FaceSpec
     warnings: tuple[str, ...] = ()  # soft landmark-check findings, for the report
     detected: Path | None = None  # landmarks: auto - where the detected points are written
+    # cloning.detect_both: this face's points detected too, because the other face's were;
+    # the clone fits these (``landmarks``, the face's own, stay for the output and the rest)
+    matched: Landmarks | None = None
+
+    @property
+    def fit_landmarks(self) -> Landmarks:
+        """The points the clone fits: the matched detection when there is one."""
+        return self.matched if self.matched is not None else self.landmarks
 
 
 @dataclass(frozen=True)
@@ -97,17 +105,10 @@ def load_face(spec: FaceSpec, label: str, *, detected_to: Path | None = None) ->
 
 def _detected(asset: FaceAsset, path: Path, label: str, detected_to: Path | None) -> Landmarks:
     """landmarks: auto - the feature points detected on the face (landmarks/detect.py)."""
-    from .landmarks.detect import DETECTED_BY, detect_landmarks, up_hint
-    from .landmarks.io import REQUIRED_FDPS as required
+    from .landmarks.detect import detect_face_landmarks
 
     with blame(path, f"{label}.landmarks"):
-        found = detect_landmarks(asset.mesh.points, asset.mesh.triangles(), up=up_hint(asset))
-        missing = [f for f in required if f not in found.points]
-        if missing:
-            raise LandmarkError(f"landmarks: auto could not place the required FDP(s) "
-                                f"{', '.join(missing)}")
-    return Landmarks(found.points, source=str(detected_to or path), mesh=asset.mesh.name,
-                     detected_by=DETECTED_BY)
+        return detect_face_landmarks(asset, source=str(detected_to or path))
 
 
 def _check_detected_paths(config: Config) -> None:
@@ -128,6 +129,57 @@ def _check_detected_paths(config: Config) -> None:
 def detected_landmarks_path(config: Config, spec: FaceSpec, label: str) -> Path:
     """Where a run writes the points it detected for ``landmarks: auto``: beside the report."""
     return clean(config.report).parent / f"{clean(spec.path).stem}.{label}.landmarks.json"
+
+
+def matched_landmarks_path(config: Config, spec: FaceSpec, label: str) -> Path:
+    """Where a run writes the points ``cloning.detect_both`` detected on a face whose own are
+    typed: beside the report, named apart from ``landmarks: auto``'s file."""
+    return (clean(config.report).parent
+            / f"{clean(spec.path).stem}.{label}.matched.landmarks.json")
+
+
+def _match_detection(config: Config, source: LoadedFace, target: LoadedFace,
+                     prepared: PreparedSource) -> tuple[LoadedFace, LoadedFace]:
+    """``cloning.detect_both``: when one face's feature points were detected and the other's
+    typed, the typed face's are detected too, and the clone fits detected to detected.
+
+    Why: a detector misses each point in much the same way on two faces, so two detections
+    agree with each other better than either agrees with hand-placed points; against the known
+    source and a detected target, the source detected too cut the motion error on every
+    benchmark case but one (remesh_200 1.47 -> 0.30 %, paper_size 5.80 -> 3.43, people_1001
+    7.07 -> 6.42; people_1004 3.30 -> 3.39; decision 017). The face's own points stay what the
+    output carries and what the checks, the roles and ``evaluate`` use. A batch detects a
+    source once per worker (``prepared``).
+    """
+    from .io.atomic import same_file
+    from .outputs import config_inputs
+
+    detected = (source.landmarks.detected_by is not None,
+                target.landmarks.detected_by is not None)
+    if not config.cloning.detect_both or detected not in ((True, False), (False, True)):
+        return source, target
+    label, face = ("source", source) if detected == (False, True) else ("target", target)
+    path = matched_landmarks_path(config, face.spec, label)
+    if path.is_dir() or any(same_file(path, item) for item in config_inputs(config)):
+        what = "is a folder" if path.is_dir() else "would overwrite an input"
+        raise ConfigError(f"cloning.detect_both writes the {label}'s detected points to {path}, "
+                          f"which {what}", file=str(config.path), field="cloning.detect_both")
+    if label == "source" and "source" in prepared.detections:
+        matched = prepared.detections["source"]
+    else:
+        from .landmarks.detect import detect_face_landmarks
+
+        spec_path = clean(face.spec.path)
+        with blame(spec_path, "cloning.detect_both"):
+            matched = detect_face_landmarks(face.asset, source=str(path),
+                                            what="cloning.detect_both")
+            validate_landmarks(matched, face.asset.mesh.vertex_count, required=REQUIRED_FDPS,
+                               mesh_label=label)
+        if label == "source":
+            prepared.detections["source"] = matched
+    matched = dataclasses.replace(matched, source=str(path))  # beside this item's report
+    face = dataclasses.replace(face, matched=matched)
+    return (face, target) if label == "source" else (source, face)
 
 
 def _plausible(asset: FaceAsset, landmarks: Landmarks, label: str) -> list[str]:
@@ -233,6 +285,8 @@ class PreparedSource:
     clone_cache: SourceCache = field(default_factory=SourceCache)
     # source meshes' roles (source.auto_roles): mesh -> {"role", "why", "from"}
     mesh_roles: dict[str, dict] = field(default_factory=dict)
+    # the source's points detected for cloning.detect_both, by the first target that asked
+    detections: dict[str, Landmarks] = field(default_factory=dict)
 
 
 @_within_asset_roots
@@ -336,6 +390,7 @@ def prepare(config: Config, prepared: PreparedSource | None = None) -> Job:
     warnings = [*source.warnings, *target.warnings, *warnings]
     target_parts = _part_vertices(config, target, "target")
     mesh_roles, auto_parts = _mesh_roles(config, target, target_parts, source, source_parts)
+    source, target = _match_detection(config, source, target, prepared)
     return Job(source, target, names, source_parts, target_parts, tuple(warnings), output_names,
                rig_solve, mesh_roles, auto_parts,
                source_cache=prepared.clone_cache if reused else None,
@@ -487,21 +542,23 @@ def _carried(metadata: dict) -> dict:
 
 
 def _core_face(face: LoadedFace, parts: dict[str, np.ndarray], label: str) -> Face:
-    return Face(face.asset.mesh.points, face.asset.mesh.triangles(), dict(face.landmarks.points),
-                parts, label)
+    return Face(face.asset.mesh.points, face.asset.mesh.triangles(),
+                dict(face.fit_landmarks.points), parts, label)
 
 
 def detected_sides(job: Job) -> list[str]:
-    """The faces whose feature points a detector placed (this run's ``landmarks: auto``, or a
-    file whose ``detected_by`` says so)."""
+    """The faces whose fitted feature points a detector placed (this run's ``landmarks: auto``,
+    a file whose ``detected_by`` says so, or ``cloning.detect_both``)."""
     return [label for label, face in (("source", job.source), ("target", job.target))
-            if face.landmarks.detected_by is not None]
+            if face.fit_landmarks.detected_by is not None]
 
 
-def settings_from(config: Config, detected: bool = False) -> CloneSettings:
+def settings_from(config: Config, detected: bool = False,
+                  target_detected: bool | None = None) -> CloneSettings:
     """The core's settings; ``detected``: either face's feature points were detected, so the
-    fit takes ``cloning.detected_smoothing`` and the lip contours start at
-    ``cloning.detected_mouth_corners`` (decision 017)."""
+    fit takes ``cloning.detected_smoothing``, and when the target's were (``target_detected``,
+    default ``detected``) its lip contours start at ``cloning.detected_mouth_corners``
+    (decision 017)."""
     options = config.cloning
     return CloneSettings(
         moving_threshold=options.moving_threshold, ray_length=options.ray_length,
@@ -510,7 +567,7 @@ def settings_from(config: Config, detected: bool = False) -> CloneSettings:
         projection_ray_length=options.projection_ray_length,
         normal_offsets=options.normal_offsets, contour_pairs=options.contours.pairs,
         contour_walk=options.contours.walk, contour_spacing=options.contours.spacing,
-        **options.detected_settings(detected),
+        **options.detected_settings(detected, target_detected),
         slide_rounds=options.slide_rounds,
         projection_closest_ratio=options.projection_closest_ratio,
         register=options.register.enabled, register_stiffness=options.register.stiffness,
@@ -537,10 +594,16 @@ def _output_metadata(target: LoadedFace) -> dict:
     return metadata
 
 
-def _smoothing_report(config: Config, detected: list[str]) -> dict:
+def _smoothing_report(config: Config, job: Job) -> dict:
+    detected = detected_sides(job)
     setting, value = config.cloning.smoothing_for(bool(detected))
-    why = (f"feature points detected on the {' and the '.join(detected)}" if detected
+    matched = [label for label, face in (("source", job.source), ("target", job.target))
+               if face.matched is not None]
+    own = [label for label in detected if label not in matched]
+    why = (f"feature points detected on the {' and the '.join(own)}" if own
            else "no feature points were detected")
+    if matched:
+        why += f", and on the {matched[0]} to match them (cloning.detect_both)"
     return {"value": value, "setting": setting, "why": why}
 
 
@@ -553,7 +616,8 @@ def clone_job(config: Config, job: Job, progress: Progress | None = None) -> Clo
             _core_face(job.source, job.source_parts, "source"),
             _core_face(job.target, job.target_parts, "target"),
             [(n, shapes[n].deltas) for n in job.names],
-            fitting_fdps(job.source.landmarks), settings_from(config, bool(detected_sides(job))),
+            fitting_fdps(job.source.fit_landmarks),
+            settings_from(config, bool(detected_sides(job)), "target" in detected_sides(job)),
             [*(PartPair(p.name, p.motion, p.role) for p in config.parts if p.target),
              *(PartPair(name, "rigid", role) for name, role in job.auto_parts)], progress,
             job.source_cache)
@@ -606,7 +670,7 @@ def run(config: Config, progress: Progress | None = None,
         "outputs": [],
         "warnings": [*job.warnings, *result.warnings],
         **({"rig_solve": job.rig_solve} if job.rig_solve else {}),
-        "smoothing": _smoothing_report(config, detected_sides(job)),
+        "smoothing": _smoothing_report(config, job),
     }
 
     def render(outputs: list[Path]) -> str:
@@ -618,20 +682,28 @@ def run(config: Config, progress: Progress | None = None,
     detected = [face for face in (source, target) if face.detected is not None]
     report["landmarks_detected"] = {label: str(face.detected) for label, face in
                                     (("source", source), ("target", target)) if face.detected}
+    report["landmarks_matched"] = {label: face.matched.source for label, face in
+                                   (("source", source), ("target", target)) if face.matched}
     write_all(config, output_asset, render)
-    _write_detected(detected)
+    _write_detected(detected, [face for face in (source, target) if face.matched])
     return report
 
 
-def _write_detected(faces: list[LoadedFace]) -> None:
+def _write_detected(faces: list[LoadedFace], matched: list[LoadedFace]) -> None:
     """landmarks: auto - the detected points, written once the outputs are in place (a failed
-    run writes nothing), so the run can be repeated with them."""
+    run writes nothing), so the run can be repeated with them; cloning.detect_both's, so a
+    person can see what the clone fitted."""
     from .landmarks.io import write_landmarks
 
     for face in faces:
         write_landmarks(face.detected, face.landmarks, mesh=face.asset.mesh.name,
                         comment=f"detected on {face.spec.path.name} by landmarks: auto "
                                 f"(MediaPipe Face Mesh 0.10.14; fmc_pipeline/landmarks/detect.py)")
+    for face in matched:
+        write_landmarks(face.matched.source, face.matched, mesh=face.asset.mesh.name,
+                        comment=f"detected on {face.spec.path.name} by cloning.detect_both, "
+                                f"because the other face's points were detected: the points "
+                                f"the clone fitted (its own stay {face.landmarks.source})")
 
 
 def _json_default(value):

@@ -237,38 +237,47 @@ def test_clone_prims_authors_what_the_core_clones(usd_faces):
 
 
 def test_clone_prims_fits_detected_points_as_a_run_does(usd_faces):
-    """Landmarks that say they were detected get cloning.detected_smoothing, as in ``run``."""
-    source = Usd.Stage.Open(str(usd_faces / "ict_face.usda"))
-    target = Usd.Stage.Open(Sdf.Layer.OpenAsAnonymous(str(usd_faces / "mediapipe_face.usda")))
+    """Landmarks that say they were detected get a run's detected settings (detected_smoothing,
+    the lip corners from the fit), and the other prim's typed points are detected too
+    (detect_both), as in ``run``; ``detect_both=False`` fits the typed ones."""
+    from fmc_pipeline.authoring import _default_settings
+    from fmc_pipeline.landmarks.detect import detect_face_landmarks
+
     tgt_lm = load_landmarks(SAMPLE / "mediapipe_face.landmarks.json")
     detected = Landmarks(dict(tgt_lm.points), detected_by="a detector")
-    clone_prims(source, "/Face/ict_face", target, "/Face/mediapipe_face",
-                target_landmarks=detected, source_parts={"eyes": range(9409, 12549)})
     source_asset = read_face(usd_faces / "ict_face.usda")
     target_asset = read_face(usd_faces / "mediapipe_face.usda")
     src_lm = load_landmarks(SAMPLE / "ict_face.landmarks.json")
     jaw = [s for s in source_asset.blendshapes if s.name == "jawOpen"]
+    as_detected = CloneSettings(**CloningOptions().detected_settings(True))
+    assert _default_settings(src_lm, detected) == as_detected
+    assert _default_settings(src_lm, tgt_lm) == CloneSettings()
+    assert _default_settings(detected, src_lm) == dataclasses.replace(  # a typed target's corners
+        CloneSettings(), smoothing=CloningOptions().detected_smoothing)
 
-    def core(smoothing):
+    def core(source_points, settings):
         return clone(
-            Face(source_asset.mesh.points, source_asset.mesh.triangles(), dict(src_lm.points),
+            Face(source_asset.mesh.points, source_asset.mesh.triangles(), dict(source_points),
                  {"eyes": np.arange(9409, 12549)}, "source"),
             Face(target_asset.mesh.points, target_asset.mesh.triangles(),
                  dict(tgt_lm.points), label="target"),
-            [(s.name, s.deltas) for s in jaw], fitting_fdps(src_lm),
-            dataclasses.replace(CloneSettings(), smoothing=smoothing), []).deltas["jawOpen"]
+            [(s.name, s.deltas) for s in jaw], fitting_fdps(src_lm), settings,
+            []).deltas["jawOpen"]
 
-    authored = usdskel_points(target, "/Face/mediapipe_face", {"jawOpen": 1.0})
-    base = neutral(target, "/Face/mediapipe_face")
-    scale = float(np.abs(base).max())
-    assert_f32_close(authored, base + core(CloningOptions().detected_smoothing), scale=scale)
-    assert np.abs(core(CloneSettings().smoothing) - (authored - base)).max() > 1e-4 * scale
-    # and the lip contours start where the fit says, as in a run (no corner moves on this pair)
-    from fmc_pipeline.authoring import _default_settings
-
-    assert _default_settings(src_lm, detected) == dataclasses.replace(
-        CloneSettings(), smoothing=CloningOptions().detected_smoothing, mouth_corners="fit")
-    assert _default_settings(src_lm, tgt_lm) == CloneSettings()
+    source_detected = detect_face_landmarks(source_asset, source="ict_face.usda").points
+    assert source_detected != src_lm.points
+    for detect_both, source_points in ((True, source_detected), (False, src_lm.points)):
+        target = Usd.Stage.Open(Sdf.Layer.OpenAsAnonymous(str(usd_faces / "mediapipe_face.usda")))
+        clone_prims(Usd.Stage.Open(str(usd_faces / "ict_face.usda")), "/Face/ict_face", target,
+                    "/Face/mediapipe_face", target_landmarks=detected,
+                    source_parts={"eyes": range(9409, 12549)}, detect_both=detect_both)
+        authored = usdskel_points(target, "/Face/mediapipe_face", {"jawOpen": 1.0})
+        base = neutral(target, "/Face/mediapipe_face")
+        scale = float(np.abs(base).max())
+        assert_f32_close(authored, base + core(source_points, as_detected), scale=scale)
+        # and not the typed settings
+        assert np.abs(core(source_points, CloneSettings()) - (authored - base)).max() \
+            > 1e-4 * scale
 
 
 def test_clone_prims_needs_landmarks(usd_faces):

@@ -141,6 +141,36 @@ def test_a_detected_source_is_written_beside_each_items_report(farm):
     assert len(written) == 1  # the same detection, written three times
 
 
+def test_one_worker_clones_a_typed_source_onto_detected_and_typed_targets_as_alone(farm):
+    """cloning.detect_both in a batch: the worker detects its typed source once, for the
+    detected target, and the next typed target still gets the typed points (the source's
+    cached contours are per set of points): each item's files are those of a batch of it
+    alone."""
+    def batch(name: str, out: str, targets: list[str]) -> Path:
+        path = batch_file(farm, name, out, broken=False, shapes=["jawOpen"])
+        document = yaml.safe_load(path.read_text())
+        document["targets"] = [
+            {"path": f"heads/{t}.obj", "name": t,
+             "landmarks": "auto" if t == "bob" else f"heads/{t}.landmarks.json"}
+            for t in targets]
+        path.write_text(yaml.safe_dump(document, sort_keys=False))
+        done = cli("batch", str(path), "--workers", "1", "-q", cwd=farm)
+        assert done.returncode == 0, done.stderr
+        return farm / out
+
+    together = outputs(farm, batch("all.yaml", "all", ["ann", "bob", "cid"]).name)
+    for name in ("bob", "cid"):
+        alone = outputs(farm, batch(f"{name}.yaml", f"only_{name}", [name]).name)
+        assert alone and alone == {k: v for k, v in together.items()
+                                   if k.startswith(f"{name}/")}, name
+    reports = {name: json.loads((farm / "all" / name / f"{name}.report.json").read_text())
+               for name in ("ann", "bob", "cid")}
+    assert reports["bob"]["landmarks_matched"] == {
+        "source": str(farm / "all" / "bob" / "ict_face.source.matched.landmarks.json")}
+    assert reports["ann"]["landmarks_matched"] == reports["cid"]["landmarks_matched"] == {}
+    assert reports["cid"]["smoothing"]["setting"] == "smoothing"
+
+
 def test_the_batch_driver_does_not_import_the_pipeline():
     """Workers import the pipeline; the driver only hashes and hands out payloads, so it must
     not pay for numpy's linear algebra and scipy before any worker starts."""

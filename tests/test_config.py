@@ -790,6 +790,7 @@ def test_schema_defaults_equal_the_dataclass_defaults():
     assert default("cloning", "smoothing") == cloning.smoothing
     assert default("cloning", "detected_smoothing") == cloning.detected_smoothing
     assert default("cloning", "detected_mouth_corners") == cloning.detected_mouth_corners
+    assert default("cloning", "detect_both") == cloning.detect_both
     assert default("cloning", "slide_rounds") == cloning.slide_rounds
     assert default("cloning", "projection", "closest_ratio") == cloning.projection_closest_ratio
     assert default("parts", "motion") == PartSpec("n", [], []).motion
@@ -811,8 +812,8 @@ def test_every_cloning_option_is_in_the_schema_and_back():
     props = _schema_at("cloning")["properties"]
     assert set(props) == {"moving_threshold", "ray_length", "refine", "projection",
                           "normal_offsets", "contours", "smoothing", "detected_smoothing",
-                          "detected_mouth_corners", "slide_rounds", "register", "transport",
-                          "auto_residual", "interior", "contact"}
+                          "detected_mouth_corners", "detect_both", "slide_rounds", "register",
+                          "transport", "auto_residual", "interior", "contact"}
     assert set(props["register"]["properties"]) == {f.name for f in
                                                     dataclasses.fields(RegisterOptions)}
     assert set(props["projection"]["properties"]) == {"ray_length", "closest_ratio"}
@@ -821,9 +822,9 @@ def test_every_cloning_option_is_in_the_schema_and_back():
     assert set(props["refine"]["properties"]) == {f.name for f in dataclasses.fields(RefineOptions)}
     assert {f.name for f in dataclasses.fields(CloningOptions)} == \
         {"moving_threshold", "ray_length", "refine", "projection_ray_length", "normal_offsets",
-         "contours", "smoothing", "detected_smoothing", "detected_mouth_corners", "slide_rounds",
-         "projection_closest_ratio", "register", "transport", "auto_residual", "interior",
-         "contact"}
+         "contours", "smoothing", "detected_smoothing", "detected_mouth_corners", "detect_both",
+         "slide_rounds", "projection_closest_ratio", "register", "transport", "auto_residual",
+         "interior", "contact"}
 
 
 def test_config_fields():
@@ -897,8 +898,30 @@ def test_detected_mouth_corners_reach_the_core_only_for_detected_points(folder):
     path.write_text(MINIMAL)
     assert settings_from(load_config(path), detected=True).mouth_corners == "fit"
     assert settings_from(load_config(path)).mouth_corners == "points"  # typed points: as given
+    # only the source's points detected: the fit is smoother, the typed target keeps its corners
+    only_source = settings_from(load_config(path), detected=True, target_detected=False)
+    assert only_source.mouth_corners == "points" and only_source.smoothing == 12.0
     path.write_text(MINIMAL + "cloning:\n  detected_mouth_corners: points\n")
     assert settings_from(load_config(path), detected=True).mouth_corners == "points"
     path.write_text(MINIMAL + "cloning:\n  detected_mouth_corners: nearest\n")
     with pytest.raises(ConfigError, match=r"cloning.detected_mouth_corners: .*'nearest'"):
         load_config(path)
+
+
+def test_detect_both_is_read(folder):
+    assert load_config(write(folder, MINIMAL)).cloning.detect_both is True
+    config = load_config(write(folder, MINIMAL + "cloning: {detect_both: false}\n"))
+    assert config.cloning.detect_both is False
+    with pytest.raises(ConfigError, match="cloning.detect_both"):
+        load_config(write(folder, MINIMAL + "cloning: {detect_both: sometimes}\n"))
+
+
+def test_the_shipped_schemas_have_no_repeated_keys():
+    """A JSON object with a key twice loads as its last copy: an edit to the first is lost."""
+    def unique(pairs):
+        keys = [key for key, _ in pairs]
+        assert len(keys) == len(set(keys)), sorted({k for k in keys if keys.count(k) > 1})
+        return dict(pairs)
+
+    for path in sorted((REPO / "schemas").glob("*.json")):
+        json.loads(path.read_text(), object_pairs_hook=unique)

@@ -163,8 +163,10 @@ def test_landmarks_auto_detects_writes_beside_the_report_and_repeats(workspace, 
     points = load_landmarks(detected)
     assert points.mesh == "mediapipe_face" and set(REQUIRED_FDPS) <= set(points.points)
     assert points.detected_by == DETECTED_BY  # the file says its points were detected ...
-    assert report["smoothing"] == {"value": 12.0, "setting": "detected_smoothing",
-                                   "why": "feature points detected on the target"}
+    assert report["smoothing"] == {
+        "value": 12.0, "setting": "detected_smoothing",
+        "why": "feature points detected on the target, and on the source to match them "
+               "(cloning.detect_both)"}
     assert report["mouth_corners"]["from"] == "fit"  # the lip contours start where G says
     # ... so a run repeated with it fits them as detected points too: the same bytes
     again = workspace.small_config("again.yaml", target={
@@ -185,6 +187,44 @@ def test_landmarks_auto_detects_writes_beside_the_report_and_repeats(workspace, 
     assert json.loads(workspace.path("typed/face.report.json").read_text())["smoothing"][
         "setting"] == "smoothing"
     assert workspace.path("typed/face.glb").read_bytes() != first
+
+
+def test_a_typed_source_is_detected_too_when_the_target_is(workspace, capsys):
+    """cloning.detect_both: a typed source and a detected target clone as if both were
+    detected (the same bytes), the source's own file is left alone and the points fitted are
+    written beside the report; with detect_both off the typed points are fitted (other bytes)."""
+    auto_target = {"path": "in/mediapipe_face.obj", "landmarks": "auto"}
+    typed = workspace.small_config(target=auto_target)
+    source_file = workspace.path("in/small.landmarks.json")
+    before = source_file.read_bytes()
+    assert main(["run", typed]) == 0
+    out = capsys.readouterr().out
+    matched = workspace.path("out/small.source.matched.landmarks.json")
+    assert "the source's feature points were detected too" in out and f"wrote {matched}" in out
+    report = json.loads(workspace.path("out/face.report.json").read_text())
+    assert report["landmarks_matched"] == {"source": str(matched)}
+    assert source_file.read_bytes() == before
+    fitted = load_landmarks(matched)
+    assert fitted.detected_by == DETECTED_BY and fitted.mesh == "small"
+    assert report["feature_points_used"] == [f for f in report["feature_points_used"]
+                                             if f in fitted.points]
+    both = workspace.small_config(
+        "both.yaml", source={**workspace.obj_source(), "landmarks": "auto"}, target=auto_target,
+        outputs=[{"path": "both/face.glb"}])
+    assert main(["run", "-q", both]) == 0
+    both_report = json.loads(workspace.path("both/face.report.json").read_text())
+    assert both_report["landmarks_matched"] == {}
+    assert load_landmarks(workspace.path("both/small.source.landmarks.json")).points == \
+        fitted.points
+    first = workspace.path("out/face.glb").read_bytes()
+    assert workspace.path("both/face.glb").read_bytes() == first
+    off = workspace.small_config("off.yaml", target=auto_target, cloning={"detect_both": False},
+                                 outputs=[{"path": "off/face.glb"}])
+    assert main(["run", "-q", off]) == 0
+    assert json.loads(workspace.path("off/face.report.json").read_text())[
+        "landmarks_matched"] == {}
+    assert not workspace.path("off/small.source.matched.landmarks.json").exists()
+    assert workspace.path("off/face.glb").read_bytes() != first
 
 
 def _face_behind_a_box():

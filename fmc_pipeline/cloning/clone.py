@@ -12,6 +12,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 import scipy.sparse
+from scipy.sparse.csgraph import connected_components
 
 from ..errors import CloningError, LandmarkError
 from ..geometry import face_normals, row_lengths, vertex_normals
@@ -181,10 +182,10 @@ def _distinct_vertices(face: Face, fdps: Sequence[str]) -> None:
 
 
 def _corners_from_fit(rbf: HardyRBF, source: Face, target: Face, target_skin: np.ndarray,
-                      target_graph: MeshGraph) -> dict[str, int]:
+                      target_graph: MeshGraph, fitted: Sequence[str], reach: float,
+                      warnings: list[str]) -> dict[str, int]:
     """The target's landmarks with its inner-lip corners moved to the skin vertex nearest where
-    the fit puts the source's corners (each still its own vertex; one on a mesh boundary, a hole's
-    corner, stays on the boundary).
+    the fit puts the source's corners.
 
     Why: the lip contours run between the corners, and the upper/lower labels that keep each lip
     on its own side (regions.side_labels) follow them. Two detections put a corner, deep in its
@@ -192,22 +193,38 @@ def _corners_from_fit(rbf: HardyRBF, source: Face, target: Face, target_skin: np
     the faces: with points detected on both faces, labelling from the known points instead cut
     the warp case's motion error from 1.41 to 1.15 % (decision 017). G, fitted smoothly on all
     the points, predicts the target's corner from its neighbours as the source sees them.
+
+    A corner moves only within ``reach`` of where it was, over the skin connected to it, to a
+    vertex no other feature point holds; one on a mesh boundary (the edge of an open mouth) stays
+    on that boundary loop, so the mouth is still found as the hole. Corners not fitted on both
+    faces (``fitted``) stay. The interior steps (mouth frames) keep the file's corners.
     """
     landmarks = dict(target.landmarks)
-    boundary = np.zeros(len(target.points), dtype=bool)
-    boundary[np.unique(target_graph.boundary_edges)] = True
+    n = len(target.points)
+    boundary = np.zeros(n, dtype=bool)
+    edges = target_graph.boundary_edges
+    boundary[np.unique(edges)] = True
+    _, piece = connected_components(target_graph.weighted, directed=False)
+    loops = connected_components(scipy.sparse.coo_matrix(
+        (np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n, n)), directed=False)[1] \
+        if len(edges) else np.zeros(n, dtype=np.int64)
     for fdp in MOUTH["corners"]:
-        if fdp not in source.landmarks or fdp not in landmarks:
+        if fdp not in fitted:
             continue
         own = landmarks[fdp]
-        allowed = target_skin & (boundary == boundary[own])
+        allowed = target_skin & (piece == piece[own]) & (
+            (boundary & (loops == loops[own])) if boundary[own] else ~boundary)
+        allowed &= row_lengths(target.points - target.points[own]) <= reach
         allowed[[v for f, v in landmarks.items() if f != fdp]] = False
+        allowed[own] = True
         candidates = np.flatnonzero(allowed)
-        if not len(candidates):
-            continue
         goal = rbf(source.points[[source.landmarks[fdp]]])[0]
         distance = row_lengths(target.points[candidates] - goal)
         landmarks[fdp] = int(candidates[np.argmin(distance)])
+        if float(distance.min()) > reach:
+            warnings.append(f"{target.label}: the fit puts lip corner {fdp} more than a quarter "
+                            f"of the mouth's width from its feature point; the lip contours "
+                            f"start at the nearest vertex within that (check the feature points)")
     return landmarks
 
 
@@ -305,7 +322,9 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
     """
     warnings: list[str] = []
     started = time.perf_counter()
-    source_key = parts_key(source.parts)
+    # the source's feature points decide its contours and labels: a batch worker may clone
+    # one source with its typed points for one target and detected ones for the next
+    source_key = (parts_key(source.parts), tuple(sorted(source.landmarks.items())))
 
     def source_side(key, make):
         return once(source_cache, source.points, (key, source_key), make, warnings)
@@ -355,7 +374,8 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
                                 settings.contour_walk))
     target_corners = target.landmarks
     if settings.mouth_corners == "fit":
-        target_corners = _corners_from_fit(rbf, source, target, target_skin, target_graph)
+        target_corners = _corners_from_fit(rbf, source, target, target_skin, target_graph, fdps,
+                                           0.25 * target_fapu.mw0, warnings)
     elif settings.mouth_corners != "points":
         raise CloningError(f"cloning.detected_mouth_corners: unknown {settings.mouth_corners!r}; "
                            "one of fit, points")

@@ -195,6 +195,21 @@ def detect_landmarks(vertices: np.ndarray, faces: np.ndarray, *, up: np.ndarray 
                      time.perf_counter() - started, missing)
 
 
+def detect_face_landmarks(asset, *, source: str, what: str = "landmarks: auto"):
+    """The :class:`~fmc_pipeline.model.Landmarks` detected on a FaceAsset's mesh (its file's up
+    axis as the hint), marked ``detected_by``; a LandmarkError names the required FDPs no view
+    could place. ``source``: the file the points will be written to (or read from)."""
+    from ..errors import LandmarkError
+    from ..model import Landmarks
+    from .io import REQUIRED_FDPS
+
+    found = detect_landmarks(asset.mesh.points, asset.mesh.triangles(), up=up_hint(asset))
+    missing = [f for f in REQUIRED_FDPS if f not in found.points]
+    if missing:
+        raise LandmarkError(f"{what} could not place the required FDP(s) {', '.join(missing)}")
+    return Landmarks(found.points, source=source, mesh=asset.mesh.name, detected_by=DETECTED_BY)
+
+
 def up_hint(asset) -> np.ndarray | None:
     """The up axis a :class:`~fmc_pipeline.model.FaceAsset`'s file declares: glTF is +Y up by
     the standard, USD says in its stage metadata; OBJ says nothing (None)."""

@@ -209,7 +209,7 @@ def test_mouth_corners_from_the_fit_are_where_g_puts_the_sources():
     12): with ``mouth_corners="fit"`` each lip corner is the skin vertex no other feature point
     holds nearest where the fitted G puts the source's corner, whichever neighbour the target's
     file named; with ``"points"`` the corners are the file's."""
-    from fmc_pipeline.cloning.clone import _corners_from_fit, _skin
+    from fmc_pipeline.cloning.clone import _corners_from_fit, _fapu, _skin
     from fmc_pipeline.cloning.contours import MeshGraph
 
     asset, landmarks, fdps = ict()
@@ -239,8 +239,10 @@ def test_mouth_corners_from_the_fit_are_where_g_puts_the_sources():
                 placed = report["moved"].get(fdp, target.landmarks[fdp])
                 assert placed == nearest, fdp
             corners[given] = report["moved"].get("2.4", given)
+            reach = 0.25 * _fapu(target, []).mw0
             assert _corners_from_fit(result.rbf, source, target, skin,
-                                     MeshGraph(warped, source.triangles))["2.4"] == corners[given]
+                                     MeshGraph(warped, source.triangles), fdps, reach,
+                                     [])["2.4"] == corners[given]
     assert corners[landmarks["2.4"]] == corners[off]  # the file's choice of neighbour is gone
 
 
@@ -270,6 +272,69 @@ def test_a_corner_on_the_mouths_hole_stays_on_it():
                    CloneSettings(mouth_corners="fit"))
     assert result.report["mouth_corners"]["moved"] == {"2.4": landmarks["2.4"]}
     assert result.report["contours"]["target"]["mouth"]["slit"]
+
+
+class _Goal:
+    """A stand-in for the fitted G that puts every source point at one place."""
+
+    def __init__(self, point):
+        self.point = np.asarray(point, dtype=float)
+
+    def __call__(self, points):
+        return np.repeat(self.point[None], len(points), axis=0)
+
+
+def _slit_corner_setup(extra_triangle=False):
+    from fmc_pipeline.cloning.clone import _skin
+    from fmc_pipeline.cloning.contours import MeshGraph
+
+    points, triangles, landmarks, _ = slit_face()
+    if extra_triangle:  # a loose sliver just behind the corner, no part declared
+        corner = points[landmarks["2.4"]]
+        sliver = corner + np.array([[0.0, 0.0, -0.01], [0.01, 0.0, -0.01], [0.0, 0.01, -0.01]])
+        triangles = np.vstack([triangles, len(points) + np.arange(3)])
+        points = np.vstack([points, sliver])
+    face = Face(points, triangles, landmarks, label="target")
+    skin = _skin(face, [])[0]
+    return face, skin, MeshGraph(points, triangles)
+
+
+def test_a_corner_from_the_fit_keeps_to_its_own_boundary_skin_and_free_vertices():
+    """_corners_from_fit's limits, each on a goal chosen to tempt it: a boundary corner stays on
+    its hole's edge though the goal is an inner neighbour; a vertex another feature point holds
+    is never taken; a loose sliver of skin right at the goal is not reached; a goal past the
+    reach leaves the corner near its point, with a warning."""
+    from fmc_pipeline.cloning.clone import _corners_from_fit
+
+    face, skin, graph = _slit_corner_setup()
+    points, landmarks = face.points, face.landmarks
+    reach = 0.2
+    fitted = list(landmarks)
+    on_boundary = set(np.unique(graph.boundary_edges).tolist())
+    assert landmarks["2.4"] in on_boundary
+    inner = next(int(v) for v in graph.neighbours(landmarks["2.4"]) if int(v) not in on_boundary
+                 and int(v) not in landmarks.values())
+    moved = _corners_from_fit(_Goal(points[inner]), face, face, skin, graph, fitted, reach, [])
+    assert moved["2.4"] in on_boundary and moved["2.4"] != inner
+    taken = _corners_from_fit(_Goal(points[landmarks["2.2"]]), face, face, skin, graph, fitted,
+                              10.0, [])
+    assert taken["2.4"] != landmarks["2.2"] and taken["2.5"] != landmarks["2.2"]
+    assert taken["2.2"] == landmarks["2.2"]
+
+    face, skin, graph = _slit_corner_setup(extra_triangle=True)
+    sliver = len(face.points) - 1
+    kept = _corners_from_fit(_Goal(face.points[sliver]), face, face, skin, graph, fitted, reach,
+                             [])
+    assert kept["2.4"] < sliver - 2  # not on the sliver
+
+    warnings: list[str] = []
+    far = _corners_from_fit(_Goal(face.points[landmarks["2.4"]] + [0.0, 0.0, 5.0]), face, face,
+                            skin, graph, fitted, reach, warnings)
+    assert np.linalg.norm(face.points[far["2.4"]] - face.points[landmarks["2.4"]]) <= reach
+    assert any("lip corner 2.4" in w for w in warnings)
+    unfitted = _corners_from_fit(_Goal(points[inner]), face, face, skin, graph,
+                                 [f for f in fitted if f != "2.4"], reach, [])
+    assert unfitted["2.4"] == landmarks["2.4"]
 
 
 def test_an_unknown_mouth_corners_setting_is_refused_by_name():
