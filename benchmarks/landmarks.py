@@ -160,7 +160,10 @@ def disagreement(case, source, target) -> float:
 def motion(names: list[str], settings: CloneSettings = DEFAULTS,
            detected_settings: CloneSettings = DETECTED) -> list[dict]:
     """Per case: motion error with the known points (``settings``) and with detected ones
-    (``detected_settings``: a run fits detected points with cloning.detected_smoothing)."""
+    (``detected_settings``: a run fits detected points with cloning.detected_smoothing): on
+    both faces (what a run with a typed source and a detected target does too, detect_both), on
+    the target only (that run with detect_both: false) and on the source only (a typed target
+    keeps its own points and its lip corners)."""
     rows = []
     for name in names:
         case = CASES[name]()
@@ -175,6 +178,11 @@ def motion(names: list[str], settings: CloneSettings = DEFAULTS,
         target_only = (None if target_missing
                        else _motion(case, dict(case.source.landmarks), detected_target,
                                     detected_settings))
+        source_missing = sorted(set(REQUIRED_FDPS) - set(detected_source))
+        source_only = (None if source_missing
+                       else _motion(case, detected_source, dict(case.target.landmarks),
+                                    dataclasses.replace(detected_settings,
+                                                        mouth_corners="points")))
         error = errors(case.target.points, dict(case.target.landmarks), detected_target)
         rows.append({"case": name, "known_motion": known, "detected_motion": detected,
                      "ratio": detected / known if detected is not None and known > 1e-9
@@ -182,6 +190,7 @@ def motion(names: list[str], settings: CloneSettings = DEFAULTS,
                      "target_detected_motion": target_only,
                      "target_ratio": target_only / known
                      if target_only is not None and known > 1e-9 else None,
+                     "source_detected_motion": source_only,
                      "target_required_median": summary(error)["required_median"],
                      "disagreement": disagreement(case, source_found, target_found)})
         shown = f"{detected:.2f} %" if detected is not None else f"not placed: {missing}"
@@ -236,8 +245,9 @@ def print_tables(record: dict) -> None:
               f"{r['seconds']:.1f} |")
     if record["motion"]:
         print("\n| case | motion error, known points | detected on both faces | ratio | "
-              "known on the source, detected on the target | ratio | disagreement |")
-        print("|---|---|---|---|---|---|---|")
+              "known on the source, detected on the target | ratio | detected on the source, "
+              "known on the target | disagreement |")
+        print("|---|---|---|---|---|---|---|---|")
         for r in record["motion"]:
             ratio = "-" if r["ratio"] is None else f"{r['ratio']:.2f}x"
             shown = (f"{r['detected_motion']:.2f} %" if r["detected_motion"] is not None
@@ -248,8 +258,10 @@ def print_tables(record: dict) -> None:
                             else f"{r['target_ratio']:.2f}x")
             apart = ("-" if r.get("disagreement") is None
                      else f"{100 * r['disagreement']:.2f} %")
+            source = r.get("source_detected_motion")
+            source_shown = "-" if source is None else f"{source:.2f} %"
             print(f"| {r['case']} | {r['known_motion']:.2f} % | {shown} | {ratio} | "
-                  f"{target_shown} | {target_ratio} | {apart} |")
+                  f"{target_shown} | {target_ratio} | {source_shown} | {apart} |")
     t = record["timing"]
     if t:
         cpu = f", {t['cpu_s']:.2f} s of CPU" if "cpu_s" in t else ""

@@ -27,6 +27,7 @@ Example: clone ICT's shapes onto the MediaPipe face into a new layer over the ta
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -35,7 +36,7 @@ from pxr import Sdf, Usd
 
 from .cloning.clone import CloneSettings, Face, PartPair, clone
 from .config import CloningOptions
-from .errors import AssetError, LandmarkError
+from .errors import AssetError, FmcError, LandmarkError
 from .io.usd_author import author_shapes, shape_spec
 from .io.usd_read import read_prim
 from .landmarks import REQUIRED_FDPS, fitting_fdps, validate_landmarks
@@ -133,20 +134,27 @@ def _landmarks(given, asset, label: str, stage: Usd.Stage) -> Landmarks:
     return landmarks
 
 
-def _match_detection(source, source_lm: Landmarks, target, target_lm: Landmarks
-                     ) -> tuple[Landmarks, Landmarks]:
-    """A run's ``cloning.detect_both`` (pipeline._match_detection): one face's points detected
-    and the other's typed, the typed face's are detected too, for the fit."""
-    if (source_lm.detected_by is None) == (target_lm.detected_by is None):
-        return source_lm, target_lm
+def _match_detection(source, source_lm: Landmarks, target_lm: Landmarks,
+                     stage: Usd.Stage, prim_path) -> Landmarks:
+    """A run's ``cloning.detect_both`` (pipeline._match_detection): the target's points
+    detected and the source's typed, the source's are detected too, for the fit; when they
+    cannot be, the typed ones are fitted, with a warning."""
+    if source_lm.detected_by is not None or target_lm.detected_by is None:
+        return source_lm
     from .landmarks.detect import detect_face_landmarks
 
-    label, asset, given = (("source", source, source_lm) if source_lm.detected_by is None
-                           else ("target", target, target_lm))
-    matched = detect_face_landmarks(asset, source=given.source or label, what="detect_both")
-    validate_landmarks(matched, asset.mesh.vertex_count, required=REQUIRED_FDPS,
-                       mesh_label=label)
-    return (matched, target_lm) if label == "source" else (source_lm, matched)
+    try:
+        matched = detect_face_landmarks(source, source=source_lm.source or "source",
+                                        what="detect_both")
+        validate_landmarks(matched, source.mesh.vertex_count, required=REQUIRED_FDPS,
+                           mesh_label="source")
+    except FmcError as error:
+        hint = f" ({error.hint})" if error.hint else ""
+        warnings.warn(f"{stage.GetRootLayer().identifier}: {prim_path}: detect_both: the "
+                      f"source's typed points are fitted: {error.bare_message}{hint}",
+                      stacklevel=3)
+        return source_lm
+    return matched
 
 
 def _default_settings(source: Landmarks, target: Landmarks) -> CloneSettings:
@@ -196,9 +204,10 @@ def clone_prims(source_stage: Usd.Stage, source_mesh_path: str | Sdf.Path,
     source_parts / target_parts : rigid parts, name -> vertex indices or the name of a
         GeomSubset of the mesh (as the config's ``parts``): a part of the source only is kept
         out of the skin fit (ICT's eyes), a part of both moves rigidly with the source's.
-    detect_both : when one prim's landmarks say they were detected (``detected_by``) and the
-        other's do not, detect the other's too and fit detected to detected, as a run does
-        (``cloning.detect_both``, default on; needs the ``[detect]`` extra).
+    detect_both : when the target's landmarks say they were detected (``detected_by``) and the
+        source's do not, detect the source's too and fit detected to detected, as a run does
+        (``cloning.detect_both``, default on; without the ``[detect]`` extra, or when no face
+        is found, the typed points are fitted and a warning says why).
     """
     target = _stage_of(target_stage)
     source_prim = source_stage.GetPrimAtPath(str(source_mesh_path))
@@ -216,7 +225,8 @@ def clone_prims(source_stage: Usd.Stage, source_mesh_path: str | Sdf.Path,
     source_lm = _landmarks(source_landmarks, source, "source", source_stage)
     target_lm = _landmarks(target_landmarks, target_asset, "target", target)
     if CloningOptions().detect_both if detect_both is None else detect_both:
-        source_lm, target_lm = _match_detection(source, source_lm, target_asset, target_lm)
+        source_lm = _match_detection(source, source_lm, target_lm, source_stage,
+                                     source_mesh_path)
     parts = {"source": _parts(source_parts, source, "source"),
              "target": _parts(target_parts, target_asset, "target")}
     result = clone(

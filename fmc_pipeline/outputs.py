@@ -19,7 +19,7 @@ import signal
 import socket
 import tempfile
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from .config import Config
@@ -336,9 +336,11 @@ def roll_forward(folder: Path) -> list[Path]:
 
 
 def write_all(config: Config, asset: FaceAsset,
-              render_report: Callable[[list[Path]], str]) -> None:
-    """Stage every output, then the report (which lists the outputs' final paths), check where
-    they land, and rename them all into place (journalled beside the report)."""
+              render_report: Callable[[list[Path]], str],
+              side_files: Sequence[tuple[Path, str, str]] = ()) -> None:
+    """Stage every output, the side files (path, text, config field: the landmarks a run
+    detected), then the report (which lists the outputs' final paths), check where they land,
+    and rename them all into place (journalled beside the report)."""
     staging = _Staging()
     report_folder = clean(config.report).parent
     if report_folder.is_dir():
@@ -349,7 +351,10 @@ def write_all(config: Config, asset: FaceAsset,
     try:
         for k, output in enumerate(config.outputs):
             staging.face(clean(output.path), asset, output.options, f"outputs[{k}].path")
-        staging.text(clean(config.report), render_report(staging.destinations()), "report")
+        outputs = staging.destinations()
+        for path, text, field in side_files:
+            staging.text(clean(path), text, field)
+        staging.text(clean(config.report), render_report(outputs), "report")
         _check_destinations(config, [(d, field) for _, d, field in staging.moves])
         staging.commit(report_folder)
     except OSError as error:

@@ -111,19 +111,30 @@ def _detected(asset: FaceAsset, path: Path, label: str, detected_to: Path | None
         return detect_face_landmarks(asset, source=str(detected_to or path))
 
 
-def _check_detected_paths(config: Config) -> None:
-    """landmarks: auto writes beside the report: never over an input, never onto a folder."""
+def _check_side_file(config: Config, path: Path, field: str, what: str) -> None:
+    """A landmarks file a run writes beside the report (``landmarks: auto``,
+    ``cloning.detect_both``): never over an input, the report or an output, never onto a
+    folder. write_all checks again when it stages them; this lets validate refuse it too."""
     from .io.atomic import same_file
     from .outputs import config_inputs
 
+    taken = [(item, "would overwrite an input") for item in config_inputs(config)]
+    taken += [(clean(config.report), "is the report")]
+    taken += [(clean(output.path), f"is outputs[{k}].path")
+              for k, output in enumerate(config.outputs)]
+    problem = "is a folder" if path.is_dir() else next(
+        (why for item, why in taken if same_file(path, item)), None)
+    if problem:
+        raise ConfigError(f"{what} writes {path}, which {problem}", file=str(config.path),
+                          field=field)
+
+
+def _check_detected_paths(config: Config) -> None:
+    """landmarks: auto writes beside the report (_check_side_file)."""
     for spec, label in ((config.source, "source"), (config.target, "target")):
-        if not spec.landmarks_auto:
-            continue
-        path = detected_landmarks_path(config, spec, label)
-        if path.is_dir() or any(same_file(path, item) for item in config_inputs(config)):
-            what = "is a folder" if path.is_dir() else "would overwrite an input"
-            raise ConfigError(f"landmarks: auto writes {path}, which {what}",
-                              file=str(config.path), field=f"{label}.landmarks")
+        if spec.landmarks_auto:
+            _check_side_file(config, detected_landmarks_path(config, spec, label),
+                             f"{label}.landmarks", "landmarks: auto")
 
 
 def detected_landmarks_path(config: Config, spec: FaceSpec, label: str) -> Path:
@@ -131,55 +142,61 @@ def detected_landmarks_path(config: Config, spec: FaceSpec, label: str) -> Path:
     return clean(config.report).parent / f"{clean(spec.path).stem}.{label}.landmarks.json"
 
 
-def matched_landmarks_path(config: Config, spec: FaceSpec, label: str) -> Path:
-    """Where a run writes the points ``cloning.detect_both`` detected on a face whose own are
-    typed: beside the report, named apart from ``landmarks: auto``'s file."""
-    return (clean(config.report).parent
-            / f"{clean(spec.path).stem}.{label}.matched.landmarks.json")
+def matched_landmarks_path(config: Config) -> Path:
+    """Where a run writes the source's points ``cloning.detect_both`` detected: beside the
+    report and named after it (one per report, so batch items never share one)."""
+    report = clean(config.report)
+    stem = report.name[:-len(".report.json")] if report.name.endswith(".report.json") \
+        else report.stem
+    return report.parent / f"{stem}.source.matched.landmarks.json"
 
 
 def _match_detection(config: Config, source: LoadedFace, target: LoadedFace,
-                     prepared: PreparedSource) -> tuple[LoadedFace, LoadedFace]:
-    """``cloning.detect_both``: when one face's feature points were detected and the other's
-    typed, the typed face's are detected too, and the clone fits detected to detected.
+                     prepared: PreparedSource, warnings: list[str]) -> LoadedFace:
+    """``cloning.detect_both``: when the target's feature points were detected and the
+    source's typed, the source's are detected too, and the clone fits detected to detected;
+    returns the source (with ``matched`` when it was).
 
     Why: a detector misses each point in much the same way on two faces, so two detections
-    agree with each other better than either agrees with hand-placed points; against the known
-    source and a detected target, the source detected too cut the motion error on every
-    benchmark case but one (remesh_200 1.47 -> 0.30 %, paper_size 5.80 -> 3.43, people_1001
-    7.07 -> 6.42; people_1004 3.30 -> 3.39; decision 017). The face's own points stay what the
-    output carries and what the checks, the roles and ``evaluate`` use. A batch detects a
-    source once per worker (``prepared``).
+    agree with each other better than either agrees with hand-placed points: against the known
+    source, the source detected too cut the motion error on every benchmark case but one
+    (remesh_200 1.47 -> 0.30 %, paper_size 5.80 -> 3.43, people_1001 7.07 -> 6.42; people_1004
+    3.30 -> 3.39; decision 017). Not the other way round: a detected source onto a typed target
+    clones better with the target's own points on 4 of 6 cases (people_1001 5.03 against 6.42).
+    The source's own points stay what the checks and roles use. A batch worker detects a
+    source once (``prepared``). When the source cannot be detected (MediaPipe not installed, no
+    face found, points that fail the checks) its typed points are fitted, with a warning.
     """
-    from .io.atomic import same_file
-    from .outputs import config_inputs
+    if (not config.cloning.detect_both or source.landmarks.detected_by is not None
+            or target.landmarks.detected_by is None):
+        return source
+    path = matched_landmarks_path(config)
+    _check_side_file(config, path, "cloning.detect_both", "cloning.detect_both")
+    if "source" not in prepared.detections:
+        prepared.detections["source"] = _detected_for_match(source)
+    matched = prepared.detections["source"]
+    if isinstance(matched, str):
+        warnings.append(f"cloning.detect_both: the source's typed points are fitted against the "
+                        f"target's detected ones: {matched}")
+        return source
+    return dataclasses.replace(source, matched=dataclasses.replace(matched, source=str(path)))
 
-    detected = (source.landmarks.detected_by is not None,
-                target.landmarks.detected_by is not None)
-    if not config.cloning.detect_both or detected not in ((True, False), (False, True)):
-        return source, target
-    label, face = ("source", source) if detected == (False, True) else ("target", target)
-    path = matched_landmarks_path(config, face.spec, label)
-    if path.is_dir() or any(same_file(path, item) for item in config_inputs(config)):
-        what = "is a folder" if path.is_dir() else "would overwrite an input"
-        raise ConfigError(f"cloning.detect_both writes the {label}'s detected points to {path}, "
-                          f"which {what}", file=str(config.path), field="cloning.detect_both")
-    if label == "source" and "source" in prepared.detections:
-        matched = prepared.detections["source"]
-    else:
-        from .landmarks.detect import detect_face_landmarks
 
-        spec_path = clean(face.spec.path)
-        with blame(spec_path, "cloning.detect_both"):
-            matched = detect_face_landmarks(face.asset, source=str(path),
-                                            what="cloning.detect_both")
-            validate_landmarks(matched, face.asset.mesh.vertex_count, required=REQUIRED_FDPS,
-                               mesh_label=label)
-        if label == "source":
-            prepared.detections["source"] = matched
-    matched = dataclasses.replace(matched, source=str(path))  # beside this item's report
-    face = dataclasses.replace(face, matched=matched)
-    return (face, target) if label == "source" else (source, face)
+def _detected_for_match(source: LoadedFace) -> Landmarks | str:
+    """The source's detected points for cloning.detect_both, or why there are none."""
+    from .landmarks.detect import detect_face_landmarks
+
+    asset = source.asset
+    try:
+        matched = detect_face_landmarks(asset, source=str(source.spec.path),
+                                        what="cloning.detect_both")
+        validate_landmarks(matched, asset.mesh.vertex_count, required=REQUIRED_FDPS,
+                           mesh_label="source")
+        if source.spec.landmark_checks:
+            _plausible(asset, matched, "source")
+    except FmcError as error:
+        return error.bare_message + (f" ({error.hint})" if error.hint else "")
+    return matched
 
 
 def _plausible(asset: FaceAsset, landmarks: Landmarks, label: str) -> list[str]:
@@ -285,8 +302,9 @@ class PreparedSource:
     clone_cache: SourceCache = field(default_factory=SourceCache)
     # source meshes' roles (source.auto_roles): mesh -> {"role", "why", "from"}
     mesh_roles: dict[str, dict] = field(default_factory=dict)
-    # the source's points detected for cloning.detect_both, by the first target that asked
-    detections: dict[str, Landmarks] = field(default_factory=dict)
+    # the source's points detected for cloning.detect_both by the first target that asked (or
+    # why they could not be)
+    detections: dict[str, Landmarks | str] = field(default_factory=dict)
 
 
 @_within_asset_roots
@@ -390,7 +408,7 @@ def prepare(config: Config, prepared: PreparedSource | None = None) -> Job:
     warnings = [*source.warnings, *target.warnings, *warnings]
     target_parts = _part_vertices(config, target, "target")
     mesh_roles, auto_parts = _mesh_roles(config, target, target_parts, source, source_parts)
-    source, target = _match_detection(config, source, target, prepared)
+    source = _match_detection(config, source, target, prepared, warnings)
     return Job(source, target, names, source_parts, target_parts, tuple(warnings), output_names,
                rig_solve, mesh_roles, auto_parts,
                source_cache=prepared.clone_cache if reused else None,
@@ -679,31 +697,35 @@ def run(config: Config, progress: Progress | None = None,
         report["timings_s"].update(write=finished - cloned_at, total=finished - started)
         return json.dumps(report, indent=2, default=_json_default) + "\n"
 
-    detected = [face for face in (source, target) if face.detected is not None]
     report["landmarks_detected"] = {label: str(face.detected) for label, face in
                                     (("source", source), ("target", target)) if face.detected}
-    report["landmarks_matched"] = {label: face.matched.source for label, face in
-                                   (("source", source), ("target", target)) if face.matched}
-    write_all(config, output_asset, render)
-    _write_detected(detected, [face for face in (source, target) if face.matched])
+    report["landmarks_matched"] = {"source": source.matched.source} if source.matched else {}
+    write_all(config, output_asset, render, _detected_files(source, target))
     return report
 
 
-def _write_detected(faces: list[LoadedFace], matched: list[LoadedFace]) -> None:
-    """landmarks: auto - the detected points, written once the outputs are in place (a failed
-    run writes nothing), so the run can be repeated with them; cloning.detect_both's, so a
-    person can see what the clone fitted."""
-    from .landmarks.io import write_landmarks
+def _detected_files(source: LoadedFace, target: LoadedFace) -> list[tuple[Path, str, str]]:
+    """The landmarks files a run writes with its outputs (staged with them, so a failed run
+    writes none): ``landmarks: auto``'s, so the run can be repeated with them, and
+    ``cloning.detect_both``'s, so a person can see what the clone fitted."""
+    from .landmarks.io import landmarks_text
 
-    for face in faces:
-        write_landmarks(face.detected, face.landmarks, mesh=face.asset.mesh.name,
-                        comment=f"detected on {face.spec.path.name} by landmarks: auto "
-                                f"(MediaPipe Face Mesh 0.10.14; fmc_pipeline/landmarks/detect.py)")
-    for face in matched:
-        write_landmarks(face.matched.source, face.matched, mesh=face.asset.mesh.name,
-                        comment=f"detected on {face.spec.path.name} by cloning.detect_both, "
-                                f"because the other face's points were detected: the points "
-                                f"the clone fitted (its own stay {face.landmarks.source})")
+    files = []
+    for label, face in (("source", source), ("target", target)):
+        if face.detected is not None:
+            files.append((face.detected, landmarks_text(
+                face.landmarks, mesh=face.asset.mesh.name, file=str(face.detected),
+                comment=f"detected on {face.spec.path.name} by landmarks: auto "
+                        f"(MediaPipe Face Mesh 0.10.14; fmc_pipeline/landmarks/detect.py)"),
+                f"{label}.landmarks"))
+    if source.matched is not None:
+        path = Path(source.matched.source)
+        files.append((path, landmarks_text(
+            source.matched, mesh=source.asset.mesh.name, file=str(path),
+            comment=f"detected on {source.spec.path.name} by cloning.detect_both, because the "
+                    f"target's points were detected: the points the clone fitted (the source's "
+                    f"own stay {source.landmarks.source})"), "cloning.detect_both"))
+    return files
 
 
 def _json_default(value):

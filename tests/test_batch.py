@@ -20,6 +20,7 @@ import yaml
 
 from fmc_pipeline.batch.manifest import ManifestWriter, read_manifest
 from fmc_pipeline.cli import main
+from fmc_pipeline.landmarks import load_landmarks
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE = REPO / "configs" / "sample"
@@ -141,17 +142,17 @@ def test_a_detected_source_is_written_beside_each_items_report(farm):
     assert len(written) == 1  # the same detection, written three times
 
 
-def test_one_worker_clones_a_typed_source_onto_detected_and_typed_targets_as_alone(farm):
-    """cloning.detect_both in a batch: the worker detects its typed source once, for the
-    detected target, and the next typed target still gets the typed points (the source's
-    cached contours are per set of points): each item's files are those of a batch of it
-    alone."""
+def test_one_worker_clones_a_typed_source_onto_typed_and_detected_targets_as_alone(farm):
+    """cloning.detect_both in a batch: after a typed target, the worker detects its typed
+    source once for the detected targets (the source's cached contours are per set of points,
+    so none of the typed target's are reused), and each item writes the points it fitted
+    beside its own report: each item's files are those of a batch of it alone."""
     def batch(name: str, out: str, targets: list[str]) -> Path:
         path = batch_file(farm, name, out, broken=False, shapes=["jawOpen"])
         document = yaml.safe_load(path.read_text())
         document["targets"] = [
             {"path": f"heads/{t}.obj", "name": t,
-             "landmarks": "auto" if t == "bob" else f"heads/{t}.landmarks.json"}
+             "landmarks": f"heads/{t}.landmarks.json" if t == "ann" else "auto"}
             for t in targets]
         path.write_text(yaml.safe_dump(document, sort_keys=False))
         done = cli("batch", str(path), "--workers", "1", "-q", cwd=farm)
@@ -165,10 +166,16 @@ def test_one_worker_clones_a_typed_source_onto_detected_and_typed_targets_as_alo
                                    if k.startswith(f"{name}/")}, name
     reports = {name: json.loads((farm / "all" / name / f"{name}.report.json").read_text())
                for name in ("ann", "bob", "cid")}
-    assert reports["bob"]["landmarks_matched"] == {
-        "source": str(farm / "all" / "bob" / "ict_face.source.matched.landmarks.json")}
-    assert reports["ann"]["landmarks_matched"] == reports["cid"]["landmarks_matched"] == {}
-    assert reports["cid"]["smoothing"]["setting"] == "smoothing"
+    entries = {e["target"]: e for e in manifest_lines(farm / "all" / "all.manifest.jsonl")}
+    fitted = set()
+    for name in ("bob", "cid"):
+        matched = farm / "all" / name / f"{name}.source.matched.landmarks.json"
+        assert reports[name]["landmarks_matched"] == {"source": str(matched)}
+        assert str(matched) in entries[name]["outputs"]  # hashed for resume
+        fitted.add(json.dumps(load_landmarks(matched).points))
+    assert len(fitted) == 1  # one detection of the source
+    assert reports["ann"]["landmarks_matched"] == {}
+    assert reports["ann"]["smoothing"]["setting"] == "smoothing"
 
 
 def test_the_batch_driver_does_not_import_the_pipeline():

@@ -199,7 +199,7 @@ def test_a_typed_source_is_detected_too_when_the_target_is(workspace, capsys):
     before = source_file.read_bytes()
     assert main(["run", typed]) == 0
     out = capsys.readouterr().out
-    matched = workspace.path("out/small.source.matched.landmarks.json")
+    matched = workspace.path("out/face.source.matched.landmarks.json")
     assert "the source's feature points were detected too" in out and f"wrote {matched}" in out
     report = json.loads(workspace.path("out/face.report.json").read_text())
     assert report["landmarks_matched"] == {"source": str(matched)}
@@ -223,8 +223,65 @@ def test_a_typed_source_is_detected_too_when_the_target_is(workspace, capsys):
     assert main(["run", "-q", off]) == 0
     assert json.loads(workspace.path("off/face.report.json").read_text())[
         "landmarks_matched"] == {}
-    assert not workspace.path("off/small.source.matched.landmarks.json").exists()
+    assert not workspace.path("off/face.source.matched.landmarks.json").exists()
     assert workspace.path("off/face.glb").read_bytes() != first
+
+
+def test_a_detected_source_onto_a_typed_target_keeps_the_targets_points(workspace):
+    """The other way round the target's own points clone better (decision 017): nothing more
+    is detected, and the typed target keeps its lip corners."""
+    config = workspace.small_config(source={**workspace.obj_source(), "landmarks": "auto"})
+    assert main(["run", "-q", config]) == 0
+    report = json.loads(workspace.path("out/face.report.json").read_text())
+    assert report["landmarks_matched"] == {}
+    assert report["mouth_corners"] == {"from": "points", "moved": {}}
+    assert report["smoothing"]["why"] == "feature points detected on the source"
+
+
+def test_detected_points_never_write_over_the_report_or_an_input(workspace, capsys):
+    """landmarks: auto's file named like the report, and detect_both's like an input: validate
+    and run refuse each in one line naming the key, exit 2, and nothing is written."""
+    auto_target = {"path": "in/mediapipe_face.obj", "landmarks": "auto"}
+    over_report = workspace.small_config(target=auto_target,
+                                         report="out/mediapipe_face.target.landmarks.json")
+    workspace.path("rig").mkdir()
+    (workspace.path("rig") / "face.source.matched.landmarks.json").write_bytes(
+        workspace.path("in/mediapipe_face.landmarks.json").read_bytes())
+    over_input = workspace.small_config(
+        "input.yaml", target=auto_target, report="rig/face.report.json",
+        source={**workspace.obj_source(), "landmarks": "rig/face.source.matched.landmarks.json"},
+        outputs=[{"path": "rig/face.glb"}])
+    before = workspace.files()
+    for config, key, why in ((over_report, "target.landmarks", "is the report"),
+                             (over_input, "cloning.detect_both", "would overwrite an input")):
+        for command in ("validate", "run"):
+            assert main([command, "-q", config]) == 2
+            err = capsys.readouterr().err
+            assert err.count("\n") == 1 and f": {key}: " in err and why in err, err
+    assert workspace.files() == before
+
+
+def test_without_mediapipe_detect_both_fits_the_typed_source_and_says_so(workspace):
+    """An environment without the [detect] extra (MediaPipe's import blocked in a child
+    process) running a config whose target file says its points were detected: the run still
+    works, on the typed source points, and its report says why."""
+    import subprocess
+    import sys
+
+    detected = json.loads(workspace.path("in/mediapipe_face.landmarks.json").read_text())
+    detected["detected_by"] = "another detector"
+    workspace.path("in/detected.landmarks.json").write_text(json.dumps(detected))
+    config = workspace.small_config(target={"path": "in/mediapipe_face.obj",
+                                            "landmarks": "in/detected.landmarks.json"})
+    code = ("import sys; sys.modules['mediapipe'] = None\n"
+            "from fmc_pipeline.cli import main\n"
+            f"sys.exit(main(['run', '-q', {config!r}]))")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    report = json.loads(workspace.path("out/face.report.json").read_text())
+    assert report["landmarks_matched"] == {}
+    assert any(w.startswith("cloning.detect_both: the source's typed points are fitted")
+               and "MediaPipe" in w for w in report["warnings"]), report["warnings"]
 
 
 def _face_behind_a_box():

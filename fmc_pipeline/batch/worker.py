@@ -76,8 +76,10 @@ def run_item(payload: dict[str, Any]) -> dict[str, Any]:
             config = config_from_data(payload["data"], Path(payload["batch"]))
             report = run(config, None, _prepared(payload["source_key"], config))
         report_path = str(clean(config.report))
+        written = [*report["outputs"], *report["landmarks_detected"].values(),
+                   *report["landmarks_matched"].values(), report_path]
         entry.update(status="done", report=report_path,
-                     outputs={p: file_hash(p) for p in [*report["outputs"], report_path]})
+                     outputs={p: file_hash(p) for p in written})
     except KeyboardInterrupt:
         if _EXIT_ON_INTERRUPT:  # the batch is stopping: the pipeline has cleaned up its staging
             sys.stderr.flush()

@@ -216,12 +216,11 @@ def _corners_from_fit(rbf: HardyRBF, source: Face, target: Face, target_skin: np
             (boundary & (loops == loops[own])) if boundary[own] else ~boundary)
         allowed &= row_lengths(target.points - target.points[own]) <= reach
         allowed[[v for f, v in landmarks.items() if f != fdp]] = False
-        allowed[own] = True
-        candidates = np.flatnonzero(allowed)
+        candidates = np.flatnonzero(allowed)  # its own vertex among them
         goal = rbf(source.points[[source.landmarks[fdp]]])[0]
         distance = row_lengths(target.points[candidates] - goal)
         landmarks[fdp] = int(candidates[np.argmin(distance)])
-        if float(distance.min()) > reach:
+        if float(np.linalg.norm(goal - target.points[own])) > reach:
             warnings.append(f"{target.label}: the fit puts lip corner {fdp} more than a quarter "
                             f"of the mouth's width from its feature point; the lip contours "
                             f"start at the nearest vertex within that (check the feature points)")

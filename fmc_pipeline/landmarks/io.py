@@ -191,6 +191,16 @@ def write_landmarks(path: str | os.PathLike, landmarks: Landmarks, *, mesh: str 
                     comment: str | None = None) -> None:
     """Write a v1 file atomically, points in standard order (readable diffs); a detected set
     (``landmarks.detected_by``) says so in the file."""
+    text = landmarks_text(landmarks, mesh=mesh, comment=comment, file=str(path))
+    try:
+        atomic_write_text(path, text)
+    except OSError as exc:
+        raise OutputError(f"cannot write landmarks: {exc.strerror}", file=str(path)) from None
+
+
+def landmarks_text(landmarks: Landmarks, *, mesh: str | None = None, comment: str | None = None,
+                   file: str = "landmarks") -> str:
+    """The v1 file's text (write_landmarks), for a caller that stages it with other outputs."""
     document: dict = {"version": FORMAT_VERSION}
     if mesh is not None:
         document["mesh"] = mesh
@@ -199,8 +209,5 @@ def write_landmarks(path: str | os.PathLike, landmarks: Landmarks, *, mesh: str 
     if landmarks.detected_by is not None:
         document["detected_by"] = landmarks.detected_by
     document["points"] = dict(_ordered_items(landmarks))
-    _check_document(document, str(path))  # never write a file load_landmarks would refuse
-    try:
-        atomic_write_text(path, json.dumps(document, indent=2) + "\n")
-    except OSError as exc:
-        raise OutputError(f"cannot write landmarks: {exc.strerror}", file=str(path)) from None
+    _check_document(document, file)  # never write a file load_landmarks would refuse
+    return json.dumps(document, indent=2) + "\n"

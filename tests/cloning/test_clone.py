@@ -327,6 +327,25 @@ def test_a_corner_from_the_fit_keeps_to_its_own_boundary_skin_and_free_vertices(
                              [])
     assert kept["2.4"] < sliver - 2  # not on the sliver
 
+    # a closed corner (ICT's lips meet) and a small closed tetrahedron of skin beside it, not
+    # on any boundary: only the connectivity keeps the corner off it
+    from fmc_pipeline.cloning.clone import _fapu, _skin
+    from fmc_pipeline.cloning.contours import MeshGraph
+
+    ict_lm = ict()[1]
+    base = ict_face(label="target")
+    corner = base.points[ict_lm["2.4"]]
+    tetra = corner + 0.02 * np.array([[0, 0, 1], [1, 0, 1], [0, 1, 1], [0, 0, 2.0]])
+    n = len(base.points)
+    closed = Face(np.vstack([base.points, tetra]), np.vstack(
+        [base.triangles, n + np.array([[0, 2, 1], [0, 1, 3], [1, 2, 3], [0, 3, 2]])]),
+        ict_lm, EYE_PARTS, "target")
+    closed_graph = MeshGraph(closed.points, closed.triangles)
+    assert not set(range(n, n + 4)) & set(np.unique(closed_graph.boundary_edges).tolist())
+    near = _corners_from_fit(_Goal(tetra[0]), closed, closed, _skin(closed, [])[0],
+                             closed_graph, list(ict_lm), 0.25 * _fapu(closed, []).mw0, [])
+    assert near["2.4"] < n
+
     warnings: list[str] = []
     far = _corners_from_fit(_Goal(face.points[landmarks["2.4"]] + [0.0, 0.0, 5.0]), face, face,
                             skin, graph, fitted, reach, warnings)
