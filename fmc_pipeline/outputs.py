@@ -22,7 +22,7 @@ import threading
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from .config import Config
+from .config import Config, FaceSpec
 from .errors import ConfigError, FmcError, OutputError
 from .io import side_files, write_face
 from .io.atomic import atomic_write_text, same_file
@@ -34,6 +34,20 @@ def clean(path: str | os.PathLike[str]) -> Path:
     symlinked file is shown, and replaced, as the link the user named."""
     path = Path(path).absolute()
     return path.parent.resolve() / path.name
+
+
+def detected_landmarks_path(config: Config, spec: FaceSpec, label: str) -> Path:
+    """Where a run writes the points it detected for ``landmarks: auto``: beside the report."""
+    return clean(config.report).parent / f"{clean(spec.path).stem}.{label}.landmarks.json"
+
+
+def matched_landmarks_path(config: Config) -> Path:
+    """Where a run writes the source's points ``cloning.detect_both`` detected: beside the
+    report and named after it (one per report, so batch items never share one)."""
+    report = clean(config.report)
+    stem = report.name[:-len(".report.json")] if report.name.endswith(".report.json") \
+        else report.stem
+    return report.parent / f"{stem}.source.matched.landmarks.json"
 
 
 def config_inputs(config: Config) -> list[Path]:

@@ -27,7 +27,13 @@ from .landmarks import REQUIRED_FDPS, fitting_fdps, load_landmarks, validate_lan
 from .model import BlendShape, FaceAsset, Landmarks, select_vertices
 from .mpeg4.fapu import compute_fapu
 from .names import renames
-from .outputs import check_planned, clean, write_all
+from .outputs import (
+    check_planned,
+    clean,
+    detected_landmarks_path,
+    matched_landmarks_path,
+    write_all,
+)
 
 Progress = Callable[[str, int, int], None]
 
@@ -135,20 +141,6 @@ def _check_detected_paths(config: Config) -> None:
         if spec.landmarks_auto:
             _check_side_file(config, detected_landmarks_path(config, spec, label),
                              f"{label}.landmarks", "landmarks: auto")
-
-
-def detected_landmarks_path(config: Config, spec: FaceSpec, label: str) -> Path:
-    """Where a run writes the points it detected for ``landmarks: auto``: beside the report."""
-    return clean(config.report).parent / f"{clean(spec.path).stem}.{label}.landmarks.json"
-
-
-def matched_landmarks_path(config: Config) -> Path:
-    """Where a run writes the source's points ``cloning.detect_both`` detected: beside the
-    report and named after it (one per report, so batch items never share one)."""
-    report = clean(config.report)
-    stem = report.name[:-len(".report.json")] if report.name.endswith(".report.json") \
-        else report.stem
-    return report.parent / f"{stem}.source.matched.landmarks.json"
 
 
 def _match_detection(config: Config, source: LoadedFace, target: LoadedFace,

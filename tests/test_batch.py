@@ -178,6 +178,26 @@ def test_one_worker_clones_a_typed_source_onto_typed_and_detected_targets_as_alo
     assert reports["ann"]["smoothing"]["setting"] == "smoothing"
 
 
+def test_two_detected_targets_never_share_a_landmarks_file(farm):
+    """Reports in one folder and two meshes of one file name, both landmarks: auto: the second's
+    detected points would replace the first's. Refused before anything runs, in one line."""
+    for name in ("x", "y"):
+        (farm / "heads" / name).mkdir()
+        (farm / "heads" / name / "face.obj").write_bytes((farm / "heads" / "ann.obj").read_bytes())
+    path = batch_file(farm, "shared.yaml", "outs", broken=False, shapes=["jawOpen"],
+                      report="outs/{name}.report.json")
+    document = yaml.safe_load(path.read_text())
+    document["targets"] = [{"path": f"heads/{n}/face.obj", "name": n, "landmarks": "auto"}
+                           for n in ("x", "y")]
+    document["outputs"] = [{"path": "outs/{name}.glb"}]
+    path.write_text(yaml.safe_dump(document, sort_keys=False))
+    done = cli("batch", str(path), "--workers", "1", "-q", cwd=farm)
+    assert done.returncode == 2
+    assert done.stderr.count("\n") == 1 and "targets[1].landmarks" in done.stderr
+    assert "'x' and 'y' would both write their detected points" in done.stderr
+    assert not (farm / "outs").exists()
+
+
 def test_the_batch_driver_does_not_import_the_pipeline():
     """Workers import the pipeline; the driver only hashes and hands out payloads, so it must
     not pay for numpy's linear algebra and scipy before any worker starts."""

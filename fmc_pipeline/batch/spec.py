@@ -108,8 +108,29 @@ def load_batch(path: str | os.PathLike[str]) -> Batch:
                                   hint="e.g. out/{name}/{name}.glb")
     items = tuple(_item(k, name, entry, data, base, batch_path, file)
                   for name, entry, k in targets)
+    _check_detected_files(items, file)
     manifest = _manifest_path(data, base, batch_path.stem)
     return Batch(batch_path, items, manifest, dict(data.get("executor", {})))
+
+
+def _check_detected_files(items: tuple[Item, ...], file: str) -> None:
+    """Two targets with ``landmarks: auto`` whose detected points would land in one file
+    (their reports share a folder and their meshes a file name): the second would replace the
+    first's, which the first's report names."""
+    from ..outputs import detected_landmarks_path
+
+    seen: dict[Path, str] = {}
+    for item in items:
+        if item.config is None or not item.config.target.landmarks_auto:
+            continue
+        path = detected_landmarks_path(item.config, item.config.target, "target")
+        if path in seen:
+            raise ConfigError(f"targets {seen[path]!r} and {item.name!r} would both write their "
+                              f"detected points to {path}", file=file,
+                              field=f"targets[{item.index}].landmarks",
+                              hint="put {name} in the report's folder, e.g. "
+                                   "out/{name}/{name}.report.json")
+        seen[path] = item.name
 
 
 # ---------------------------------------------------------------------------------- targets
