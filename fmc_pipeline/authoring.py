@@ -36,7 +36,7 @@ from pxr import Sdf, Usd
 
 from .cloning.clone import CloneSettings, Face, PartPair, clone
 from .config import CloningOptions
-from .errors import AssetError, FmcError, LandmarkError
+from .errors import AssetError, LandmarkError
 from .io.usd_author import author_shapes, shape_spec
 from .io.usd_read import read_prim
 from .landmarks import REQUIRED_FDPS, fitting_fdps, validate_landmarks
@@ -141,18 +141,12 @@ def _match_detection(source, source_lm: Landmarks, target_lm: Landmarks,
     cannot be, the typed ones are fitted, with a warning."""
     if source_lm.detected_by is not None or target_lm.detected_by is None:
         return source_lm
-    from .landmarks.detect import detect_face_landmarks
+    from .landmarks.detect import detect_to_match
 
-    try:
-        matched = detect_face_landmarks(source, source=source_lm.source or "source",
-                                        what="detect_both")
-        validate_landmarks(matched, source.mesh.vertex_count, required=REQUIRED_FDPS,
-                           mesh_label="source")
-    except FmcError as error:
-        hint = f" ({error.hint})" if error.hint else ""
+    matched = detect_to_match(source, source=source_lm.source or str(prim_path))
+    if isinstance(matched, str):
         warnings.warn(f"{stage.GetRootLayer().identifier}: {prim_path}: detect_both: the "
-                      f"source's typed points are fitted: {error.bare_message}{hint}",
-                      stacklevel=3)
+                      f"source's typed points are fitted: {matched}", stacklevel=3)
         return source_lm
     return matched
 

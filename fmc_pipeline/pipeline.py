@@ -45,8 +45,8 @@ class LoadedFace:
     spec: FaceSpec
     warnings: tuple[str, ...] = ()  # soft landmark-check findings, for the report
     detected: Path | None = None  # landmarks: auto - where the detected points are written
-    # cloning.detect_both: this face's points detected too, because the other face's were;
-    # the clone fits these (``landmarks``, the face's own, stay for the output and the rest)
+    # cloning.detect_both: a typed source's points detected too, because the target's were;
+    # the clone fits these (``landmarks``, its own, stay for the checks and the roles)
     matched: Landmarks | None = None
 
     @property
@@ -154,7 +154,8 @@ def _match_detection(config: Config, source: LoadedFace, target: LoadedFace,
     source, the source detected too cut the motion error on every benchmark case but one
     (remesh_200 1.47 -> 0.30 %, paper_size 5.80 -> 3.43, people_1001 7.07 -> 6.42; people_1004
     3.30 -> 3.39; decision 017). Not the other way round: a detected source onto a typed target
-    clones better with the target's own points on 4 of 6 cases (people_1001 5.03 against 6.42).
+    clones better with the target's own points on 4 of 7 cases, both people among them
+    (people_1001 5.03 against 6.42).
     The source's own points stay what the checks and roles use. A batch worker detects a
     source once (``prepared``). When the source cannot be detected (MediaPipe not installed, no
     face found, points that fail the checks) its typed points are fitted, with a warning.
@@ -165,30 +166,16 @@ def _match_detection(config: Config, source: LoadedFace, target: LoadedFace,
     path = matched_landmarks_path(config)
     _check_side_file(config, path, "cloning.detect_both", "cloning.detect_both")
     if "source" not in prepared.detections:
-        prepared.detections["source"] = _detected_for_match(source)
+        from .landmarks.detect import detect_to_match
+
+        prepared.detections["source"] = detect_to_match(
+            source.asset, source=str(source.spec.path), checks=source.spec.landmark_checks)
     matched = prepared.detections["source"]
     if isinstance(matched, str):
         warnings.append(f"cloning.detect_both: the source's typed points are fitted against the "
                         f"target's detected ones: {matched}")
         return source
     return dataclasses.replace(source, matched=dataclasses.replace(matched, source=str(path)))
-
-
-def _detected_for_match(source: LoadedFace) -> Landmarks | str:
-    """The source's detected points for cloning.detect_both, or why there are none."""
-    from .landmarks.detect import detect_face_landmarks
-
-    asset = source.asset
-    try:
-        matched = detect_face_landmarks(asset, source=str(source.spec.path),
-                                        what="cloning.detect_both")
-        validate_landmarks(matched, asset.mesh.vertex_count, required=REQUIRED_FDPS,
-                           mesh_label="source")
-        if source.spec.landmark_checks:
-            _plausible(asset, matched, "source")
-    except FmcError as error:
-        return error.bare_message + (f" ({error.hint})" if error.hint else "")
-    return matched
 
 
 def _plausible(asset: FaceAsset, landmarks: Landmarks, label: str) -> list[str]:

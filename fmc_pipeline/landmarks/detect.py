@@ -210,6 +210,28 @@ def detect_face_landmarks(asset, *, source: str, what: str = "landmarks: auto"):
     return Landmarks(found.points, source=source, mesh=asset.mesh.name, detected_by=DETECTED_BY)
 
 
+def detect_to_match(asset, *, source: str, checks: bool = True):
+    """``cloning.detect_both``'s detection of a face whose points are typed: its checked
+    Landmarks, or one line saying why there are none (MediaPipe not installed, no face found,
+    points that fail validation or the severe checks), for the caller to warn with and fit the
+    typed points instead."""
+    from .checks import check_landmarks, enforce
+    from .io import validate_landmarks
+
+    mesh = asset.mesh
+    try:
+        found = detect_face_landmarks(asset, source=source, what="cloning.detect_both")
+        validate_landmarks(found, mesh.vertex_count, mesh_label="source")
+        if checks:
+            enforce(check_landmarks(mesh.points, mesh.triangles(), dict(found.points),
+                                    mesh_name=mesh.name, file_mesh_name=found.mesh),
+                    file=source, mesh_label="source", file_mesh_name=found.mesh,
+                    mesh_name=mesh.name)
+    except FmcError as error:
+        return error.bare_message + (f" ({error.hint})" if error.hint else "")
+    return found
+
+
 def up_hint(asset) -> np.ndarray | None:
     """The up axis a :class:`~fmc_pipeline.model.FaceAsset`'s file declares: glTF is +Y up by
     the standard, USD says in its stage metadata; OBJ says nothing (None)."""
