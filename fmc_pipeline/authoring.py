@@ -143,12 +143,12 @@ def _match_detection(source, source_lm: Landmarks, target_lm: Landmarks,
         return source_lm
     from .landmarks.detect import detect_to_match
 
-    matched = detect_to_match(source, source=source_lm.source or str(prim_path))
-    if isinstance(matched, str):
+    found = detect_to_match(source, source=source_lm.source or str(prim_path))
+    if isinstance(found, str):
         warnings.warn(f"{stage.GetRootLayer().identifier}: {prim_path}: detect_both: the "
-                      f"source's typed points are fitted: {matched}", stacklevel=3)
+                      f"source's typed points are fitted: {found}", stacklevel=3)
         return source_lm
-    return matched
+    return found[0]
 
 
 def _default_settings(source: Landmarks, target: Landmarks) -> CloneSettings:

@@ -100,7 +100,7 @@ def _run(args) -> int:
         _say(args.quiet, f"warning: {warning}")
     for label in report.get("landmarks_matched", {}):
         _say(args.quiet, f"the {label}'s feature points were detected too, to match the "
-                         f"other face's detected ones (cloning.detect_both)")
+                         f"target's detected ones (cloning.detect_both)")
     detected = [*report.get("landmarks_detected", {}).values(),
                 *report.get("landmarks_matched", {}).values()]
     for path in report["outputs"] + [str(clean(config.report))] + detected:

@@ -124,15 +124,15 @@ def _check_side_file(config: Config, path: Path, field: str, what: str) -> None:
     from .io.atomic import same_file
     from .outputs import config_inputs
 
-    taken = [(item, "would overwrite an input") for item in config_inputs(config)]
+    taken = [(item, f"is the input {item}") for item in config_inputs(config)]
     taken += [(clean(config.report), "is the report")]
     taken += [(clean(output.path), f"is outputs[{k}].path")
               for k, output in enumerate(config.outputs)]
     problem = "is a folder" if path.is_dir() else next(
         (why for item, why in taken if same_file(path, item)), None)
     if problem:
-        raise ConfigError(f"{what} writes {path}, which {problem}", file=str(config.path),
-                          field=field)
+        raise ConfigError(f"the {what} would be written to {path}, which {problem}",
+                          file=str(config.path), field=field)
 
 
 def _check_detected_paths(config: Config) -> None:
@@ -140,7 +140,7 @@ def _check_detected_paths(config: Config) -> None:
     for spec, label in ((config.source, "source"), (config.target, "target")):
         if spec.landmarks_auto:
             _check_side_file(config, detected_landmarks_path(config, spec, label),
-                             f"{label}.landmarks", "landmarks: auto")
+                             f"{label}.landmarks", "detected points")
 
 
 def _match_detection(config: Config, source: LoadedFace, target: LoadedFace,
@@ -164,17 +164,19 @@ def _match_detection(config: Config, source: LoadedFace, target: LoadedFace,
             or target.landmarks.detected_by is None):
         return source
     path = matched_landmarks_path(config)
-    _check_side_file(config, path, "cloning.detect_both", "cloning.detect_both")
+    _check_side_file(config, path, "cloning.detect_both", "source's detected points")
     if "source" not in prepared.detections:
         from .landmarks.detect import detect_to_match
 
         prepared.detections["source"] = detect_to_match(
             source.asset, source=str(source.spec.path), checks=source.spec.landmark_checks)
-    matched = prepared.detections["source"]
-    if isinstance(matched, str):
+    found = prepared.detections["source"]
+    if isinstance(found, str):
         warnings.append(f"cloning.detect_both: the source's typed points are fitted against the "
-                        f"target's detected ones: {matched}")
+                        f"target's detected ones: {found}")
         return source
+    matched, notes = found
+    warnings.extend(f"cloning.detect_both: {note}" for note in notes)
     return dataclasses.replace(source, matched=dataclasses.replace(matched, source=str(path)))
 
 
@@ -281,9 +283,9 @@ class PreparedSource:
     clone_cache: SourceCache = field(default_factory=SourceCache)
     # source meshes' roles (source.auto_roles): mesh -> {"role", "why", "from"}
     mesh_roles: dict[str, dict] = field(default_factory=dict)
-    # the source's points detected for cloning.detect_both by the first target that asked (or
-    # why they could not be)
-    detections: dict[str, Landmarks | str] = field(default_factory=dict)
+    # the source's points detected for cloning.detect_both by the first target that asked, with
+    # the soft checks' warnings (or why they could not be)
+    detections: dict[str, tuple[Landmarks, list[str]] | str] = field(default_factory=dict)
 
 
 @_within_asset_roots

@@ -187,13 +187,15 @@ def test_two_detected_targets_never_share_a_landmarks_file(farm):
     path = batch_file(farm, "shared.yaml", "outs", broken=False, shapes=["jawOpen"],
                       report="outs/{name}.report.json")
     document = yaml.safe_load(path.read_text())
-    document["targets"] = [{"path": f"heads/{n}/face.obj", "name": n, "landmarks": "auto"}
-                           for n in ("x", "y")]
+    document["targets"] = [{"glob": "heads/*.obj", "landmarks": "heads/{name}.landmarks.json"},
+                           *({"path": f"heads/{n}/face.obj", "name": n, "landmarks": "auto"}
+                             for n in ("x", "y"))]
     document["outputs"] = [{"path": "outs/{name}.glb"}]
     path.write_text(yaml.safe_dump(document, sort_keys=False))
     done = cli("batch", str(path), "--workers", "1", "-q", cwd=farm)
     assert done.returncode == 2
-    assert done.stderr.count("\n") == 1 and "targets[1].landmarks" in done.stderr
+    # the entry's index in targets (the glob's three heads come first)
+    assert done.stderr.count("\n") == 1 and "targets[2].landmarks" in done.stderr
     assert "'x' and 'y' would both write their detected points" in done.stderr
     assert not (farm / "outs").exists()
 

@@ -253,7 +253,7 @@ def test_detected_points_never_write_over_the_report_or_an_input(workspace, caps
         outputs=[{"path": "rig/face.glb"}])
     before = workspace.files()
     for config, key, why in ((over_report, "target.landmarks", "is the report"),
-                             (over_input, "cloning.detect_both", "would overwrite an input")):
+                             (over_input, "cloning.detect_both", "which is the input")):
         for command in ("validate", "run"):
             assert main([command, "-q", config]) == 2
             err = capsys.readouterr().err
@@ -261,10 +261,15 @@ def test_detected_points_never_write_over_the_report_or_an_input(workspace, caps
     assert workspace.files() == before
 
 
-def test_without_mediapipe_detect_both_fits_the_typed_source_and_says_so(workspace):
-    """An environment without the [detect] extra (MediaPipe's import blocked in a child
-    process) running a config whose target file says its points were detected: the run still
-    works, on the typed source points, and its report says why."""
+@pytest.mark.parametrize("mediapipe", [
+    "None",  # not installed: the import fails
+    "types.ModuleType('mediapipe')",  # another release, without mp.solutions
+])
+def test_without_a_usable_mediapipe_detect_both_fits_the_typed_source_and_says_so(workspace,
+                                                                                 mediapipe):
+    """An environment without a working [detect] extra (MediaPipe's import blocked, or a module
+    without Face Mesh, in a child process) running a config whose target file says its points
+    were detected: the run still works, on the typed source points, and its report says why."""
     import subprocess
     import sys
 
@@ -273,7 +278,7 @@ def test_without_mediapipe_detect_both_fits_the_typed_source_and_says_so(workspa
     workspace.path("in/detected.landmarks.json").write_text(json.dumps(detected))
     config = workspace.small_config(target={"path": "in/mediapipe_face.obj",
                                             "landmarks": "in/detected.landmarks.json"})
-    code = ("import sys; sys.modules['mediapipe'] = None\n"
+    code = (f"import sys, types; sys.modules['mediapipe'] = {mediapipe}\n"
             "from fmc_pipeline.cli import main\n"
             f"sys.exit(main(['run', '-q', {config!r}]))")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
@@ -282,6 +287,22 @@ def test_without_mediapipe_detect_both_fits_the_typed_source_and_says_so(workspa
     assert report["landmarks_matched"] == {}
     assert any(w.startswith("cloning.detect_both: the source's typed points are fitted")
                and "MediaPipe" in w for w in report["warnings"]), report["warnings"]
+
+
+def test_a_failed_run_writes_no_detected_points(workspace, capsys):
+    """landmarks: auto and detect_both's files are staged with the outputs: when an output
+    cannot be written, neither landmarks file appears."""
+    import os
+
+    config = workspace.small_config(target={"path": "in/mediapipe_face.obj", "landmarks": "auto"})
+    workspace.path("out").mkdir()
+    locked = workspace.path("out/face.glb")
+    locked.write_bytes(b"an older output")
+    os.chmod(locked, 0o444)
+    before = workspace.files()
+    assert main(["run", "-q", config]) == 1
+    assert "read-only" in capsys.readouterr().err
+    assert workspace.files() == before and locked.read_bytes() == b"an older output"
 
 
 def _face_behind_a_box():
@@ -342,3 +363,27 @@ def test_detect_chooses_one_mesh_of_a_multi_mesh_usd_stage(tmp_path, capsys):
     error = errors_in_eye_corner_distances(face_v, document["points"])
     assert np.median([error[f] for f in REQUIRED_FDPS]) < 0.08
     assert main(["landmarks", "check", str(path), str(out), "--mesh", "/Head/Face"]) == 0
+
+
+def test_a_prepared_source_is_detected_once_for_every_detected_target(workspace, monkeypatch):
+    """A batch worker keeps one PreparedSource per source: detect_both detects the source for
+    the first detected target only (the real detector, counted)."""
+    from fmc_pipeline.config import load_config
+    from fmc_pipeline.landmarks import detect
+    from fmc_pipeline.pipeline import prepare, prepare_source
+
+    calls = []
+    real = detect.detect_face_landmarks
+
+    def counted(asset, **kwargs):
+        calls.append(kwargs.get("what"))
+        return real(asset, **kwargs)
+
+    monkeypatch.setattr(detect, "detect_face_landmarks", counted)
+    config = load_config(workspace.small_config(
+        target={"path": "in/mediapipe_face.obj", "landmarks": "auto"}))
+    prepared = prepare_source(config)
+    jobs = [prepare(config, prepared) for _ in range(2)]
+    assert calls.count("detection") == 1  # the source, once; the target each time
+    assert calls.count(None) == 2  # landmarks: auto, its default wording
+    assert jobs[0].source.matched.points == jobs[1].source.matched.points

@@ -128,8 +128,8 @@ def _check_detected_files(items: tuple[Item, ...], file: str) -> None:
             raise ConfigError(f"targets {seen[path]!r} and {item.name!r} would both write their "
                               f"detected points to {path}", file=file,
                               field=f"targets[{item.index}].landmarks",
-                              hint="put {name} in the report's folder, e.g. "
-                                   "out/{name}/{name}.report.json")
+                              hint="give each target its own report folder, e.g. "
+                                   "report: out/{name}/{name}.report.json")
         seen[path] = item.name
 
 

@@ -216,7 +216,8 @@ def _corners_from_fit(rbf: HardyRBF, source: Face, target: Face, target_skin: np
             (boundary & (loops == loops[own])) if boundary[own] else ~boundary)
         allowed &= row_lengths(target.points - target.points[own]) <= reach
         allowed[[v for f, v in landmarks.items() if f != fdp]] = False
-        candidates = np.flatnonzero(allowed)  # its own vertex among them
+        allowed[own] = True  # (its own vertex, even if an unfitted point shares it)
+        candidates = np.flatnonzero(allowed)
         goal = rbf(source.points[[source.landmarks[fdp]]])[0]
         distance = row_lengths(target.points[candidates] - goal)
         landmarks[fdp] = int(candidates[np.argmin(distance)])

@@ -212,24 +212,25 @@ def detect_face_landmarks(asset, *, source: str, what: str = "landmarks: auto"):
 
 def detect_to_match(asset, *, source: str, checks: bool = True):
     """``cloning.detect_both``'s detection of a face whose points are typed: its checked
-    Landmarks, or one line saying why there are none (MediaPipe not installed, no face found,
-    points that fail validation or the severe checks), for the caller to warn with and fit the
-    typed points instead."""
+    Landmarks and the soft checks' warnings, or one line saying why there are none (MediaPipe
+    missing or unusable, no face found, points that fail validation or the severe checks), for
+    the caller to warn with and fit the typed points instead."""
     from .checks import check_landmarks, enforce
     from .io import validate_landmarks
 
     mesh = asset.mesh
+    notes: list[str] = []
     try:
-        found = detect_face_landmarks(asset, source=source, what="cloning.detect_both")
+        found = detect_face_landmarks(asset, source=source, what="detection")
         validate_landmarks(found, mesh.vertex_count, mesh_label="source")
         if checks:
-            enforce(check_landmarks(mesh.points, mesh.triangles(), dict(found.points),
-                                    mesh_name=mesh.name, file_mesh_name=found.mesh),
-                    file=source, mesh_label="source", file_mesh_name=found.mesh,
-                    mesh_name=mesh.name)
+            notes = enforce(check_landmarks(mesh.points, mesh.triangles(), dict(found.points),
+                                            mesh_name=mesh.name, file_mesh_name=found.mesh),
+                            file=source, mesh_label="source", file_mesh_name=found.mesh,
+                            mesh_name=mesh.name)
     except FmcError as error:
         return error.bare_message + (f" ({error.hint})" if error.hint else "")
-    return found
+    return found, notes
 
 
 def up_hint(asset) -> np.ndarray | None:
@@ -273,14 +274,18 @@ class _FaceMesh:
         except ImportError:
             raise FmcError("detecting landmarks needs MediaPipe, an optional extra",
                            hint="pip install 'fmc-pipeline[detect]'") from None
+        except Exception as error:  # noqa: BLE001 - a broken install (protobuf mismatch, ...)
+            raise _unusable(error) from None
         # Quiet for the model's whole life: its graph threads log when they please.
         self._quiet = _quiet_stderr()
         self._quiet.__enter__()
         try:
             self._mesh = mp.solutions.face_mesh.FaceMesh(static_image_mode=True,
                                                          refine_landmarks=True, max_num_faces=1)
-        except BaseException:
+        except BaseException as error:
             self._quiet.__exit__(None, None, None)
+            if isinstance(error, Exception):  # another release (no mp.solutions), no model
+                raise _unusable(error) from None
             raise
         return self
 
@@ -295,12 +300,29 @@ class _FaceMesh:
         estimate (pixels, smaller = nearer the camera), or None."""
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            result = self._mesh.process(image)
+            try:
+                result = self._mesh.process(image)
+            except (RuntimeError, ValueError) as error:  # the graph's own failures
+                raise _unusable(error) from None
         if not result.multi_face_landmarks:
             return None
         marks = result.multi_face_landmarks[0].landmark
         height, width = image.shape[:2]
         return np.array([[m.x * width, m.y * height, m.z * width] for m in marks])
+
+
+def _unusable(error: Exception) -> FmcError:
+    """MediaPipe is installed but cannot run Face Mesh: said in one line, as a missing MediaPipe
+    is, so a caller that can do without detection (cloning.detect_both) falls back."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        installed = version("mediapipe")
+    except PackageNotFoundError:
+        installed = "of unknown version"
+    return FmcError(f"detecting landmarks needs MediaPipe 0.10.14's Face Mesh; mediapipe "
+                    f"{installed} failed: {type(error).__name__}: {' '.join(str(error).split())}",
+                    hint="pip install 'fmc-pipeline[detect]'")
 
 
 # ----------------------------------------------------------------------------- finding it
