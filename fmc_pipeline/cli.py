@@ -66,6 +66,8 @@ def _validate(args) -> int:
                      f"{len(job.names)} shapes to clone; target "
                      f"{job.target.asset.mesh.vertex_count} vertices; {len(config.outputs)} "
                      f"output(s)")
+    for warning in job.warnings:  # what run's report will warn of, seen before the run
+        _say(args.quiet, f"warning: {warning}")
     return 0
 
 

@@ -281,6 +281,11 @@ def test_without_a_usable_mediapipe_detect_both_fits_the_typed_source_and_says_s
     code = (f"import sys, types; sys.modules['mediapipe'] = {mediapipe}\n"
             "from fmc_pipeline.cli import main\n"
             f"sys.exit(main(['run', '-q', {config!r}]))")
+    validated = subprocess.run([sys.executable, "-c", code.replace("'run', '-q'", "'validate'")],
+                               capture_output=True, text=True)
+    assert validated.returncode == 0, validated.stderr
+    assert "warning: cloning.detect_both: the source's typed points are fitted" in \
+        validated.stdout  # seen before the run
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
     report = json.loads(workspace.path("out/face.report.json").read_text())
