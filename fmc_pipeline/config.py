@@ -164,7 +164,7 @@ class CloningOptions:
     # with detected points, where the target's lip contours start: "fit" (where G puts the
     # source's corners) or "points" (the detected corners); decision 017
     detected_mouth_corners: str = "fit"
-    # one face's points detected, the other's typed: detect the typed face's too for the fit
+    # the target's points detected, the source's typed: detect the source's too for the fit
     detect_both: bool = True
     slide_rounds: int = 20  # feature points slide over their one-ring; 0 = off (decision 004)
     projection_closest_ratio: float = 3.0  # 0 = every ray hit kept, as the paper (decision 004)

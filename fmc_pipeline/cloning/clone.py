@@ -108,7 +108,7 @@ class CloneSettings:
     contact: bool = True
     # The target's inner-lip corners (2.4/2.5) the lip contours run between: "points", its own
     # feature points; "fit", the target vertex nearest where the fitted G puts the source's
-    # corners (_corners_from_fit; a run uses it for detected points, decision 017).
+    # corners (_corners_from_fit; a run uses it for a detected target, decision 017).
     mouth_corners: str = "points"
 
 
