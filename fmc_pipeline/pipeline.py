@@ -151,9 +151,9 @@ def _match_detection(config: Config, source: LoadedFace, target: LoadedFace,
 
     Why: a detector misses each point in much the same way on two faces, so two detections
     agree with each other better than either agrees with hand-placed points: against the known
-    source, the source detected too cut the motion error on every benchmark case but one
-    (remesh_200 1.47 -> 0.30 %, paper_size 5.80 -> 3.43, people_1001 7.07 -> 6.42; people_1004
-    3.30 -> 3.39; decision 017). Not the other way round: a detected source onto a typed target
+    source, the source detected too cuts the motion error on 5 of 7 benchmark cases, both
+    choosing ones among them (remesh_200 1.51 -> 0.30 %, paper_size 5.80 -> 3.45; the two
+    people lose 0.13-0.16 points; decision 017). Not the other way round: a detected source onto a typed target
     clones better with the target's own points on 4 of 7 cases, both people among them
     (people_1001 5.03 against 6.42).
     The source's own points stay what the checks and roles use. A batch worker detects a

@@ -97,10 +97,13 @@ OUTLINE_FDPS = frozenset({"2.13", "2.14"})
 # "uppermost" brow points (334/105) about 9 % lateral of MPEG-4's 4.3/4.4. The offsets are the
 # median over the ICT sample face and ICT FaceKit identities 1001-1003, each component kept only
 # where all four agree in sign and it is at least 2 %; identities 1004-1006, the full ICT head
-# and MediaPipe's own face are where it is reported (decision 017).
+# and MediaPipe's own face are where it is reported (decision 017). The outer corners' outward
+# 3 % (4.5 to the face's left, 4.6 to its right) is the value of 0, 1.5, 2, ..., 4, 6 % with the
+# least summed 4.5 + 4.6 error over those same four faces (decision 017, sixth round).
+BROW_OUTWARD = 0.03
 BIAS: dict[str, tuple[float, float]] = {
     "4.1": (-0.032, 0.057), "4.2": (0.0, 0.052), "4.3": (-0.098, 0.058),
-    "4.4": (0.078, 0.082), "4.5": (0.0, 0.045), "4.6": (0.0, 0.059),
+    "4.4": (0.078, 0.082), "4.5": (BROW_OUTWARD, 0.045), "4.6": (-BROW_OUTWARD, 0.059),
 }
 # Where each FDP's ray comes from in a view's rays: its landmark, or a shifted copy after the
 # 478 landmarks (BIAS).
