@@ -42,7 +42,7 @@ from fmc_pipeline.config import CloningOptions  # noqa: E402
 from fmc_pipeline.evaluate import evaluate  # noqa: E402
 from fmc_pipeline.io import read_face  # noqa: E402
 from fmc_pipeline.landmarks import REQUIRED_FDPS, load_landmarks  # noqa: E402
-from fmc_pipeline.landmarks.detect import detect_landmarks  # noqa: E402
+from fmc_pipeline.landmarks.detect import BIAS, BROW_OUTWARD, detect_landmarks  # noqa: E402
 
 from .cases import CASES, ROOT, SAMPLE, _with_eyes, remeshed_ict  # noqa: E402
 
@@ -290,6 +290,11 @@ def main(argv=None) -> int:
                              "detected points, in a record of its own (default: as a run, "
                              f"{DEFAULTS.smoothing:g} for known points, "
                              f"{DETECTED.smoothing:g} for detected ones)")
+    parser.add_argument("--brow-outward", type=float,
+                        help="detection: the outer brow corners' rays start this far out (x the "
+                             "eye-corner distance) instead of detect.BROW_OUTWARD "
+                             f"({BROW_OUTWARD:g}), in a record of its own (how it was chosen: "
+                             "decision 017, sixth round)")
     parser.add_argument("--mouth-corners", choices=("fit", "points"),
                         help="motion: where detected clones start the target's lip contours "
                              f"(default: as a run, {DETECTED.mouth_corners}), in a record of "
@@ -302,6 +307,10 @@ def main(argv=None) -> int:
         settings = dataclasses.replace(DEFAULTS, smoothing=args.smoothing)
         detected_settings = dataclasses.replace(DETECTED, smoothing=args.smoothing)
         path = path.with_name(f"{path.stem}-smoothing-{args.smoothing:g}.json")
+    if args.brow_outward is not None:
+        for fdp, side in (("4.5", 1.0), ("4.6", -1.0)):
+            BIAS[fdp] = (side * args.brow_outward, BIAS[fdp][1])
+        path = path.with_name(f"{path.stem}-brow-outward-{args.brow_outward:g}.json")
     if args.mouth_corners is not None:
         detected_settings = dataclasses.replace(detected_settings,
                                                 mouth_corners=args.mouth_corners)
