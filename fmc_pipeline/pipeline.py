@@ -24,6 +24,7 @@ from .errors import AssetError, ConfigError, FmcError, blame, located
 from .geometry import face_normals
 from .io import ReadOptions, adapter_for, read_face, trust
 from .landmarks import REQUIRED_FDPS, fitting_fdps, load_landmarks, validate_landmarks
+from .landmarks.checks import plausible
 from .model import BlendShape, FaceAsset, Landmarks, select_vertices
 from .mpeg4.fapu import compute_fapu
 from .names import renames
@@ -103,7 +104,7 @@ def load_face(spec: FaceSpec, label: str, *, detected_to: Path | None = None) ->
                            mesh_label=label)
         # measured again by the core; here an error can still name the file
         compute_fapu({f: asset.mesh.points[v] for f, v in landmarks.points.items()})
-        warnings = _plausible(asset, landmarks, label) if spec.landmark_checks else []
+        warnings = plausible(asset.mesh, landmarks, label) if spec.landmark_checks else []
     _check_surface(asset, path)
     return LoadedFace(asset, landmarks, spec, tuple(warnings),
                       detected_to if spec.landmarks_auto else None)
@@ -153,12 +154,12 @@ def _match_detection(config: Config, source: LoadedFace, target: LoadedFace,
     agree with each other better than either agrees with hand-placed points: against the known
     source, the source detected too cuts the motion error on 5 of 7 benchmark cases, both
     choosing ones among them (remesh_200 1.51 -> 0.30 %, paper_size 5.80 -> 3.45; the two
-    people lose 0.13-0.16 points; decision 017). Not the other way round: a detected source onto a typed target
-    clones better with the target's own points on 4 of 7 cases, both people among them
-    (people_1001 5.03 against 6.42).
-    The source's own points stay what the checks and roles use. A batch worker detects a
-    source once (``prepared``). When the source cannot be detected (MediaPipe not installed, no
-    face found, points that fail the checks) its typed points are fitted, with a warning.
+    people lose 0.13-0.16 points; decision 017). Not the other way round: a detected source
+    onto a typed target clones better with the target's own points on 4 of 7 cases, both people
+    among them (people_1001 5.05 against 6.09). The source's own points stay what the checks
+    and roles use. A batch worker detects a source once (``prepared``). When the source cannot
+    be detected (MediaPipe missing or unusable, no face found, points that fail the checks) its
+    typed points are fitted, with a warning.
     """
     if (not config.cloning.detect_both or source.landmarks.detected_by is not None
             or target.landmarks.detected_by is None):
@@ -178,17 +179,6 @@ def _match_detection(config: Config, source: LoadedFace, target: LoadedFace,
     matched, notes = found
     warnings.extend(f"cloning.detect_both: {note}" for note in notes)
     return dataclasses.replace(source, matched=dataclasses.replace(matched, source=str(path)))
-
-
-def _plausible(asset: FaceAsset, landmarks: Landmarks, label: str) -> list[str]:
-    """The geometric landmark checks (landmarks/checks.py): errors raise, warnings returned."""
-    from .landmarks.checks import check_landmarks, enforce
-
-    mesh = asset.mesh
-    findings = check_landmarks(mesh.points, mesh.triangles(), dict(landmarks.points),
-                               mesh_name=mesh.name, file_mesh_name=landmarks.mesh)
-    return enforce(findings, file=landmarks.source, mesh_label=label,
-                   file_mesh_name=landmarks.mesh, mesh_name=mesh.name)
 
 
 def _landmarks(spec: FaceSpec, asset: FaceAsset, path: Path,
@@ -609,6 +599,7 @@ def _smoothing_report(config: Config, job: Job) -> dict:
 def clone_job(config: Config, job: Job, progress: Progress | None = None) -> CloneResult:
     """The core on a prepared job (nothing is written)."""
     shapes = {s.name: s for s in job.source.asset.blendshapes}
+    detected = detected_sides(job)
     # The core's errors know no file: they are about the pair of faces this config names.
     with blame(config.path, None):
         return clone(
@@ -616,7 +607,7 @@ def clone_job(config: Config, job: Job, progress: Progress | None = None) -> Clo
             _core_face(job.target, job.target_parts, "target"),
             [(n, shapes[n].deltas) for n in job.names],
             fitting_fdps(job.source.fit_landmarks),
-            settings_from(config, bool(detected_sides(job)), "target" in detected_sides(job)),
+            settings_from(config, bool(detected), "target" in detected),
             [*(PartPair(p.name, p.motion, p.role) for p in config.parts if p.target),
              *(PartPair(name, "rigid", role) for name, role in job.auto_parts)], progress,
             job.source_cache)

@@ -330,3 +330,12 @@ def enforce(findings: list[Finding], *, file: str | None, mesh_label: str,
                             hint="fix the file, or turn the checks off for an unusual face "
                                  "(--no-landmark-checks, or landmark_checks: false)")
     return [f"{mesh_label}: landmarks: {f.message}" for f in findings]
+
+
+def plausible(mesh, landmarks, mesh_label: str) -> list[str]:
+    """Every check of ``landmarks`` (a model.Landmarks) on the Mesh it annotates, as validate and
+    run make them: errors raise one LandmarkError (enforce), warnings are returned."""
+    findings = check_landmarks(mesh.points, mesh.triangles(), dict(landmarks.points),
+                               mesh_name=mesh.name, file_mesh_name=landmarks.mesh)
+    return enforce(findings, file=landmarks.source, mesh_label=mesh_label,
+                   file_mesh_name=landmarks.mesh, mesh_name=mesh.name)

@@ -218,19 +218,15 @@ def detect_to_match(asset, *, source: str, checks: bool = True):
     Landmarks and the soft checks' warnings, or one line saying why there are none (MediaPipe
     missing or unusable, no face found, points that fail validation or the severe checks), for
     the caller to warn with and fit the typed points instead."""
-    from .checks import check_landmarks, enforce
+    from .checks import plausible
     from .io import validate_landmarks
 
-    mesh = asset.mesh
     notes: list[str] = []
     try:
         found = detect_face_landmarks(asset, source=source, what="detection")
-        validate_landmarks(found, mesh.vertex_count, mesh_label="source")
+        validate_landmarks(found, asset.mesh.vertex_count, mesh_label="source")
         if checks:
-            notes = enforce(check_landmarks(mesh.points, mesh.triangles(), dict(found.points),
-                                            mesh_name=mesh.name, file_mesh_name=found.mesh),
-                            file=source, mesh_label="source", file_mesh_name=found.mesh,
-                            mesh_name=mesh.name)
+            notes = plausible(asset.mesh, found, "source")
     except FmcError as error:
         return error.bare_message + (f" ({error.hint})" if error.hint else "")
     return found, notes
