@@ -141,12 +141,12 @@ def _match_detection(source, source_lm: Landmarks, target_lm: Landmarks,
     cannot be, the typed ones are fitted, with a warning."""
     if source_lm.detected_by is not None or target_lm.detected_by is None:
         return source_lm
-    from .landmarks.detect import detect_to_match
+    from .landmarks.detect import Unmatched, detect_to_match
 
     found = detect_to_match(source, source=source_lm.source or str(prim_path))
-    if isinstance(found, str):
+    if isinstance(found, Unmatched):
         warnings.warn(f"{stage.GetRootLayer().identifier}: {prim_path}: detect_both: the "
-                      f"source's typed points are fitted: {found}", stacklevel=3)
+                      f"source's typed points are fitted: {found.why}", stacklevel=3)
         return source_lm
     return found[0]
 

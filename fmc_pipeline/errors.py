@@ -46,6 +46,11 @@ class LandmarkError(FmcError):
     """Feature points are missing, duplicated, unknown or out of range."""
 
 
+class DetectorUnavailable(FmcError):
+    """MediaPipe, the optional landmark detector, is missing or cannot run here: a matter of the
+    machine, not of the asset, so a result made without it is redone where it can run."""
+
+
 class CloningError(FmcError):
     """The fit or the transfer failed on valid input (singular system, nothing to project)."""
 

@@ -13,6 +13,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -36,6 +37,9 @@ from .outputs import (
     write_all,
 )
 
+if TYPE_CHECKING:
+    from .landmarks.detect import Unmatched
+
 Progress = Callable[[str, int, int], None]
 
 
@@ -49,6 +53,8 @@ class LoadedFace:
     # cloning.detect_both: a typed source's points detected too, because the target's were;
     # the clone fits these (``landmarks``, its own, stay for the checks and the roles)
     matched: Landmarks | None = None
+    # ... and why it was not, when that was for want of a usable MediaPipe on this machine
+    detector_unavailable: str | None = None
 
     @property
     def fit_landmarks(self) -> Landmarks:
@@ -166,16 +172,17 @@ def _match_detection(config: Config, source: LoadedFace, target: LoadedFace,
         return source
     path = matched_landmarks_path(config)
     _check_side_file(config, path, "cloning.detect_both", "source's detected points")
-    if "source" not in prepared.detections:
-        from .landmarks.detect import detect_to_match
+    from .landmarks.detect import Unmatched, detect_to_match
 
+    if "source" not in prepared.detections:
         prepared.detections["source"] = detect_to_match(
             source.asset, source=str(source.spec.path), checks=source.spec.landmark_checks)
     found = prepared.detections["source"]
-    if isinstance(found, str):
+    if isinstance(found, Unmatched):
         warnings.append(f"cloning.detect_both: the source's typed points are fitted against the "
-                        f"target's detected ones: {found}")
-        return source
+                        f"target's detected ones: {found.why}")
+        return (dataclasses.replace(source, detector_unavailable=found.why)
+                if found.detector_unavailable else source)
     matched, notes = found
     warnings.extend(f"cloning.detect_both: {note}" for note in notes)
     return dataclasses.replace(source, matched=dataclasses.replace(matched, source=str(path)))
@@ -275,7 +282,7 @@ class PreparedSource:
     mesh_roles: dict[str, dict] = field(default_factory=dict)
     # the source's points detected for cloning.detect_both by the first target that asked, with
     # the soft checks' warnings (or why they could not be)
-    detections: dict[str, tuple[Landmarks, list[str]] | str] = field(default_factory=dict)
+    detections: dict[str, tuple[Landmarks, list[str]] | Unmatched] = field(default_factory=dict)
 
 
 @_within_asset_roots
@@ -672,6 +679,8 @@ def run(config: Config, progress: Progress | None = None,
     report["landmarks_detected"] = {label: str(face.detected) for label, face in
                                     (("source", source), ("target", target)) if face.detected}
     report["landmarks_matched"] = {"source": source.matched.source} if source.matched else {}
+    if source.detector_unavailable:  # a batch redoes this item where MediaPipe runs
+        report["detector_unavailable"] = source.detector_unavailable
     write_all(config, output_asset, render, _detected_files(source, target))
     return report
 

@@ -178,6 +178,49 @@ def test_one_worker_clones_a_typed_source_onto_typed_and_detected_targets_as_alo
     assert reports["ann"]["smoothing"]["setting"] == "smoothing"
 
 
+def test_an_item_made_without_a_usable_mediapipe_is_redone_once_it_is_usable(farm):
+    """A detected target with a typed source on a worker whose MediaPipe cannot run (another
+    release, without Face Mesh: a module ahead on PYTHONPATH, which the pool's workers inherit)
+    falls back to the typed source points and says so in its report and manifest entry; a
+    re-run redoes it, and where MediaPipe runs it is fitted to the source's detection."""
+    path = batch_file(farm, "fallback.yaml", "outf", broken=False, shapes=["jawOpen"])
+    document = yaml.safe_load(path.read_text())
+    detected = json.loads((farm / "heads" / "ann.landmarks.json").read_text())
+    detected["detected_by"] = "another detector"
+    (farm / "heads" / "ann.detected.json").write_text(json.dumps(detected))
+    document["targets"] = [{"path": "heads/ann.obj", "name": "ann",
+                            "landmarks": "heads/ann.detected.json"},
+                           {"path": "heads/bob.obj", "name": "bob",
+                            "landmarks": "heads/bob.landmarks.json"}]
+    path.write_text(yaml.safe_dump(document, sort_keys=False))
+    stub = farm / "stub" / "mediapipe"
+    stub.mkdir(parents=True)
+    (stub / "__init__.py").write_text("__version__ = '0.99'\n")
+    manifest = farm / "outf" / "fallback.manifest.jsonl"
+    without = subprocess.run(
+        [sys.executable, "-m", "fmc_pipeline.cli", "batch", str(path), "--workers", "1", "-q"],
+        cwd=farm, capture_output=True, text=True, timeout=300,
+        env={**os.environ, "PYTHONPATH": os.pathsep.join(
+            [str(farm / "stub"), os.environ.get("PYTHONPATH", "")])})
+    assert without.returncode == 0, without.stderr
+    report = json.loads((farm / "outf" / "ann" / "ann.report.json").read_text())
+    assert report["landmarks_matched"] == {} and "Face Mesh" in report["detector_unavailable"]
+    entries = {e["target"]: e for e in manifest_lines(manifest)}
+    assert entries["ann"]["status"] == "done" and entries["ann"]["detector_unavailable"]
+    assert "detector_unavailable" not in entries["bob"]  # a typed target detects nothing
+    fallen_back = (farm / "outf" / "ann" / "ann.glb").read_bytes()
+
+    again = cli("batch", str(path), "--workers", "1", cwd=farm)
+    assert again.returncode == 0, again.stderr
+    assert "1 done, 1 up to date, 0 failed" in again.stdout  # ann redone, bob kept
+    report = json.loads((farm / "outf" / "ann" / "ann.report.json").read_text())
+    matched = farm / "outf" / "ann" / "ann.source.matched.landmarks.json"
+    assert report["landmarks_matched"] == {"source": str(matched)}
+    assert "detector_unavailable" not in report
+    assert (farm / "outf" / "ann" / "ann.glb").read_bytes() != fallen_back
+    assert "0 done, 2 up to date" in cli("batch", str(path), cwd=farm).stdout
+
+
 def test_two_detected_targets_never_share_a_landmarks_file(farm):
     """Reports in one folder and two meshes of one file name, both landmarks: auto: the second's
     detected points would replace the first's. Refused before anything runs, in one line."""

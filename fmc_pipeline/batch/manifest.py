@@ -4,7 +4,10 @@ Lines are only ever appended, each in one ``write`` and fsynced, so a batch kill
 leaves every finished item's line whole (a torn last line is ignored on reading); the last line
 of a target wins. An item is skipped on a re-run when its last line says ``done`` with the same
 input hashes, effective config and tool version, and every file it wrote is still there with the
-hash recorded for it.
+hash recorded for it; and unless it was made without a detector it asked for (MediaPipe missing
+or unusable on its worker, ``detector_unavailable``): such an item is redone on every re-run,
+so once the farm has the [detect] extra it is fitted as configured (where it still has not, the
+re-run falls back again and writes the same bytes).
 """
 
 from __future__ import annotations
@@ -72,7 +75,7 @@ def read_manifest(path: Path) -> dict[str, dict[str, Any]]:
 
 def is_current(entry: dict[str, Any] | None, inputs: dict[str, str], config: str) -> bool:
     """Whether ``entry`` is a finished run of these inputs and config whose files are intact."""
-    if not entry or entry.get("status") != "done":
+    if not entry or entry.get("status") != "done" or entry.get("detector_unavailable"):
         return False
     if (entry.get("inputs") != inputs or entry.get("config_hash") != config
             or entry.get("tool_version") != __version__):

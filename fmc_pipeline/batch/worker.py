@@ -80,6 +80,8 @@ def run_item(payload: dict[str, Any]) -> dict[str, Any]:
                    *report["landmarks_matched"].values(), report_path]
         entry.update(status="done", report=report_path,
                      outputs={p: file_hash(p) for p in written})
+        if report.get("detector_unavailable"):  # made without the detector it asked for
+            entry["detector_unavailable"] = report["detector_unavailable"]
     except KeyboardInterrupt:
         if _EXIT_ON_INTERRUPT:  # the batch is stopping: the pipeline has cleaned up its staging
             sys.stderr.flush()

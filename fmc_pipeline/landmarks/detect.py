@@ -58,7 +58,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from ..errors import AssetError, FmcError
+from ..errors import AssetError, DetectorUnavailable, FmcError
 from .render import Camera, Scene
 
 Progress = Callable[[str, int, int], None]
@@ -213,11 +213,20 @@ def detect_face_landmarks(asset, *, source: str, what: str = "landmarks: auto"):
     return Landmarks(found.points, source=source, mesh=asset.mesh.name, detected_by=DETECTED_BY)
 
 
+@dataclass(frozen=True)
+class Unmatched:
+    """Why :func:`detect_to_match` found no points: ``why`` in one line; ``detector_unavailable``
+    when it is the machine's (MediaPipe missing or unusable), not the face's (no face found,
+    points that fail the checks), so that a batch redoes the item where MediaPipe runs."""
+
+    why: str
+    detector_unavailable: bool
+
+
 def detect_to_match(asset, *, source: str, checks: bool = True):
     """``cloning.detect_both``'s detection of a face whose points are typed: its checked
-    Landmarks and the soft checks' warnings, or one line saying why there are none (MediaPipe
-    missing or unusable, no face found, points that fail validation or the severe checks), for
-    the caller to warn with and fit the typed points instead."""
+    Landmarks and the soft checks' warnings, or :class:`Unmatched` saying why there are none,
+    for the caller to warn with and fit the typed points instead."""
     from .checks import plausible
     from .io import validate_landmarks
 
@@ -228,7 +237,8 @@ def detect_to_match(asset, *, source: str, checks: bool = True):
         if checks:
             notes = plausible(asset.mesh, found, "source")
     except FmcError as error:
-        return error.bare_message + (f" ({error.hint})" if error.hint else "")
+        return Unmatched(error.bare_message + (f" ({error.hint})" if error.hint else ""),
+                         isinstance(error, DetectorUnavailable))
     return found, notes
 
 
@@ -271,8 +281,8 @@ class _FaceMesh:
                 warnings.simplefilter("ignore")
                 import mediapipe as mp
         except ImportError:
-            raise FmcError("detecting landmarks needs MediaPipe, an optional extra",
-                           hint="pip install 'fmc-pipeline[detect]'") from None
+            raise DetectorUnavailable("detecting landmarks needs MediaPipe, an optional extra",
+                                      hint="pip install 'fmc-pipeline[detect]'") from None
         except Exception as error:  # noqa: BLE001 - a broken install (protobuf mismatch, ...)
             raise _unusable(error) from None
         # Quiet for the model's whole life: its graph threads log when they please.
@@ -310,7 +320,7 @@ class _FaceMesh:
         return np.array([[m.x * width, m.y * height, m.z * width] for m in marks])
 
 
-def _unusable(error: Exception) -> FmcError:
+def _unusable(error: Exception) -> DetectorUnavailable:
     """MediaPipe is installed but cannot run Face Mesh: said in one line, as a missing MediaPipe
     is, so a caller that can do without detection (cloning.detect_both) falls back."""
     from importlib.metadata import PackageNotFoundError, version
@@ -319,9 +329,10 @@ def _unusable(error: Exception) -> FmcError:
         installed = version("mediapipe")
     except PackageNotFoundError:
         installed = "of unknown version"
-    return FmcError(f"detecting landmarks needs MediaPipe 0.10.14's Face Mesh; mediapipe "
-                    f"{installed} failed: {type(error).__name__}: {' '.join(str(error).split())}",
-                    hint="pip install 'fmc-pipeline[detect]'")
+    return DetectorUnavailable(
+        f"detecting landmarks needs MediaPipe 0.10.14's Face Mesh; mediapipe {installed} "
+        f"failed: {type(error).__name__}: {' '.join(str(error).split())}",
+        hint="pip install 'fmc-pipeline[detect]'")
 
 
 # ----------------------------------------------------------------------------- finding it
