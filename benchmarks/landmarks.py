@@ -118,7 +118,9 @@ def _accuracy_row(name, vertices, pose, seconds, found, known) -> dict:
     error = errors(vertices, known, found.points)
     row = {"face": name, "vertices": len(vertices), "pose": pose, "seconds": seconds,
            "views_searched": found.views_searched, "chosen_on": name in CHOSEN_ON,
-           **summary(error), "per_fdp": error}
+           **summary(error), "per_fdp": error,
+           "offsets": {f: o.tolist() for f, o in
+                       offsets(vertices, known, found, tuple(error)).items()}}
     print(f"  {name} / {pose}: {100 * row['required_median']:.2f} % median, "
           f"{100 * row['required_worst']:.2f} % worst ({row['required_worst_fdp']}), "
           f"{seconds:.1f} s", flush=True)
@@ -234,6 +236,36 @@ def timing(runs: int = 3) -> dict:
             "cpu_s": statistics.median(cpu), "find_face_cpu_s": statistics.median(finding)}
 
 
+def constant_shift_floor(rows: list[dict]) -> dict[str, dict]:
+    """Per required FDP, how near its known points the best *constant* correction of the
+    detector could bring it on the faces in ICT's topology (the ICT face, the full head and the
+    six identities, upright): the radius of the smallest ball holding the detected-minus-known
+    offsets (each in its face's frame, x the eye-corner distance), its centre being that
+    correction. It is chosen knowing the answers on every face, so no fixed offset (such as
+    detect.BIAS) can do better: a radius over 6 % says that the worst-point target needs a
+    per-face signal the renders do not give (decision 017, seventh round)."""
+    from scipy.optimize import minimize
+
+    faces = [r for r in rows if r["pose"] == "upright" and r.get("offsets")
+             and (r["face"].startswith("ict_") or r["face"].startswith("person_"))]
+    floor = {}
+    for fdp in sorted(REQUIRED_FDPS):
+        points = np.array([r["offsets"][fdp] for r in faces if fdp in r["offsets"]])
+        if len(points) < 2:
+            continue
+
+        def radius(centre, points=points):
+            return float(np.linalg.norm(points - centre, axis=1).max())
+
+        best = minimize(radius, points.mean(axis=0), method="Nelder-Mead",
+                        options={"xatol": 1e-6, "fatol": 1e-7, "maxiter": 4000})
+        floor[fdp] = {"faces": len(points), "worst_now": float(np.linalg.norm(points,
+                                                                              axis=1).max()),
+                      "best_constant_shift_worst": min(best.fun, radius(points.mean(axis=0))),
+                      "shift": best.x.tolist()}
+    return floor
+
+
 def print_tables(record: dict) -> None:
     print("\n| face | vertices | pose | required median | required worst | all median | s |")
     print("|---|---|---|---|---|---|---|")
@@ -243,6 +275,17 @@ def print_tables(record: dict) -> None:
               f"{100 * r['required_median']:.2f} % | {100 * r['required_worst']:.2f} % "
               f"({r['required_worst_fdp']}) | {100 * r['all_median']:.2f} % | "
               f"{r['seconds']:.1f} |")
+    floor = record.get("constant_shift_floor") or {}
+    if floor:
+        print("\nthe best constant correction per required FDP, chosen knowing the answers on "
+              f"the {max(f['faces'] for f in floor.values())} faces in ICT's topology (worst "
+              "offset left, x eye-corner distance; the five largest):")
+        print("| FDP | worst now | worst after the best constant shift |")
+        print("|---|---|---|")
+        for fdp, f in sorted(floor.items(), key=lambda kv: -kv[1]["best_constant_shift_worst"]
+                             )[:5]:
+            print(f"| {fdp} | {100 * f['worst_now']:.2f} % | "
+                  f"{100 * f['best_constant_shift_worst']:.2f} % |")
     if record["motion"]:
         print("\n| case | motion error, known points | detected on both faces | ratio | "
               "known on the source, detected on the target | ratio | detected on the source, "
@@ -326,6 +369,7 @@ def main(argv=None) -> int:
         print("accuracy (x eye-corner distance):", flush=True)
         record["accuracy"] = (accuracy(list(QUICK_POSES), QUICK_PEOPLE) if args.quick
                               else accuracy(list(POSES)))
+        record["constant_shift_floor"] = constant_shift_floor(record["accuracy"])
     if "motion" in parts:
         print("motion error:", flush=True)
         cases = (args.cases.split(",") if args.cases

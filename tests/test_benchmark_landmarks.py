@@ -1,0 +1,33 @@
+"""The landmark benchmark's own arithmetic (benchmarks/landmarks.py), on known answers; the
+benchmark itself runs the model and is not run here."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from benchmarks.landmarks import constant_shift_floor
+
+
+def test_the_best_constant_shift_is_the_smallest_ball_around_the_faces_offsets():
+    """Offsets at a regular tetrahedron's corners (radius 0.05 about a centre 0.1 away) and one
+    inside, near a corner (so their mean is not the centre): the best constant correction is
+    that centre and leaves 0.05; the MediaPipe face and turned poses are not in the set of faces
+    in ICT's topology, so their (huge) offsets change nothing."""
+    centre = np.array([0.1, -0.02, 0.03])
+    corners = np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]]) / np.sqrt(3) * 0.05
+    rows = [{"face": name, "pose": "upright", "offsets": {"4.6": list(centre + corner)}}
+            for name, corner in zip(("ict_face", "ict_full_head", "person_1001", "person_1002"),
+                                    corners)]
+    rows.append({"face": "person_1003", "pose": "upright",
+                 "offsets": {"4.6": list(centre + 0.9 * corners[0])}})
+    rows += [{"face": "mediapipe_face", "pose": "upright", "offsets": {"4.6": [9.0, 9.0, 9.0]}},
+             {"face": "ict_face", "pose": "turned 90 deg", "offsets": {"4.6": [-9.0, 0, 0]}}]
+    floor = constant_shift_floor(rows)
+    assert set(floor) == {"4.6"}  # FDPs with offsets on fewer than two faces are left out
+    found = floor["4.6"]
+    assert found["faces"] == 5
+    assert abs(found["best_constant_shift_worst"] - 0.05) < 1e-4
+    assert np.allclose(found["shift"], centre, atol=1e-3)
+    assert abs(found["worst_now"] - max(np.linalg.norm(centre + c) for c in corners)) < 1e-12
+    mean = np.mean([r["offsets"]["4.6"] for r in rows[:5]], axis=0)
+    assert max(np.linalg.norm(centre + c - mean) for c in corners) > 0.053  # the mean is no answer
