@@ -261,7 +261,7 @@ def constant_shift_floor(rows: list[dict]) -> dict[str, dict]:
                         options={"xatol": 1e-6, "fatol": 1e-7, "maxiter": 4000})
         floor[fdp] = {"faces": len(points), "worst_now": float(np.linalg.norm(points,
                                                                               axis=1).max()),
-                      "best_constant_shift_worst": min(best.fun, radius(points.mean(axis=0))),
+                      "best_constant_shift_worst": float(best.fun),  # <= from the mean
                       "shift": best.x.tolist()}
     return floor
 
