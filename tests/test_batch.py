@@ -198,11 +198,16 @@ def test_an_item_made_without_a_usable_mediapipe_is_redone_once_it_is_usable(far
     (stub / "__init__.py").write_text("__version__ = '0.99'\n")
     manifest = farm / "outf" / "fallback.manifest.jsonl"
     without = subprocess.run(
-        [sys.executable, "-m", "fmc_pipeline.cli", "batch", str(path), "--workers", "1", "-q"],
+        [sys.executable, "-m", "fmc_pipeline.cli", "batch", str(path), "--workers", "1",
+         "--log-json"],
         cwd=farm, capture_output=True, text=True, timeout=300,
         env={**os.environ, "PYTHONPATH": os.pathsep.join(
             [str(farm / "stub"), os.environ.get("PYTHONPATH", "")])})
     assert without.returncode == 0, without.stderr
+    events = {e["target"]: e for e in map(json.loads, without.stdout.splitlines())
+              if e["event"] == "item"}
+    assert "Face Mesh" in events["ann"]["detector_unavailable"]  # the farm's log says why
+    assert "detector_unavailable" not in events["bob"]
     report = json.loads((farm / "outf" / "ann" / "ann.report.json").read_text())
     assert report["landmarks_matched"] == {} and "Face Mesh" in report["detector_unavailable"]
     entries = {e["target"]: e for e in manifest_lines(manifest)}

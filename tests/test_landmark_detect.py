@@ -91,6 +91,20 @@ def test_no_face_is_a_clear_error():
         detect_landmarks(ball.vertices, ball.faces)
 
 
+def test_no_face_on_the_source_is_the_assets_matter_not_the_machines(tmp_path):
+    """detect_both's detection of a source with no face says why and that MediaPipe ran: a
+    batch keeps such an item current (only a missing or unusable MediaPipe makes it redo)."""
+    import trimesh
+
+    from fmc_pipeline.landmarks.detect import Unmatched, detect_to_match
+
+    path = tmp_path / "ball.obj"
+    trimesh.creation.icosphere(subdivisions=3).export(path)
+    found = detect_to_match(read_face(path), source=str(path))
+    assert isinstance(found, Unmatched) and not found.detector_unavailable
+    assert found.why.startswith("no face found in any of 24 views")
+
+
 def _two_objects(tmp_path):
     """The MediaPipe face and a box beside it, as one OBJ with two objects."""
     lines = MP.read_text().splitlines()
@@ -292,6 +306,7 @@ def test_without_a_usable_mediapipe_detect_both_fits_the_typed_source_and_says_s
     assert report["landmarks_matched"] == {}
     assert any(w.startswith("cloning.detect_both: the source's typed points are fitted")
                and "MediaPipe" in w for w in report["warnings"]), report["warnings"]
+    assert "MediaPipe" in report["detector_unavailable"]  # the machine's: a batch redoes it
 
 
 def test_a_failed_run_writes_no_detected_points(workspace, capsys):

@@ -165,7 +165,10 @@ def run_batch(path: Path, *, workers: int | None = None, scheduler: str | None =
                     events.emit("item", **_event_fields(entry))
                     if entry["status"] == "done":
                         done += 1
-                        events.say(f"done {entry['target']} ({entry['seconds']:.2f} s)")
+                        redo = (" without MediaPipe, redone on the next run: "
+                                f"{entry['detector_unavailable']}"
+                                if entry.get("detector_unavailable") else "")
+                        events.say(f"done {entry['target']} ({entry['seconds']:.2f} s){redo}")
                     else:
                         failed.append(entry["target"])
                         events.say(f"error: {entry['target']}: {entry['error']}", error=True)
@@ -200,7 +203,10 @@ def _failed_before_running(bad: dict[str, Any]) -> dict[str, Any]:
 
 def _event_fields(entry: dict[str, Any]) -> dict[str, Any]:
     keep = ("target", "status", "error", "report", "seconds", "peak_memory_mb", "worker")
-    return {k: entry.get(k) for k in keep}
+    fields = {k: entry.get(k) for k in keep}
+    if entry.get("detector_unavailable"):  # why a resume will redo it
+        fields["detector_unavailable"] = entry["detector_unavailable"]
+    return fields
 
 
 # ------------------------------------------------------------------------------- validate

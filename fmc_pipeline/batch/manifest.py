@@ -7,7 +7,7 @@ input hashes, effective config and tool version, and every file it wrote is stil
 hash recorded for it; and unless it was made without a detector it asked for (MediaPipe missing
 or unusable on its worker, ``detector_unavailable``): such an item is redone on every re-run,
 so once the farm has the [detect] extra it is fitted as configured (where it still has not, the
-re-run falls back again and writes the same bytes).
+re-run falls back again and writes the same outputs, the report's timings aside).
 """
 
 from __future__ import annotations
