@@ -237,13 +237,14 @@ def timing(runs: int = 3) -> dict:
 
 
 def constant_shift_floor(rows: list[dict]) -> dict[str, dict]:
-    """Per required FDP, how near its known points the best *constant* correction of the
-    detector could bring it on the faces in ICT's topology (the ICT face, the full head and the
+    """Per required FDP, how near its known points the best *constant 3-D shift* of the found
+    points could bring it on the faces in ICT's topology (the ICT face, the full head and the
     six identities, upright): the radius of the smallest ball holding the detected-minus-known
-    offsets (each in its face's frame, x the eye-corner distance), its centre being that
-    correction. It is chosen knowing the answers on every face, so no fixed offset (such as
-    detect.BIAS) can do better: a radius over 6 % says that the worst-point target needs a
-    per-face signal the renders do not give (decision 017, seventh round)."""
+    offsets (each in its face's frame, x the eye-corner distance), its centre being that shift.
+    It is chosen knowing the answers on every face. A fixed correction of the detector (such as
+    detect.BIAS, which moves rays in the image before they hit and snap) is not exactly such a
+    shift, so this is a near bound, not a proof: a radius over 6 % says that the worst-point
+    target needs a per-face signal (decision 017, seventh round)."""
     from scipy.optimize import minimize
 
     faces = [r for r in rows if r["pose"] == "upright" and r.get("offsets")
@@ -253,16 +254,20 @@ def constant_shift_floor(rows: list[dict]) -> dict[str, dict]:
         points = np.array([r["offsets"][fdp] for r in faces if fdp in r["offsets"]])
         if len(points) < 2:
             continue
-
-        def radius(centre, points=points):
-            return float(np.linalg.norm(points - centre, axis=1).max())
-
-        best = minimize(radius, points.mean(axis=0), method="Nelder-Mead",
-                        options={"xatol": 1e-6, "fatol": 1e-7, "maxiter": 4000})
-        floor[fdp] = {"faces": len(points), "worst_now": float(np.linalg.norm(points,
-                                                                              axis=1).max()),
-                      "best_constant_shift_worst": float(best.fun),  # <= from the mean
-                      "shift": best.x.tolist()}
+        # The smallest enclosing ball as a smooth convex programme (no library has it):
+        # minimise s = r^2 over (centre, s) with s >= |p - centre|^2 for every offset p.
+        start = points.mean(axis=0)
+        x0 = np.append(start, float((np.linalg.norm(points - start, axis=1) ** 2).max()))
+        best = minimize(lambda x: x[3], x0, method="SLSQP",
+                        constraints={"type": "ineq", "fun": lambda x, points=points:
+                                     x[3] - ((points - x[:3]) ** 2).sum(axis=1)},
+                        options={"ftol": 1e-14, "maxiter": 500})
+        shift = best.x[:3]
+        floor[fdp] = {"faces": len(points),
+                      "worst_now": float(np.linalg.norm(points, axis=1).max()),
+                      "best_constant_shift_worst": float(np.linalg.norm(points - shift,
+                                                                        axis=1).max()),
+                      "shift": shift.tolist()}
     return floor
 
 

@@ -20,14 +20,15 @@ def test_the_best_constant_shift_is_the_smallest_ball_around_the_faces_offsets()
                                     corners)]
     rows.append({"face": "person_1003", "pose": "upright",
                  "offsets": {"4.6": list(centre + 0.9 * corners[0])}})
+    rows[0]["offsets"]["2.1"] = [0.2, 0.0, 0.0]  # on one face only: no ball
     rows += [{"face": "mediapipe_face", "pose": "upright", "offsets": {"4.6": [9.0, 9.0, 9.0]}},
              {"face": "ict_face", "pose": "turned 90 deg", "offsets": {"4.6": [-9.0, 0, 0]}}]
     floor = constant_shift_floor(rows)
     assert set(floor) == {"4.6"}  # FDPs with offsets on fewer than two faces are left out
     found = floor["4.6"]
     assert found["faces"] == 5
-    assert abs(found["best_constant_shift_worst"] - 0.05) < 1e-4
-    assert np.allclose(found["shift"], centre, atol=1e-3)
+    assert abs(found["best_constant_shift_worst"] - 0.05) < 1e-6
+    assert np.allclose(found["shift"], centre, atol=1e-5)
     assert abs(found["worst_now"] - max(np.linalg.norm(centre + c) for c in corners)) < 1e-12
     mean = np.mean([r["offsets"]["4.6"] for r in rows[:5]], axis=0)
     assert max(np.linalg.norm(centre + c - mean) for c in corners) > 0.053  # the mean is no answer
