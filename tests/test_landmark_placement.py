@@ -202,3 +202,85 @@ def test_the_ala_is_the_widest_nose_point_in_front_of_its_base_and_near_the_dete
     deep = {**combined, "9.5": (np.array([0.2, -0.1, 2.0]), 8, 0.01, "nearest vertex", 327)}
     assert detect._ala(vertices, skin, deep, "9.1", "9.5", left, up, gaze, 1.0)[3] == \
         "nearest vertex"
+
+
+
+def _lips(gap: bool, teeth: bool = False):
+    """Two lips in profile (y up, z out of the face), extruded across x (0.05 apart): from the
+    outer mid-points (y = +-0.45) each bulges to z = 0.65 and rolls back to z = 0.5 at the slit,
+    the rows y = +-0.05 with a gap into the mouth between them for |x| < 0.25 (nothing
+    behind it), or one crease row y = 0 without. ``teeth``: a strip across the middle of the
+    gap, further back."""
+    xs = np.round(np.arange(-0.3, 0.3001, 0.05), 6)
+    ys = np.round(np.arange(-0.5, 0.5001, 0.025), 6)
+    ys = ys[np.abs(ys) >= 0.05] if gap else ys
+    inner = 0.05 if gap else 0.0
+    zs = 0.5 + 0.15 * np.sin(np.pi * (np.abs(ys) - inner) / (0.5 - inner))
+    x, row = np.meshgrid(xs, np.arange(len(ys)))
+    vertices = np.stack([x.ravel(), ys[row.ravel()], zs[row.ravel()]], axis=1)
+    faces = []
+    for r in range(len(ys) - 1):
+        for c in range(len(xs) - 1):
+            if ys[r] < 0 < ys[r + 1] and max(abs(xs[c]), abs(xs[c + 1])) < 0.26:
+                continue  # the gap; the lips join at its ends (one skin)
+            a = r * len(xs) + c
+            faces += [(a, a + 1, a + len(xs)), (a + 1, a + len(xs) + 1, a + len(xs))]
+    if teeth:
+        start = len(vertices)
+        strip = [(x0, y0, 0.3) for y0 in (-0.01, 0.01) for x0 in xs]
+        vertices = np.concatenate([vertices, strip])
+        faces += [(start + c, start + c + 1, start + len(xs) + c) for c in range(len(xs) - 1)]
+        faces += [(start + c + 1, start + len(xs) + c + 1, start + len(xs) + c)
+                  for c in range(len(xs) - 1)]
+    return vertices, np.array(faces)
+
+
+def _lip_points(vertices):
+    def at(y):
+        return np.array([0.0, y, 0.5 + 0.15 * np.sin(np.pi * (abs(y) - 0.05) / 0.45)])
+    return {"8.1": (at(0.45), 9, 0.0, "nearest vertex", 0),
+            "8.2": (at(-0.45), 9, 0.0, "nearest vertex", 17),
+            "2.2": (at(0.15) + [0.03, 0, 0], 8, 0.01, "nearest vertex", 13),
+            "2.3": (at(-0.15) + [-0.03, 0, 0], 7, 0.02, "opening boundary", 14)}
+
+
+def test_the_inner_lip_mid_points_are_the_edges_of_the_slit_in_the_midline_profile():
+    """MediaPipe's 13/14 rays land on the lips' front faces; 2.2/2.3 are where the lips part.
+    Through a gap they are its upper and lower edge rows, keeping their detected sideways
+    position; lips that meet are found at the crease; teeth between the lips (two runs into
+    the mouth) or lips above one another the wrong way round leave the points as detected."""
+    from fmc_pipeline.landmarks.render import Scene
+
+    up, gaze = np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0])
+    vertices, faces = _lips(gap=True)
+    scene = Scene(vertices, faces)
+    assert scene.face_normals[:, 2].min() > 0  # every triangle faces the viewer
+    on_skin = np.ones(len(faces), dtype=bool)
+    combined = _lip_points(vertices)
+    placed = detect._lip_slit(scene, on_skin, combined, up, gaze, 1.0)
+    assert np.allclose(placed["2.2"][0], [0.05, 0.05, 0.5])
+    assert np.allclose(placed["2.3"][0], [-0.05, -0.05, 0.5])
+    assert placed["2.2"][1:] == (8, 0.01, "lip slit", 13)
+    assert placed["2.3"][1:] == (7, 0.02, "lip slit", 14)
+
+    vertices, faces = _lips(gap=False)
+    scene = Scene(vertices, faces)
+    placed = detect._lip_slit(scene, np.ones(len(faces), dtype=bool), _lip_points(vertices),
+                              up, gaze, 1.0)
+    assert np.allclose(placed["2.2"][0], [0.05, 0.0, 0.5])
+    assert np.allclose(placed["2.3"][0], [-0.05, 0.0, 0.5])
+
+    vertices, faces = _lips(gap=True, teeth=True)
+    scene = Scene(vertices, faces)
+    assert detect._lip_slit(scene, np.ones(len(faces), dtype=bool), _lip_points(vertices),
+                            up, gaze, 1.0) == {}
+    upside_down = {**combined, "8.1": combined["8.2"], "8.2": combined["8.1"]}
+    assert detect._lip_slit(Scene(*_lips(gap=True)), on_skin, upside_down, up, gaze, 1.0) == {}
+    # and _place applies it: rays at MediaPipe's 13/14 on the lips' front faces
+    scene = Scene(*_lips(gap=True))
+    rays = {detect._RAY["8.1"]: (0.0, 0.45), detect._RAY["8.2"]: (0.0, -0.45),
+            detect._RAY["2.2"]: (0.03, 0.15), detect._RAY["2.3"]: (-0.03, -0.15)}
+    points, diagnostics, _ = detect._place(scene, _hits_at(scene, [rays] * 3), 1.0, up, gaze)
+    assert np.allclose(scene.vertices[points["2.2"]], [0.05, 0.05, 0.5])
+    assert np.allclose(scene.vertices[points["2.3"]], [-0.05, -0.05, 0.5])
+    assert diagnostics["2.2"].snapped == diagnostics["2.3"].snapped == "lip slit"

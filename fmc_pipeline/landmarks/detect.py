@@ -30,7 +30,8 @@ eye-corner distance, with misses over the openings):
    (configs/sample/mediapipe_face.landmarks.json, docs/landmarks.md); the nearest skin vertex,
    each FDP its own; the nose tip the most frontal skin vertex near it, the nose base (9.15)
    the concave corner of the profile between it and the upper lip, the alae (9.1/9.2) the
-   widest point of the nose in front of its base; the jaw corners
+   widest point of the nose in front of its base, the inner-lip mid-points (2.2/2.3) the edges
+   of the slit in the midline profile between the outer lip mid-points; the jaw corners
    (2.13/2.14, on the outline) are not detected. Eye and inner-lip points whose rays mostly
    pass through an opening of the mesh take the opening's boundary beside those rays, pooled
    with the views that landed on the skin (one view more or less then moves the point a
@@ -142,6 +143,8 @@ FACE_MARGIN = 0.25          # framing around the detected face, of its extent
 NOSE_REACH = 0.25           # x eye-corner distance: the nose tip is the most frontal skin
 #                             vertex this near the detected one (decision 017)
 NOSE_BASE_RAYS = 41         # rays along the chord nose tip - upper lip that find 9.15
+LIP_SLIT_RAYS = 81          # rays along the chord 8.1 - 8.2 that find the slit (0.2-0.3 % of
+#                             the eye-corner distance apart: a closed slit is a few rays wide)
 ALA_REACH = 0.25            # x eye-corner distance: the ala (9.1/9.2) is searched this near
 #                             the detected point ...
 ALA_SLACK = 0.02            # ... and no more than this lateral of it (decision 017)
@@ -622,6 +625,8 @@ def _place(scene: Scene, hits: _Hits, scale: float, up: np.ndarray,
             if all(f in combined for f in (ala, base, "9.15", "9.3")):
                 combined[ala] = _ala(scene.vertices, skin_vertices, combined, ala, base,
                                      side * np.cross(up, gaze), up, gaze, scale)
+    if gaze is not None and all(f in combined for f in ("2.2", "2.3", "8.1", "8.2")):
+        combined.update(_lip_slit(scene, tri_component == skin, combined, up, gaze, scale))
     return _assign(scene, combined, component, skin_vertices, skin_tree, scale, up)
 
 
@@ -691,6 +696,61 @@ def _ala(vertices: np.ndarray, skin: np.ndarray, combined: dict, ala: str, base:
         return placed
     _, count, spread, _, index = placed
     return point[np.flatnonzero(near)[np.argmax(lateral[near])]], count, spread, "ala", index
+
+
+def _lip_slit(scene: Scene, on_skin: np.ndarray, combined: dict, up: np.ndarray,
+              gaze: np.ndarray, scale: float, rays: int = LIP_SLIT_RAYS) -> dict:
+    """2.2/2.3 are the middle points of the inner lip contours (MPEG-4): where the lips part or
+    meet in the midline. MediaPipe's 13/14 lie on that line in the image, but a ray through
+    them lands on the lip's front face, 1-4 % of the eye-corner distance in front of it (the
+    identities). Rays from the front through the chord 8.1-8.2 find it: where one run of them
+    passes into the mouth (misses the skin or sees its inside), 2.2 is the upper edge of the
+    run and 2.3 the lower; where every ray lands (lips closed), the deepest hit is the slit,
+    within SLIT_DEPTH behind the chord. Each point keeps its detected sideways position (a
+    coarse mesh has no vertex on the midline) and takes the nearest skin vertex on its own
+    side of the slit. Nothing changes when the profile shows no single slit (decision 017)."""
+    top, bottom = combined["8.1"][0], combined["8.2"][0]
+    length = float(np.linalg.norm(bottom - top))
+    if length <= 0 or float((top - bottom) @ up) <= 0:
+        return {}
+    chord = (bottom - top) / length
+    along = top + np.outer(np.linspace(0.05, 0.95, rays), bottom - top)
+    hits = scene.cast(along + gaze * 2 * length, np.tile(-gaze, (rays, 1)))
+    landed = (hits.triangle >= 0) & (hits.facing > 0)
+    landed[landed] &= on_skin[hits.triangle[landed]]
+    if not (landed[0] and landed[-1]):
+        return {}
+    if landed.all():
+        rel = hits.point - top
+        across = rel - np.outer(rel @ chord, chord)
+        outward = gaze - chord * float(gaze @ chord)
+        depth = -(across @ (outward / np.linalg.norm(outward)))
+        deepest = int(np.argmax(depth))
+        if not 0.01 * length < depth[deepest] <= SLIT_DEPTH * scale:
+            return {}
+        edges = {"2.2": hits.point[deepest], "2.3": hits.point[deepest]}
+        slit = hits.point[deepest]
+    else:
+        missed = np.flatnonzero(~landed)
+        if len(missed) != missed[-1] - missed[0] + 1:
+            return {}  # more than one run into the mouth: teeth or a tongue between the lips
+        edges = {"2.2": hits.point[missed[0] - 1], "2.3": hits.point[missed[-1] + 1]}
+        slit = along[(missed[0] + missed[-1]) // 2]
+    sideways = np.cross(up, gaze)
+    sideways /= np.linalg.norm(sideways)
+    skin = np.unique(scene.faces[on_skin])
+    placed = {}
+    for fdp, sign in (("2.2", 1.0), ("2.3", -1.0)):
+        centre, count, spread, _, index = combined[fdp]
+        target = edges[fdp] + sideways * float((centre - edges[fdp]) @ sideways)
+        # a crease row belongs to both sides
+        side = skin[sign * ((scene.vertices[skin] - slit) @ up) >= -1e-6 * scale]
+        if not len(side):
+            continue
+        vertex = side[np.argmin(np.linalg.norm(scene.vertices[side] - target, axis=1))]
+        if np.linalg.norm(scene.vertices[vertex] - centre) <= NOSE_REACH * scale:
+            placed[fdp] = (scene.vertices[vertex], count, spread, "lip slit", index)
+    return placed
 
 
 def _stop(vertices: np.ndarray, pool: np.ndarray, hit: np.ndarray, origin: np.ndarray,
