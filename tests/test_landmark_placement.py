@@ -284,3 +284,35 @@ def test_the_inner_lip_mid_points_are_the_edges_of_the_slit_in_the_midline_profi
     assert np.allclose(scene.vertices[points["2.2"]], [0.05, 0.05, 0.5])
     assert np.allclose(scene.vertices[points["2.3"]], [-0.05, -0.05, 0.5])
     assert diagnostics["2.2"].snapped == diagnostics["2.3"].snapped == "lip slit"
+    # closed lips: the slit is the crease, and a corner's ray on the upper lip moves into it
+    scene = Scene(*_lips(gap=False))
+    rays[detect._RAY["2.4"]] = (0.2, 0.02)
+    points, diagnostics, _ = detect._place(scene, _hits_at(scene, [rays] * 3), 1.0, up, gaze)
+    assert np.allclose(scene.vertices[points["2.2"]][1:], [0.0, 0.5])
+    assert np.allclose(scene.vertices[points["2.4"]], [0.2, 0.0, 0.5])
+    assert diagnostics["2.4"].snapped == "lip fold"
+
+
+def test_an_inner_lip_corner_moves_back_into_the_fold_of_its_column():
+    """The rays through MediaPipe's corners meet the lips in front of the fold. A column of
+    rays through the detected corner finds it: the middle of a gap, or a crease deeper than the
+    column's ends; on a smooth bulge (no fold) the corner stays."""
+    from fmc_pipeline.landmarks.render import Scene
+
+    up, gaze = np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0])
+    corner = (np.array([0.2, 0.0, 0.57]), 6, 0.01, "nearest vertex", 308)
+    gap = Scene(*_lips(gap=True))
+    placed = detect._lip_corners(gap, np.ones(len(gap.faces), dtype=bool), {"2.4": corner},
+                                 up, gaze, 1.0)
+    assert np.allclose(placed["2.4"][0], [0.2, 0.0, 0.5], atol=0.01)
+    assert placed["2.4"][1:] == (6, 0.01, "lip fold", 308)
+    crease = Scene(*_lips(gap=False))
+    on_skin = np.ones(len(crease.faces), dtype=bool)
+    above = {"2.5": (np.array([-0.2, 0.02, 0.57]), 6, 0.01, "nearest vertex", 78)}
+    assert np.allclose(detect._lip_corners(crease, on_skin, above, up, gaze, 1.0)["2.5"][0],
+                       [-0.2, 0.0, 0.5], atol=1e-6)
+    bulge = {"2.4": (np.array([0.2, 0.3, 0.65]), 6, 0.01, "nearest vertex", 308)}
+    assert detect._lip_corners(crease, on_skin, bulge, up, gaze, 1.0) == {}
+    far = {"2.4": (np.array([0.2, 0.0, 0.75]), 6, 0.01, "nearest vertex", 308)}
+    assert detect._lip_corners(gap, np.ones(len(gap.faces), dtype=bool), far, up, gaze,
+                               1.0) == {}  # a fold 0.25 behind is not this corner's

@@ -31,7 +31,8 @@ eye-corner distance, with misses over the openings):
    each FDP its own; the nose tip the most frontal skin vertex near it, the nose base (9.15)
    the concave corner of the profile between it and the upper lip, the alae (9.1/9.2) the
    widest point of the nose in front of its base, the inner-lip mid-points (2.2/2.3) the edges
-   of the slit in the midline profile between the outer lip mid-points; the jaw corners
+   of the slit in the midline profile between the outer lip mid-points, the inner-lip corners
+   (2.4/2.5) the fold in a column of rays through the detected corner; the jaw corners
    (2.13/2.14, on the outline) are not detected. Eye and inner-lip points whose rays mostly
    pass through an opening of the mesh take the opening's boundary beside those rays, pooled
    with the views that landed on the skin (one view more or less then moves the point a
@@ -145,6 +146,11 @@ NOSE_REACH = 0.25           # x eye-corner distance: the nose tip is the most fr
 NOSE_BASE_RAYS = 41         # rays along the chord nose tip - upper lip that find 9.15
 LIP_SLIT_RAYS = 81          # rays along the chord 8.1 - 8.2 that find the slit (0.2-0.3 % of
 #                             the eye-corner distance apart: a closed slit is a few rays wide)
+LIP_CORNER_SPAN = 0.08      # x eye-corner distance: the column of rays through a detected inner
+#                             lip corner reaches this far above and below it ...
+LIP_CORNER_FOLD = 0.01      # ... and finds the fold there if it is this much deeper than the
+#                             column's ends (set a priori; 0.005 placed the same corners on
+#                             all 9 faces measured, 0.02 on 8: decision 017, eighth round)
 ALA_REACH = 0.25            # x eye-corner distance: the ala (9.1/9.2) is searched this near
 #                             the detected point ...
 ALA_SLACK = 0.02            # ... and no more than this lateral of it (decision 017)
@@ -626,7 +632,11 @@ def _place(scene: Scene, hits: _Hits, scale: float, up: np.ndarray,
                 combined[ala] = _ala(scene.vertices, skin_vertices, combined, ala, base,
                                      side * np.cross(up, gaze), up, gaze, scale)
     if gaze is not None and all(f in combined for f in ("2.2", "2.3", "8.1", "8.2")):
-        combined.update(_lip_slit(scene, tri_component == skin, combined, up, gaze, scale))
+        slit = _lip_slit(scene, tri_component == skin, combined, up, gaze, scale)
+        combined.update(slit)
+        if "2.2" in slit and "2.3" in slit:  # a mouth whose slit is seen: its corners' folds
+            combined.update(_lip_corners(scene, tri_component == skin, combined, up, gaze,
+                                         scale))
     return _assign(scene, combined, component, skin_vertices, skin_tree, scale, up)
 
 
@@ -750,6 +760,44 @@ def _lip_slit(scene: Scene, on_skin: np.ndarray, combined: dict, up: np.ndarray,
         vertex = side[np.argmin(np.linalg.norm(scene.vertices[side] - target, axis=1))]
         if np.linalg.norm(scene.vertices[vertex] - centre) <= NOSE_REACH * scale:
             placed[fdp] = (scene.vertices[vertex], count, spread, "lip slit", index)
+    return placed
+
+
+def _lip_corners(scene: Scene, on_skin: np.ndarray, combined: dict, up: np.ndarray,
+                 gaze: np.ndarray, scale: float, rays: int = LIP_SLIT_RAYS) -> dict:
+    """2.4/2.5, the inner lip contour's corners, lie in the fold where the lips meet; the rays
+    through MediaPipe's 308/78 meet the lips first, 1-3 % of the eye-corner distance in front
+    of it (the fourth round of decision 017). A column of rays from the front through the
+    detected corner, LIP_CORNER_SPAN above and below it, finds the fold: the middle of a run
+    that passes into the mouth, or else the deepest hit of the column's middle half if it is
+    LIP_CORNER_FOLD deeper than the column's ends. The skin vertex nearest it is then taken
+    (_assign); a corner with no fold within 0.1 D stays as detected."""
+    placed = {}
+    span = np.linspace(-LIP_CORNER_SPAN, LIP_CORNER_SPAN, rays) * scale
+    middle = slice(rays // 4, rays - rays // 4)
+    for fdp in ("2.4", "2.5"):
+        if fdp not in combined:
+            continue
+        centre, count, spread, _, index = combined[fdp]
+        origins = centre + gaze * scale + np.outer(span, up)
+        hits = scene.cast(origins, np.tile(-gaze, (rays, 1)))
+        landed = (hits.triangle >= 0) & (hits.facing > 0)
+        landed[landed] &= on_skin[hits.triangle[landed]]
+        if not (landed[0] and landed[-1]):
+            continue
+        missed = np.flatnonzero(~landed)
+        if len(missed):
+            if len(missed) != missed[-1] - missed[0] + 1:
+                continue
+            fold = (hits.point[missed[0] - 1] + hits.point[missed[-1] + 1]) / 2
+        else:
+            depth = -((hits.point - centre) @ gaze)
+            deepest = middle.start + int(np.argmax(depth[middle]))
+            if depth[deepest] - max(depth[0], depth[-1]) <= LIP_CORNER_FOLD * scale:
+                continue
+            fold = hits.point[deepest]
+        if np.linalg.norm(fold - centre) <= 0.1 * scale:
+            placed[fdp] = (fold, count, spread, "lip fold", index)
     return placed
 
 
