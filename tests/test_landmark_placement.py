@@ -316,3 +316,61 @@ def test_an_inner_lip_corner_moves_back_into_the_fold_of_its_column():
     far = {"2.4": (np.array([0.2, 0.0, 0.75]), 6, 0.01, "nearest vertex", 308)}
     assert detect._lip_corners(gap, np.ones(len(gap.faces), dtype=bool), far, up, gaze,
                                1.0) == {}  # a fold 0.25 behind is not this corner's
+
+
+def _eye(hole: bool = True):
+    """A face plane z = 0 (0.02 apart) with an almond eye opening |y| < 0.05 (1 - u^2),
+    u = (x - 0.5) / 0.25: its ends at x = 0.25 and 0.75. Behind it an eyeball plane at z = -0.2,
+    another mesh (not skin)."""
+    axis = np.round(np.arange(-0.1, 1.1001, 0.02), 6)
+    x, y = np.meshgrid(axis, np.round(np.arange(-0.3, 0.3001, 0.02), 6))
+    face = np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], axis=1)
+    cols = len(axis)
+    faces = []
+    for r in range(x.shape[0] - 1):
+        for c in range(cols - 1):
+            a = r * cols + c
+            for tri in ((a, a + 1, a + cols + 1), (a, a + cols + 1, a + cols)):
+                cx, cy = face[list(tri), :2].mean(axis=0)
+                u = (cx - 0.5) / 0.25
+                if hole and abs(u) < 1 and abs(cy) < 0.05 * (1 - u * u):
+                    continue
+                faces.append(tri)
+    skin_faces = len(faces)
+    ball = np.array([[0.2, -0.2, -0.2], [0.8, -0.2, -0.2], [0.8, 0.2, -0.2], [0.2, 0.2, -0.2]])
+    vertices = np.concatenate([face, ball])
+    n = len(face)
+    faces += [(n, n + 1, n + 2), (n, n + 2, n + 3)]
+    on_skin = np.arange(len(faces)) < skin_faces
+    return vertices, np.array(faces), on_skin
+
+
+def test_an_outer_eye_corner_is_the_lateral_end_of_the_eye_opening():
+    """Columns of rays from the inner corner out through the detected outer one pass onto the
+    eyeball until the opening ends: the corner is there, whether it was detected inside the
+    opening or beyond its end; a closed eye, or an end too far from the detected point, leaves
+    the point as detected."""
+    from fmc_pipeline.landmarks.render import Scene
+
+    up, gaze = np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0])
+    vertices, faces, on_skin = _eye()
+    scene = Scene(vertices, faces)
+    inner = (np.array([0.27, 0.0, 0.0]), 9, 0.0, "nearest vertex", 362)
+    for detected_x in (0.7, 0.79):  # short of the end, and beyond it
+        outer = (np.array([detected_x, 0.005, 0.0]), 8, 0.01, "nearest vertex", 263)
+        placed = detect._eye_outer_corners(scene, on_skin, {"3.7": outer, "3.11": inner}, up,
+                                           gaze, 1.0)
+        assert abs(placed["3.7"][0][0] - 0.75) < 0.02 and abs(placed["3.7"][0][1]) < 0.01
+        assert placed["3.7"][1:] == (8, 0.01, "eye end", 263)
+    assert "3.11" not in placed  # the inner corner keeps its point
+    far = (np.array([0.95, 0.0, 0.0]), 8, 0.01, "nearest vertex", 263)
+    assert detect._eye_outer_corners(scene, on_skin, {"3.7": far, "3.11": inner}, up, gaze,
+                                     1.0) == {}
+    closed = Scene(*_eye(hole=False)[:2])
+    assert detect._eye_outer_corners(closed, _eye(hole=False)[2], {"3.7": outer, "3.11": inner},
+                                     up, gaze, 1.0) == {}
+    # and _place applies it (the eyeball is another mesh, so not the skin)
+    rays = {detect._RAY["3.7"]: (0.79, 0.005), detect._RAY["3.11"]: (0.22, 0.0)}
+    points, diagnostics, _ = detect._place(scene, _hits_at(scene, [rays] * 3), 1.0, up, gaze)
+    assert diagnostics["3.7"].snapped == "eye end"
+    assert abs(scene.vertices[points["3.7"]][0] - 0.75) < 0.02

@@ -32,7 +32,8 @@ eye-corner distance, with misses over the openings):
    the concave corner of the profile between it and the upper lip, the alae (9.1/9.2) the
    widest point of the nose in front of its base, the inner-lip mid-points (2.2/2.3) the edges
    of the slit in the midline profile between the outer lip mid-points, the inner-lip corners
-   (2.4/2.5) the fold in a column of rays through the detected corner; the jaw corners
+   (2.4/2.5) the fold in a column of rays through the detected corner, the outer eye corners
+   (3.7/3.12) the lateral end of the eye opening; the jaw corners
    (2.13/2.14, on the outline) are not detected. Eye and inner-lip points whose rays mostly
    pass through an opening of the mesh take the opening's boundary beside those rays, pooled
    with the views that landed on the skin (one view more or less then moves the point a
@@ -146,11 +147,16 @@ NOSE_REACH = 0.25           # x eye-corner distance: the nose tip is the most fr
 NOSE_BASE_RAYS = 41         # rays along the chord nose tip - upper lip that find 9.15
 LIP_SLIT_RAYS = 81          # rays along the chord 8.1 - 8.2 that find the slit (0.2-0.3 % of
 #                             the eye-corner distance apart: a closed slit is a few rays wide)
-LIP_CORNER_SPAN = 0.08      # x eye-corner distance: the column of rays through a detected inner
-#                             lip corner reaches this far above and below it ...
-LIP_CORNER_FOLD = 0.01      # ... and finds the fold there if it is this much deeper than the
+CORNER_SPAN = 0.08          # x eye-corner distance: a column of rays through a detected inner
+#                             lip corner (or beside an outer eye corner) reaches this far above
+#                             and below it ...
+LIP_CORNER_FOLD = 0.01      # ... and finds a lip fold there if it is this much deeper than the
 #                             column's ends (set a priori; 0.005 placed the same corners on
 #                             all 9 faces measured, 0.02 on 8: decision 017, eighth round)
+# The outer eye corners' columns, as fractions of the way from the inner corner to the detected
+# outer one (0.0125 of an eye's width is about 0.4 % of the eye-corner distance).
+EYE_END_STEPS = tuple(np.round(np.arange(0.6, 1.30001, 0.0125), 4))
+_EYES = (("3.7", "3.11"), ("3.12", "3.8"))  # (outer, inner) corner of the face's left, right eye
 ALA_REACH = 0.25            # x eye-corner distance: the ala (9.1/9.2) is searched this near
 #                             the detected point ...
 ALA_SLACK = 0.02            # ... and no more than this lateral of it (decision 017)
@@ -637,6 +643,9 @@ def _place(scene: Scene, hits: _Hits, scale: float, up: np.ndarray,
         if "2.2" in slit and "2.3" in slit:  # a mouth whose slit is seen: its corners' folds
             combined.update(_lip_corners(scene, tri_component == skin, combined, up, gaze,
                                          scale))
+    if gaze is not None:
+        combined.update(_eye_outer_corners(scene, tri_component == skin, combined, up, gaze,
+                                           scale))
     return _assign(scene, combined, component, skin_vertices, skin_tree, scale, up)
 
 
@@ -763,33 +772,44 @@ def _lip_slit(scene: Scene, on_skin: np.ndarray, combined: dict, up: np.ndarray,
     return placed
 
 
+def _column(scene: Scene, on_skin: np.ndarray, point: np.ndarray, up: np.ndarray,
+            gaze: np.ndarray, scale: float, rays: int):
+    """A vertical column of rays from the front through ``point``, CORNER_SPAN above and below
+    it: (hits, which landed on the skin's outside, the one run of rays that did not or None).
+    None for the whole answer when an end of the column missed or more than one run did (the
+    column is not across a single opening)."""
+    span = np.linspace(-CORNER_SPAN, CORNER_SPAN, rays) * scale
+    hits = scene.cast(point + gaze * scale + np.outer(span, up), np.tile(-gaze, (rays, 1)))
+    landed = (hits.triangle >= 0) & (hits.facing > 0)
+    landed[landed] &= on_skin[hits.triangle[landed]]
+    missed = np.flatnonzero(~landed)
+    if not (landed[0] and landed[-1]) or (len(missed) and
+                                          len(missed) != missed[-1] - missed[0] + 1):
+        return None
+    return hits, (missed[0], missed[-1]) if len(missed) else None
+
+
 def _lip_corners(scene: Scene, on_skin: np.ndarray, combined: dict, up: np.ndarray,
                  gaze: np.ndarray, scale: float, rays: int = LIP_SLIT_RAYS) -> dict:
     """2.4/2.5, the inner lip contour's corners, lie in the fold where the lips meet; the rays
     through MediaPipe's 308/78 meet the lips first, 1-3 % of the eye-corner distance in front
     of it (the fourth round of decision 017). A column of rays from the front through the
-    detected corner, LIP_CORNER_SPAN above and below it, finds the fold: the middle of a run
-    that passes into the mouth, or else the deepest hit of the column's middle half if it is
-    LIP_CORNER_FOLD deeper than the column's ends. The skin vertex nearest it is then taken
-    (_assign); a corner with no fold within 0.1 D stays as detected."""
+    detected corner (_column) finds the fold: the middle of a run that passes into the mouth,
+    or else the deepest hit of the column's middle half if it is LIP_CORNER_FOLD deeper than
+    the column's ends. The skin vertex nearest it is then taken (_assign); a corner with no
+    fold within 0.1 D stays as detected."""
     placed = {}
-    span = np.linspace(-LIP_CORNER_SPAN, LIP_CORNER_SPAN, rays) * scale
     middle = slice(rays // 4, rays - rays // 4)
     for fdp in ("2.4", "2.5"):
         if fdp not in combined:
             continue
         centre, count, spread, _, index = combined[fdp]
-        origins = centre + gaze * scale + np.outer(span, up)
-        hits = scene.cast(origins, np.tile(-gaze, (rays, 1)))
-        landed = (hits.triangle >= 0) & (hits.facing > 0)
-        landed[landed] &= on_skin[hits.triangle[landed]]
-        if not (landed[0] and landed[-1]):
+        column = _column(scene, on_skin, centre, up, gaze, scale, rays)
+        if column is None:
             continue
-        missed = np.flatnonzero(~landed)
-        if len(missed):
-            if len(missed) != missed[-1] - missed[0] + 1:
-                continue
-            fold = (hits.point[missed[0] - 1] + hits.point[missed[-1] + 1]) / 2
+        hits, run = column
+        if run is not None:
+            fold = (hits.point[run[0] - 1] + hits.point[run[1] + 1]) / 2
         else:
             depth = -((hits.point - centre) @ gaze)
             deepest = middle.start + int(np.argmax(depth[middle]))
@@ -798,6 +818,37 @@ def _lip_corners(scene: Scene, on_skin: np.ndarray, combined: dict, up: np.ndarr
             fold = hits.point[deepest]
         if np.linalg.norm(fold - centre) <= 0.1 * scale:
             placed[fdp] = (fold, count, spread, "lip fold", index)
+    return placed
+
+
+def _eye_outer_corners(scene: Scene, on_skin: np.ndarray, combined: dict, up: np.ndarray,
+                       gaze: np.ndarray, scale: float, rays: int = LIP_SLIT_RAYS) -> dict:
+    """3.7/3.12, the outer eye corners, are where the lids meet at the lateral end of the eye
+    opening (ICT's are on the lid-margin ring, docs/landmarks.md); MediaPipe's 263/33 rays land
+    up to 2 % of the eye-corner distance beside it. Columns of rays (_column) are cast at
+    EYE_END_STEPS of the way from the inner corner through the detected outer one; the corner
+    is the middle of the last column, going out, whose rays pass into the opening (onto an
+    eyeball or through a hole). Eyes closed over by the mesh (MediaPipe's face) or open onto
+    skin (a socket) show no such column and keep their points, as does a corner farther than
+    0.1 D. The inner corners keep theirs: the medial canthus lies on the skin medial of the
+    opening's end (docs/landmarks.md), and moving them too was worse (decision 017)."""
+    placed = {}
+    for outer, inner in _EYES:
+        if outer not in combined or inner not in combined:
+            continue
+        corner, start = combined[outer][0], combined[inner][0]
+        end = None
+        for step in EYE_END_STEPS:
+            column = _column(scene, on_skin, start + step * (corner - start), up, gaze, scale,
+                             rays)
+            if column is None or (column[1] is None and end is not None):
+                break  # off the eye, or past the opening's end
+            if column[1] is not None:
+                hits, run = column
+                end = (hits.point[run[0] - 1] + hits.point[run[1] + 1]) / 2
+        if end is not None and np.linalg.norm(end - corner) <= 0.1 * scale:
+            _, count, spread, _, index = combined[outer]
+            placed[outer] = (end, count, spread, "eye end", index)
     return placed
 
 
