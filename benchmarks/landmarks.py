@@ -99,7 +99,8 @@ def accuracy(poses: list[str], people: tuple[int, ...] = PEOPLE) -> list[dict]:
             started = time.perf_counter()
             found = detect_landmarks(posed * scale, triangles, size=size)
             seconds = time.perf_counter() - started
-            rows.append(_accuracy_row(name, vertices, pose, seconds, found, known))
+            # the posed vertices: the offsets are in the frame the detection found on them
+            rows.append(_accuracy_row(name, posed * scale, pose, seconds, found, known))
     if "upright" in poses:
         from .cases import ict, identity_points
 

@@ -205,17 +205,19 @@ def test_the_ala_is_the_widest_nose_point_in_front_of_its_base_and_near_the_dete
 
 
 
-def _lips(gap: bool, teeth: bool = False):
-    """Two lips in profile (y up, z out of the face), extruded across x (0.05 apart): from the
-    outer mid-points (y = +-0.45) each bulges to z = 0.65 and rolls back to z = 0.5 at the slit,
-    the rows y = +-0.05 with a gap into the mouth between them for |x| < 0.25 (nothing
-    behind it), or one crease row y = 0 without. ``teeth``: a strip across the middle of the
-    gap, further back."""
+def _lips(gap: bool, between: str = "", flip: bool = False):
+    """Two lips in profile (y up, z out of the face; about a tenth of the eye-corner distance
+    tall each), extruded across x (0.05 apart): from the outer mid-points (y = +-0.11) each
+    bulges to z = 0.53 and rolls back to z = 0.5 at the slit, the rows y = +-0.01 with a gap
+    into the mouth between them for |x| < 0.25 (nothing behind it), or one crease row y = 0
+    without. ``between``: "skin" puts a strip of the same mesh across the middle of the gap (a
+    tongue modelled into the head), "teeth" a separate mesh there; returns (vertices, faces,
+    on_skin). ``flip`` winds every triangle the other way (a mesh inside out)."""
     xs = np.round(np.arange(-0.3, 0.3001, 0.05), 6)
-    ys = np.round(np.arange(-0.5, 0.5001, 0.025), 6)
-    ys = ys[np.abs(ys) >= 0.05] if gap else ys
-    inner = 0.05 if gap else 0.0
-    zs = 0.5 + 0.15 * np.sin(np.pi * (np.abs(ys) - inner) / (0.5 - inner))
+    ys = np.round(np.arange(-0.12, 0.12001, 0.005), 6)
+    inner = 0.01 if gap else 0.0
+    ys = ys[np.abs(ys) >= inner - 1e-9]
+    zs = 0.5 + 0.03 * np.sin(np.pi * (np.abs(ys) - inner) / (0.12 - inner))
     x, row = np.meshgrid(xs, np.arange(len(ys)))
     vertices = np.stack([x.ravel(), ys[row.ravel()], zs[row.ravel()]], axis=1)
     faces = []
@@ -225,97 +227,129 @@ def _lips(gap: bool, teeth: bool = False):
                 continue  # the gap; the lips join at its ends (one skin)
             a = r * len(xs) + c
             faces += [(a, a + 1, a + len(xs)), (a + 1, a + len(xs) + 1, a + len(xs))]
-    if teeth:
+    skin_faces = len(faces)
+    if between:
         start = len(vertices)
-        strip = [(x0, y0, 0.3) for y0 in (-0.01, 0.01) for x0 in xs]
+        strip = [(x0, y0, 0.45) for y0 in (-0.003, 0.003) for x0 in xs]
         vertices = np.concatenate([vertices, strip])
         faces += [(start + c, start + c + 1, start + len(xs) + c) for c in range(len(xs) - 1)]
         faces += [(start + c + 1, start + len(xs) + c + 1, start + len(xs) + c)
                   for c in range(len(xs) - 1)]
-    return vertices, np.array(faces)
+        if between == "skin":
+            skin_faces = len(faces)
+    faces = np.array(faces)[:, ::-1] if flip else np.array(faces)
+    return vertices, faces, np.arange(len(faces)) < skin_faces
 
 
-def _lip_points(vertices):
+def _lip_points(gap: bool = True):
+    inner = 0.01 if gap else 0.0
     def at(y):
-        return np.array([0.0, y, 0.5 + 0.15 * np.sin(np.pi * (abs(y) - 0.05) / 0.45)])
-    return {"8.1": (at(0.45), 9, 0.0, "nearest vertex", 0),
-            "8.2": (at(-0.45), 9, 0.0, "nearest vertex", 17),
-            "2.2": (at(0.15) + [0.03, 0, 0], 8, 0.01, "nearest vertex", 13),
-            "2.3": (at(-0.15) + [-0.03, 0, 0], 7, 0.02, "opening boundary", 14)}
+        return np.array([0.0, y, 0.5 + 0.03 * np.sin(np.pi * (abs(y) - inner) / (0.12 - inner))])
+    return {"8.1": (at(0.11), 9, 0.0, "nearest vertex", 0),
+            "8.2": (at(-0.11), 9, 0.0, "nearest vertex", 17),
+            "2.2": (at(0.03) + [0.03, 0, 0], 8, 0.01, "nearest vertex", 13),
+            "2.3": (at(-0.03) + [-0.03, 0, 0], 7, 0.02, "opening boundary", 14)}
 
 
 def test_the_inner_lip_mid_points_are_the_edges_of_the_slit_in_the_midline_profile():
     """MediaPipe's 13/14 rays land on the lips' front faces; 2.2/2.3 are where the lips part.
     Through a gap they are its upper and lower edge rows, keeping their detected sideways
-    position; lips that meet are found at the crease; teeth between the lips (two runs into
-    the mouth) or lips above one another the wrong way round leave the points as detected."""
+    position; teeth (another mesh) in the gap change nothing; lips that meet are found at the
+    crease. Skin between the lips (two runs into the mouth), lips the wrong way round, a chord
+    whose end is off the lips, or a slit too deep or too shallow behind the chord leave the
+    points as detected."""
     from fmc_pipeline.landmarks.render import Scene
 
     up, gaze = np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0])
-    vertices, faces = _lips(gap=True)
+    vertices, faces, on_skin = _lips(gap=True)
     scene = Scene(vertices, faces)
     assert scene.face_normals[:, 2].min() > 0  # every triangle faces the viewer
-    on_skin = np.ones(len(faces), dtype=bool)
-    combined = _lip_points(vertices)
+    combined = _lip_points()
     placed = detect._lip_slit(scene, on_skin, combined, up, gaze, 1.0)
-    assert np.allclose(placed["2.2"][0], [0.05, 0.05, 0.5])
-    assert np.allclose(placed["2.3"][0], [-0.05, -0.05, 0.5])
+    assert np.allclose(placed["2.2"][0], [0.05, 0.01, 0.5])
+    assert np.allclose(placed["2.3"][0], [-0.05, -0.01, 0.5])
     assert placed["2.2"][1:] == (8, 0.01, "lip slit", 13)
     assert placed["2.3"][1:] == (7, 0.02, "lip slit", 14)
+    vertices, faces, teeth = _lips(gap=True, between="teeth")
+    placed = detect._lip_slit(Scene(vertices, faces), teeth, combined, up, gaze, 1.0)
+    assert np.allclose(placed["2.2"][0], [0.05, 0.01, 0.5])
+    assert np.allclose(placed["2.3"][0], [-0.05, -0.01, 0.5])
+    # the same mesh wound inside out, told so (as _place finds it)
+    vertices, faces, _ = _lips(gap=True, flip=True)
+    inside_out = Scene(vertices, faces)
+    assert detect._lip_slit(inside_out, on_skin, combined, up, gaze, 1.0) == {}
+    placed = detect._lip_slit(inside_out, on_skin, combined, up, gaze, 1.0, outside=-1.0)
+    assert np.allclose(placed["2.2"][0], [0.05, 0.01, 0.5])
 
-    vertices, faces = _lips(gap=False)
-    scene = Scene(vertices, faces)
-    placed = detect._lip_slit(scene, np.ones(len(faces), dtype=bool), _lip_points(vertices),
-                              up, gaze, 1.0)
+    vertices, faces, closed = _lips(gap=False)
+    crease = Scene(vertices, faces)
+    placed = detect._lip_slit(crease, closed, _lip_points(gap=False), up, gaze, 1.0)
     assert np.allclose(placed["2.2"][0], [0.05, 0.0, 0.5])
     assert np.allclose(placed["2.3"][0], [-0.05, 0.0, 0.5])
 
-    vertices, faces = _lips(gap=True, teeth=True)
-    scene = Scene(vertices, faces)
-    assert detect._lip_slit(scene, np.ones(len(faces), dtype=bool), _lip_points(vertices),
-                            up, gaze, 1.0) == {}
+    vertices, faces, tongue = _lips(gap=True, between="skin")
+    assert detect._lip_slit(Scene(vertices, faces), tongue, combined, up, gaze, 1.0) == {}
     upside_down = {**combined, "8.1": combined["8.2"], "8.2": combined["8.1"]}
-    assert detect._lip_slit(Scene(*_lips(gap=True)), on_skin, upside_down, up, gaze, 1.0) == {}
+    assert detect._lip_slit(scene, on_skin, upside_down, up, gaze, 1.0) == {}
+    off_the_lips = {**combined, "8.1": (np.array([0.0, 0.2, 0.5]), 9, 0.0, "x", 0)}
+    assert detect._lip_slit(scene, on_skin, off_the_lips, up, gaze, 1.0) == {}
+    # the slit 0.008 behind the chord: more than SLIT_DEPTH at a tenth of the scale, and less
+    # than 1 % of the chord if the chord is moved 0.006 back
+    assert detect._lip_slit(scene, on_skin, combined, up, gaze, 0.05) == {}
+    behind = {**combined, **{f: (combined[f][0] - [0, 0, 0.006], *combined[f][1:])
+                             for f in ("8.1", "8.2")}}
+    assert detect._lip_slit(scene, on_skin, behind, up, gaze, 1.0) == {}
+    far = {**combined, "2.2": (np.array([0.03, 0.03, 0.65]), 8, 0.01, "nearest vertex", 13)}
+    assert "2.2" not in detect._lip_slit(scene, on_skin, far, up, gaze, 1.0)  # LIP_REACH
+
     # and _place applies it: rays at MediaPipe's 13/14 on the lips' front faces
-    scene = Scene(*_lips(gap=True))
-    rays = {detect._RAY["8.1"]: (0.0, 0.45), detect._RAY["8.2"]: (0.0, -0.45),
-            detect._RAY["2.2"]: (0.03, 0.15), detect._RAY["2.3"]: (-0.03, -0.15)}
+    rays = {detect._RAY["8.1"]: (0.0, 0.11), detect._RAY["8.2"]: (0.0, -0.11),
+            detect._RAY["2.2"]: (0.03, 0.03), detect._RAY["2.3"]: (-0.03, -0.03)}
     points, diagnostics, _ = detect._place(scene, _hits_at(scene, [rays] * 3), 1.0, up, gaze)
-    assert np.allclose(scene.vertices[points["2.2"]], [0.05, 0.05, 0.5])
-    assert np.allclose(scene.vertices[points["2.3"]], [-0.05, -0.05, 0.5])
+    assert np.allclose(scene.vertices[points["2.2"]], [0.05, 0.01, 0.5])
+    assert np.allclose(scene.vertices[points["2.3"]], [-0.05, -0.01, 0.5])
     assert diagnostics["2.2"].snapped == diagnostics["2.3"].snapped == "lip slit"
-    # closed lips: the slit is the crease, and a corner's ray on the upper lip moves into it
-    scene = Scene(*_lips(gap=False))
-    rays[detect._RAY["2.4"]] = (0.2, 0.02)
-    points, diagnostics, _ = detect._place(scene, _hits_at(scene, [rays] * 3), 1.0, up, gaze)
-    assert np.allclose(scene.vertices[points["2.2"]][1:], [0.0, 0.5])
-    assert np.allclose(scene.vertices[points["2.4"]], [0.2, 0.0, 0.5])
+    # inside out, _place finds the outside itself
+    points, diagnostics, _ = detect._place(inside_out, _hits_at(inside_out, [rays] * 3), 1.0,
+                                           up, gaze)
+    assert np.allclose(inside_out.vertices[points["2.2"]], [0.05, 0.01, 0.5])
+    # closed lips: the slit is the crease; welded there, one point takes the next row (each
+    # FDP its own vertex); a corner's ray on the upper lip moves into the crease
+    rays[detect._RAY["2.4"]] = (0.2, 0.005)
+    points, diagnostics, _ = detect._place(crease, _hits_at(crease, [rays] * 3), 1.0, up, gaze)
+    lips = sorted(round(float(crease.vertices[points[f]][1]), 6) for f in ("2.2", "2.3"))
+    assert lips in ([0.0, 0.005], [-0.005, 0.0])
+    assert crease.vertices[points["2.2"]][1] > crease.vertices[points["2.3"]][1]
+    assert np.allclose(crease.vertices[points["2.4"]], [0.2, 0.0, 0.5])
     assert diagnostics["2.4"].snapped == "lip fold"
 
 
-def test_an_inner_lip_corner_moves_back_into_the_fold_of_its_column():
+def test_an_inner_lip_corner_moves_back_into_the_fold_where_the_lips_meet():
     """The rays through MediaPipe's corners meet the lips in front of the fold. A column of
-    rays through the detected corner finds it: the middle of a gap, or a crease deeper than the
-    column's ends; on a smooth bulge (no fold) the corner stays."""
+    rays through the detected corner finds it: a crease deeper than the column's ends; where
+    the column still passes into an open mouth, the first column further out that does not
+    (where the lips meet); on a smooth bulge, or a fold beyond LIP_REACH, the corner stays."""
     from fmc_pipeline.landmarks.render import Scene
 
     up, gaze = np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0])
-    corner = (np.array([0.2, 0.0, 0.57]), 6, 0.01, "nearest vertex", 308)
-    gap = Scene(*_lips(gap=True))
-    placed = detect._lip_corners(gap, np.ones(len(gap.faces), dtype=bool), {"2.4": corner},
-                                 up, gaze, 1.0)
-    assert np.allclose(placed["2.4"][0], [0.2, 0.0, 0.5], atol=0.01)
+    slit = {f: (np.array([0.0, 0.0, 0.5]), 9, 0.0, "lip slit", 0) for f in ("2.2", "2.3")}
+    vertices, faces, on_skin = _lips(gap=True)
+    gap = Scene(vertices, faces)
+    corner = (np.array([0.2, 0.0, 0.52]), 6, 0.01, "nearest vertex", 308)
+    placed = detect._lip_corners(gap, on_skin, {**slit, "2.4": corner}, up, gaze, 1.0)
+    assert 0.25 <= placed["2.4"][0][0] <= 0.27 and abs(placed["2.4"][0][1]) <= 0.01
+    assert np.isclose(placed["2.4"][0][2], 0.5)
     assert placed["2.4"][1:] == (6, 0.01, "lip fold", 308)
-    crease = Scene(*_lips(gap=False))
-    on_skin = np.ones(len(crease.faces), dtype=bool)
-    above = {"2.5": (np.array([-0.2, 0.02, 0.57]), 6, 0.01, "nearest vertex", 78)}
-    assert np.allclose(detect._lip_corners(crease, on_skin, above, up, gaze, 1.0)["2.5"][0],
+    vertices, faces, closed = _lips(gap=False)
+    crease = Scene(vertices, faces)
+    above = {**slit, "2.5": (np.array([-0.2, 0.01, 0.52]), 6, 0.01, "nearest vertex", 78)}
+    assert np.allclose(detect._lip_corners(crease, closed, above, up, gaze, 1.0)["2.5"][0],
                        [-0.2, 0.0, 0.5], atol=1e-6)
-    bulge = {"2.4": (np.array([0.2, 0.3, 0.65]), 6, 0.01, "nearest vertex", 308)}
-    assert detect._lip_corners(crease, on_skin, bulge, up, gaze, 1.0) == {}
-    far = {"2.4": (np.array([0.2, 0.0, 0.75]), 6, 0.01, "nearest vertex", 308)}
-    assert detect._lip_corners(gap, np.ones(len(gap.faces), dtype=bool), far, up, gaze,
-                               1.0) == {}  # a fold 0.25 behind is not this corner's
+    # the upper lip's bulge seen by a column half as tall: no fold
+    bulge = {**slit, "2.4": (np.array([0.2, 0.06, 0.53]), 6, 0.01, "nearest vertex", 308)}
+    assert detect._lip_corners(crease, closed, bulge, up, gaze, 0.5) == {}
+    far = {**slit, "2.4": (np.array([0.2, 0.0, 0.65]), 6, 0.01, "nearest vertex", 308)}
+    assert detect._lip_corners(gap, on_skin, far, up, gaze, 1.0) == {}
 
 
 def _eye(hole: bool = True):

@@ -146,7 +146,11 @@ NOSE_REACH = 0.25           # x eye-corner distance: the nose tip is the most fr
 #                             vertex this near the detected one (decision 017)
 NOSE_BASE_RAYS = 41         # rays along the chord nose tip - upper lip that find 9.15
 LIP_SLIT_RAYS = 81          # rays along the chord 8.1 - 8.2 that find the slit (0.2-0.3 % of
-#                             the eye-corner distance apart: a closed slit is a few rays wide)
+#                             the eye-corner distance apart: a closed slit is a few rays wide),
+#                             and along each column of CORNER_SPAN below (0.2 % apart)
+LIP_REACH = 0.1             # x eye-corner distance: how far a lip or eye point found by the
+#                             geometry may lie from the detected one (the moves measured were
+#                             0-4 %; decision 017, eighth round)
 CORNER_SPAN = 0.08          # x eye-corner distance: a column of rays through a detected inner
 #                             lip corner (or beside an outer eye corner) reaches this far above
 #                             and below it ...
@@ -173,7 +177,8 @@ class PointDiagnostics:
     spread: float       # median distance of those hits from their median, x eye-corner dist.
     offset: float       # from the combined point to the chosen vertex, x eye-corner distance
     snapped: str        # "nearest vertex" | "opening boundary" | "eye front pole" |
-    #                     "most frontal" (the nose tip) | "nose base" (9.15) | "ala"
+    #                     "most frontal" (the nose tip) | "nose base" (9.15) | "ala" |
+    #                     "lip slit" (2.2/2.3) | "lip fold" (2.4/2.5) | "eye end" (3.7/3.12)
 
 
 @dataclass(frozen=True)
@@ -630,22 +635,23 @@ def _place(scene: Scene, hits: _Hits, scale: float, up: np.ndarray,
     if gaze is not None and "9.3" in combined:
         combined["9.3"] = _nose_tip(scene.vertices, skin_vertices, combined["9.3"], gaze,
                                     NOSE_REACH * scale)
+    on_skin = tri_component == skin
     if gaze is not None and all(f in combined for f in ("9.15", "9.3", "8.1")):
-        combined["9.15"] = _nose_base(scene, tri_component == skin, combined, up, gaze)
+        combined["9.15"] = _nose_base(scene, on_skin, combined, up, gaze, outside=outside)
     if gaze is not None:
         for ala, base, side in (("9.1", "9.5", 1.0), ("9.2", "9.4", -1.0)):
             if all(f in combined for f in (ala, base, "9.15", "9.3")):
                 combined[ala] = _ala(scene.vertices, skin_vertices, combined, ala, base,
                                      side * np.cross(up, gaze), up, gaze, scale)
     if gaze is not None and all(f in combined for f in ("2.2", "2.3", "8.1", "8.2")):
-        slit = _lip_slit(scene, tri_component == skin, combined, up, gaze, scale)
+        slit = _lip_slit(scene, on_skin, combined, up, gaze, scale, outside=outside)
         combined.update(slit)
         if "2.2" in slit and "2.3" in slit:  # a mouth whose slit is seen: its corners' folds
-            combined.update(_lip_corners(scene, tri_component == skin, combined, up, gaze,
-                                         scale))
+            combined.update(_lip_corners(scene, on_skin, combined, up, gaze, scale,
+                                         outside=outside))
     if gaze is not None:
-        combined.update(_eye_outer_corners(scene, tri_component == skin, combined, up, gaze,
-                                           scale))
+        combined.update(_eye_outer_corners(scene, on_skin, combined, up, gaze, scale,
+                                           outside=outside))
     return _assign(scene, combined, component, skin_vertices, skin_tree, scale, up)
 
 
@@ -663,7 +669,7 @@ def _nose_tip(vertices: np.ndarray, skin: np.ndarray, placed: tuple, gaze: np.nd
 
 
 def _nose_base(scene: Scene, on_skin: np.ndarray, combined: dict, up: np.ndarray,
-               gaze: np.ndarray, rays: int = NOSE_BASE_RAYS) -> tuple:
+               gaze: np.ndarray, rays: int = NOSE_BASE_RAYS, *, outside: float = 1.0) -> tuple:
     """9.15 is the concave corner of the midline profile between the nose tip 9.3 and the
     upper lip 8.1 (subnasale; the rule the sample's points were derived by, docs/landmarks.md).
     Rays from the front and below (45 degrees: the corner faces that way) through the chord
@@ -680,8 +686,7 @@ def _nose_base(scene: Scene, on_skin: np.ndarray, combined: dict, up: np.ndarray
     direction = -(gaze - up) / np.linalg.norm(gaze - up)
     along = tip + np.outer(np.linspace(0.05, 0.95, rays), lip - tip)
     hits = scene.cast(along - direction * 2 * length, np.tile(direction, (rays, 1)))
-    ok = (hits.triangle >= 0) & (hits.facing > 0)
-    ok[ok] &= on_skin[hits.triangle[ok]]
+    ok = _landed(hits, on_skin, outside)
     if not ok.any():
         return placed
     rel = hits.point[ok] - tip
@@ -717,71 +722,95 @@ def _ala(vertices: np.ndarray, skin: np.ndarray, combined: dict, ala: str, base:
     return point[np.flatnonzero(near)[np.argmax(lateral[near])]], count, spread, "ala", index
 
 
+def _landed(hits, on_skin: np.ndarray, outside: float = 1.0) -> np.ndarray:
+    """Which rays met the skin from the outside (``outside``: -1 for a mesh wound inside out,
+    as _place finds it): not an eyeball, a tooth, the inside of the head, or nothing."""
+    landed = (hits.triangle >= 0) & (hits.facing * outside > 0)
+    landed[landed] &= on_skin[hits.triangle[landed]]
+    return landed
+
+
 def _lip_slit(scene: Scene, on_skin: np.ndarray, combined: dict, up: np.ndarray,
-              gaze: np.ndarray, scale: float, rays: int = LIP_SLIT_RAYS) -> dict:
+              gaze: np.ndarray, scale: float, rays: int = LIP_SLIT_RAYS, *,
+              outside: float = 1.0) -> dict:
     """2.2/2.3 are the middle points of the inner lip contours (MPEG-4): where the lips part or
     meet in the midline. MediaPipe's 13/14 lie on that line in the image, but a ray through
-    them lands on the lip's front face, 1-4 % of the eye-corner distance in front of it (the
-    identities). Rays from the front through the chord 8.1-8.2 find it: where one run of them
-    passes into the mouth (misses the skin or sees its inside), 2.2 is the upper edge of the
-    run and 2.3 the lower; where every ray lands (lips closed), the deepest hit is the slit,
-    within SLIT_DEPTH behind the chord. Each point keeps its detected sideways position (a
-    coarse mesh has no vertex on the midline) and takes the nearest skin vertex on its own
-    side of the slit. Nothing changes when the profile shows no single slit (decision 017)."""
-    top, bottom = combined["8.1"][0], combined["8.2"][0]
-    length = float(np.linalg.norm(bottom - top))
-    if length <= 0 or float((top - bottom) @ up) <= 0:
+    them lands on the lip's front face, up to 4 % of the eye-corner distance in front of it
+    (the identities). Rays from the front through the chord 8.1-8.2 find it (_slit_edges).
+    Each point keeps its detected sideways position (a coarse mesh has no vertex on the
+    midline) and takes the nearest skin vertex on its own side of the slit, within LIP_REACH
+    of the detected point. On lips welded along one crease row both cannot have it (each FDP
+    is its own vertex): one takes the next row."""
+    found = _slit_edges(scene, on_skin, combined["8.1"][0], combined["8.2"][0], up, gaze,
+                        scale, rays, outside)
+    if found is None:
         return {}
-    chord = (bottom - top) / length
-    along = top + np.outer(np.linspace(0.05, 0.95, rays), bottom - top)
-    hits = scene.cast(along + gaze * 2 * length, np.tile(-gaze, (rays, 1)))
-    landed = (hits.triangle >= 0) & (hits.facing > 0)
-    landed[landed] &= on_skin[hits.triangle[landed]]
-    if not (landed[0] and landed[-1]):
-        return {}
-    if landed.all():
-        rel = hits.point - top
-        across = rel - np.outer(rel @ chord, chord)
-        outward = gaze - chord * float(gaze @ chord)
-        depth = -(across @ (outward / np.linalg.norm(outward)))
-        deepest = int(np.argmax(depth))
-        if not 0.01 * length < depth[deepest] <= SLIT_DEPTH * scale:
-            return {}
-        edges = {"2.2": hits.point[deepest], "2.3": hits.point[deepest]}
-        slit = hits.point[deepest]
-    else:
-        missed = np.flatnonzero(~landed)
-        if len(missed) != missed[-1] - missed[0] + 1:
-            return {}  # more than one run into the mouth: teeth or a tongue between the lips
-        edges = {"2.2": hits.point[missed[0] - 1], "2.3": hits.point[missed[-1] + 1]}
-        slit = along[(missed[0] + missed[-1]) // 2]
+    edges, slit = found
     sideways = np.cross(up, gaze)
     sideways /= np.linalg.norm(sideways)
     skin = np.unique(scene.faces[on_skin])
+    height = (scene.vertices[skin] - slit) @ up
     placed = {}
     for fdp, sign in (("2.2", 1.0), ("2.3", -1.0)):
         centre, count, spread, _, index = combined[fdp]
         target = edges[fdp] + sideways * float((centre - edges[fdp]) @ sideways)
-        # a crease row belongs to both sides
-        side = skin[sign * ((scene.vertices[skin] - slit) @ up) >= -1e-6 * scale]
+        side = skin[sign * height >= -1e-6 * scale]  # a crease row belongs to both sides
         if not len(side):
             continue
         vertex = side[np.argmin(np.linalg.norm(scene.vertices[side] - target, axis=1))]
-        if np.linalg.norm(scene.vertices[vertex] - centre) <= NOSE_REACH * scale:
+        if np.linalg.norm(scene.vertices[vertex] - centre) <= LIP_REACH * scale:
             placed[fdp] = (scene.vertices[vertex], count, spread, "lip slit", index)
     return placed
 
 
+def _slit_edges(scene: Scene, on_skin: np.ndarray, top: np.ndarray, bottom: np.ndarray,
+                up: np.ndarray, gaze: np.ndarray, scale: float, rays: int, outside: float):
+    """The slit between the lips on the chord ``top``-``bottom`` (8.1-8.2), seen from the
+    front: ({"2.2": upper edge, "2.3": lower edge}, the slit's point), or None. Where one run
+    of rays passes into the mouth (misses the skin: teeth and tongue are other meshes, or it
+    sees the skin's inside) the edges are the hits either side of it; where every ray lands
+    (lips closed) both are the deepest hit. Either must lie more than 1 % of the chord and at
+    most SLIT_DEPTH behind the chord (not the back of a mouth cavity that is part of the
+    skin). None for lips upside down, an end of the chord off the skin, or more than one run
+    (skin between the lips)."""
+    length = float(np.linalg.norm(bottom - top))
+    if length <= 0 or float((top - bottom) @ up) <= 0:
+        return None
+    chord = (bottom - top) / length
+    along = top + np.outer(np.linspace(0.05, 0.95, rays), bottom - top)
+    hits = scene.cast(along + gaze * 2 * length, np.tile(-gaze, (rays, 1)))  # from in front
+    landed = _landed(hits, on_skin, outside)
+    if not (landed[0] and landed[-1]):
+        return None
+    rel = hits.point - top
+    across = rel - np.outer(rel @ chord, chord)
+    outward = gaze - chord * float(gaze @ chord)
+    depth = -(across @ (outward / np.linalg.norm(outward)))  # behind the chord
+    missed = np.flatnonzero(~landed)
+    if not len(missed):
+        deepest = int(np.argmax(depth))
+        upper = lower = deepest
+        slit = hits.point[deepest]
+    elif len(missed) == missed[-1] - missed[0] + 1:
+        upper, lower = missed[0] - 1, missed[-1] + 1
+        slit = along[(missed[0] + missed[-1]) // 2]
+    else:
+        return None
+    if not all(0.01 * length < depth[i] <= SLIT_DEPTH * scale for i in (upper, lower)):
+        return None
+    return {"2.2": hits.point[upper], "2.3": hits.point[lower]}, slit
+
+
 def _column(scene: Scene, on_skin: np.ndarray, point: np.ndarray, up: np.ndarray,
-            gaze: np.ndarray, scale: float, rays: int):
+            gaze: np.ndarray, scale: float, rays: int, outside: float = 1.0):
     """A vertical column of rays from the front through ``point``, CORNER_SPAN above and below
-    it: (hits, which landed on the skin's outside, the one run of rays that did not or None).
-    None for the whole answer when an end of the column missed or more than one run did (the
-    column is not across a single opening)."""
+    it: (hits, the first and last ray of the one run that did not land on the skin, or None
+    when all did). None for the whole answer when an end of the column missed or more than one
+    run did (the column is not across a single opening)."""
     span = np.linspace(-CORNER_SPAN, CORNER_SPAN, rays) * scale
+    # from one eye-corner distance in front of the point, far outside any lip or lid
     hits = scene.cast(point + gaze * scale + np.outer(span, up), np.tile(-gaze, (rays, 1)))
-    landed = (hits.triangle >= 0) & (hits.facing > 0)
-    landed[landed] &= on_skin[hits.triangle[landed]]
+    landed = _landed(hits, on_skin, outside)
     missed = np.flatnonzero(~landed)
     if not (landed[0] and landed[-1]) or (len(missed) and
                                           len(missed) != missed[-1] - missed[0] + 1):
@@ -790,39 +819,47 @@ def _column(scene: Scene, on_skin: np.ndarray, point: np.ndarray, up: np.ndarray
 
 
 def _lip_corners(scene: Scene, on_skin: np.ndarray, combined: dict, up: np.ndarray,
-                 gaze: np.ndarray, scale: float, rays: int = LIP_SLIT_RAYS) -> dict:
+                 gaze: np.ndarray, scale: float, rays: int = LIP_SLIT_RAYS, *,
+                 outside: float = 1.0) -> dict:
     """2.4/2.5, the inner lip contour's corners, lie in the fold where the lips meet; the rays
-    through MediaPipe's 308/78 meet the lips first, 1-3 % of the eye-corner distance in front
-    of it (the fourth round of decision 017). A column of rays from the front through the
-    detected corner (_column) finds the fold: the middle of a run that passes into the mouth,
-    or else the deepest hit of the column's middle half if it is LIP_CORNER_FOLD deeper than
-    the column's ends. The skin vertex nearest it is then taken (_assign); a corner with no
-    fold within 0.1 D stays as detected."""
+    through MediaPipe's 308/78 meet the lips first, up to 3 % of the eye-corner distance in
+    front of it (decision 017, eighth round). A column of rays from the front through the
+    detected corner (_column) finds the fold: the deepest hit of the column's middle half if
+    it is LIP_CORNER_FOLD deeper than the column's ends. Where the column passes into an open
+    mouth the lips do not meet there yet: columns further out along the mouth (from the slit
+    2.2-2.3 through the corner), 1 % of the eye-corner distance apart, are tried until one is
+    closed. The skin vertex nearest the fold is then taken (_assign); a corner with no fold
+    within LIP_REACH stays as detected."""
     placed = {}
     middle = slice(rays // 4, rays - rays // 4)
+    slit = (combined["2.2"][0] + combined["2.3"][0]) / 2
     for fdp in ("2.4", "2.5"):
         if fdp not in combined:
             continue
         centre, count, spread, _, index = combined[fdp]
-        column = _column(scene, on_skin, centre, up, gaze, scale, rays)
-        if column is None:
+        out = (centre - slit) - gaze * float((centre - slit) @ gaze)
+        out /= max(float(np.linalg.norm(out)), 1e-12)
+        for step in np.arange(0.0, LIP_REACH + 1e-9, 0.01):
+            point = centre + out * step * scale
+            column = _column(scene, on_skin, point, up, gaze, scale, rays, outside)
+            if column is None or column[1] is None:
+                break
+        if column is None or column[1] is not None:
+            continue  # off the lips, or open all the way
+        hits = column[0]
+        depth = -((hits.point - point) @ gaze)
+        deepest = middle.start + int(np.argmax(depth[middle]))
+        if depth[deepest] - max(depth[0], depth[-1]) <= LIP_CORNER_FOLD * scale:
             continue
-        hits, run = column
-        if run is not None:
-            fold = (hits.point[run[0] - 1] + hits.point[run[1] + 1]) / 2
-        else:
-            depth = -((hits.point - centre) @ gaze)
-            deepest = middle.start + int(np.argmax(depth[middle]))
-            if depth[deepest] - max(depth[0], depth[-1]) <= LIP_CORNER_FOLD * scale:
-                continue
-            fold = hits.point[deepest]
-        if np.linalg.norm(fold - centre) <= 0.1 * scale:
+        fold = hits.point[deepest]
+        if np.linalg.norm(fold - centre) <= LIP_REACH * scale:
             placed[fdp] = (fold, count, spread, "lip fold", index)
     return placed
 
 
 def _eye_outer_corners(scene: Scene, on_skin: np.ndarray, combined: dict, up: np.ndarray,
-                       gaze: np.ndarray, scale: float, rays: int = LIP_SLIT_RAYS) -> dict:
+                       gaze: np.ndarray, scale: float, rays: int = LIP_SLIT_RAYS, *,
+                       outside: float = 1.0) -> dict:
     """3.7/3.12, the outer eye corners, are where the lids meet at the lateral end of the eye
     opening (ICT's are on the lid-margin ring, docs/landmarks.md); MediaPipe's 263/33 rays land
     up to 2 % of the eye-corner distance beside it. Columns of rays (_column) are cast at
@@ -830,8 +867,8 @@ def _eye_outer_corners(scene: Scene, on_skin: np.ndarray, combined: dict, up: np
     is the middle of the last column, going out, whose rays pass into the opening (onto an
     eyeball or through a hole). Eyes closed over by the mesh (MediaPipe's face) or open onto
     skin (a socket) show no such column and keep their points, as does a corner farther than
-    0.1 D. The inner corners keep theirs: the medial canthus lies on the skin medial of the
-    opening's end (docs/landmarks.md), and moving them too was worse (decision 017)."""
+    LIP_REACH. The inner corners keep theirs: the medial canthus lies on the skin medial of
+    the opening's end (docs/landmarks.md), and moving them too was worse (decision 017)."""
     placed = {}
     for outer, inner in _EYES:
         if outer not in combined or inner not in combined:
@@ -840,13 +877,13 @@ def _eye_outer_corners(scene: Scene, on_skin: np.ndarray, combined: dict, up: np
         end = None
         for step in EYE_END_STEPS:
             column = _column(scene, on_skin, start + step * (corner - start), up, gaze, scale,
-                             rays)
+                             rays, outside)
             if column is None or (column[1] is None and end is not None):
                 break  # off the eye, or past the opening's end
             if column[1] is not None:
                 hits, run = column
                 end = (hits.point[run[0] - 1] + hits.point[run[1] + 1]) / 2
-        if end is not None and np.linalg.norm(end - corner) <= 0.1 * scale:
+        if end is not None and np.linalg.norm(end - corner) <= LIP_REACH * scale:
             _, count, spread, _, index = combined[outer]
             placed[outer] = (end, count, spread, "eye end", index)
     return placed
