@@ -408,3 +408,38 @@ def test_an_outer_eye_corner_is_the_lateral_end_of_the_eye_opening():
     points, diagnostics, _ = detect._place(scene, _hits_at(scene, [rays] * 3), 1.0, up, gaze)
     assert diagnostics["3.7"].snapped == "eye end"
     assert abs(scene.vertices[points["3.7"]][0] - 0.75) < 0.02
+
+
+def test_the_lid_mid_points_are_the_edges_of_the_eye_opening_above_and_below_them():
+    """A column of rays through the middle of the detected upper and lower lid points passes
+    onto the eyeball between the lid margins: each point takes the opening's rim vertex on its
+    own side, keeping its sideways position, whether it was detected on the lid or inside the
+    opening; a closed eye leaves them as detected."""
+    from fmc_pipeline.landmarks.render import Scene
+
+    up, gaze = np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0])
+    vertices, faces, on_skin = _eye()
+    scene = Scene(vertices, faces)
+    skin_faces = faces[on_skin]
+    edges = np.sort(np.concatenate([skin_faces[:, [0, 1]], skin_faces[:, [1, 2]],
+                                    skin_faces[:, [2, 0]]]), axis=1)
+    unique, uses = np.unique(edges, axis=0, return_counts=True)
+    rim = set(unique[uses == 1].ravel().tolist())  # the opening's boundary (and the outline)
+    combined = {"3.1": (np.array([0.52, 0.07, 0.0]), 9, 0.0, "nearest vertex", 386),
+                "3.3": (np.array([0.52, -0.03, 0.0]), 8, 0.0, "opening boundary", 374)}
+    placed = detect._lid_edges(scene, on_skin, combined, up, gaze, 1.0)
+    upper, lower = placed["3.1"][0], placed["3.3"][0]
+    assert np.isclose(upper[0], 0.52) and np.isclose(lower[0], 0.52)
+    assert 0.0 < upper[1] < 0.07 and -0.07 < lower[1] < 0.0
+    for point in (upper, lower):
+        assert int(np.flatnonzero(np.all(np.isclose(vertices, point), axis=1))[0]) in rim
+    assert placed["3.1"][1:] == (9, 0.0, "lid edge", 386)
+    assert placed["3.3"][1:] == (8, 0.0, "lid edge", 374)
+    closed_vertices, closed_faces, closed_skin = _eye(hole=False)
+    assert detect._lid_edges(Scene(closed_vertices, closed_faces), closed_skin, combined, up,
+                             gaze, 1.0) == {}
+    # and _place applies it
+    rays = {detect._RAY["3.1"]: (0.52, 0.07), detect._RAY["3.3"]: (0.52, -0.03)}
+    points, diagnostics, _ = detect._place(scene, _hits_at(scene, [rays] * 3), 1.0, up, gaze)
+    assert diagnostics["3.1"].snapped == diagnostics["3.3"].snapped == "lid edge"
+    assert np.allclose(vertices[points["3.1"]], upper)

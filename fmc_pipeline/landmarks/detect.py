@@ -33,7 +33,8 @@ eye-corner distance, with misses over the openings):
    widest point of the nose in front of its base, the inner-lip mid-points (2.2/2.3) the edges
    of the slit in the midline profile between the outer lip mid-points, the inner-lip corners
    (2.4/2.5) the fold in a column of rays through the detected corner, the outer eye corners
-   (3.7/3.12) the lateral end of the eye opening; the jaw corners
+   (3.7/3.12) the lateral end of the eye opening and the lids' mid-points (3.1-3.4) its edges;
+   the jaw corners
    (2.13/2.14, on the outline) are not detected. Eye and inner-lip points whose rays mostly
    pass through an opening of the mesh take the opening's boundary beside those rays, pooled
    with the views that landed on the skin (one view more or less then moves the point a
@@ -161,6 +162,7 @@ LIP_CORNER_FOLD = 0.01      # ... and finds a lip fold there if it is this much 
 # outer one (0.0125 of an eye's width is about 0.4 % of the eye-corner distance).
 EYE_END_STEPS = tuple(np.round(np.arange(0.6, 1.30001, 0.0125), 4))
 _EYES = (("3.7", "3.11"), ("3.12", "3.8"))  # (outer, inner) corner of the face's left, right eye
+_LIDS = (("3.1", "3.3"), ("3.2", "3.4"))    # (upper, lower) lid mid-point of the left, right eye
 ALA_REACH = 0.25            # x eye-corner distance: the ala (9.1/9.2) is searched this near
 #                             the detected point ...
 ALA_SLACK = 0.02            # ... and no more than this lateral of it (decision 017)
@@ -178,7 +180,8 @@ class PointDiagnostics:
     offset: float       # from the combined point to the chosen vertex, x eye-corner distance
     snapped: str        # "nearest vertex" | "opening boundary" | "eye front pole" |
     #                     "most frontal" (the nose tip) | "nose base" (9.15) | "ala" |
-    #                     "lip slit" (2.2/2.3) | "lip fold" (2.4/2.5) | "eye end" (3.7/3.12)
+    #                     "lip slit" (2.2/2.3) | "lip fold" (2.4/2.5) | "eye end" (3.7/3.12) |
+    #                     "lid edge" (3.1-3.4)
 
 
 @dataclass(frozen=True)
@@ -652,6 +655,7 @@ def _place(scene: Scene, hits: _Hits, scale: float, up: np.ndarray,
     if gaze is not None:
         combined.update(_eye_outer_corners(scene, on_skin, combined, up, gaze, scale,
                                            outside=outside))
+        combined.update(_lid_edges(scene, on_skin, combined, up, gaze, scale, outside=outside))
     return _assign(scene, combined, component, skin_vertices, skin_tree, scale, up)
 
 
@@ -886,6 +890,47 @@ def _eye_outer_corners(scene: Scene, on_skin: np.ndarray, combined: dict, up: np
         if end is not None and np.linalg.norm(end - corner) <= LIP_REACH * scale:
             _, count, spread, _, index = combined[outer]
             placed[outer] = (end, count, spread, "eye end", index)
+    return placed
+
+
+def _lid_edges(scene: Scene, on_skin: np.ndarray, combined: dict, up: np.ndarray,
+               gaze: np.ndarray, scale: float, rays: int = LIP_SLIT_RAYS, *,
+               outside: float = 1.0) -> dict:
+    """3.1-3.4, the lids' mid-points, are on the lid margins: the edges of the eye opening.
+    As for the lips (_lip_slit), a column of rays from the front through the middle of the
+    detected upper and lower point (_column) finds them: the hits just above and below the run
+    that passes into the opening (onto the eyeball), each no more than SLIT_DEPTH behind the
+    column's front end. Each point keeps its detected sideways position and takes the nearest
+    skin vertex on its own side of the opening, within LIP_REACH. Eyes closed over by the mesh
+    or open onto the skin of a socket show no run and keep their points."""
+    sideways = np.cross(up, gaze)
+    sideways /= np.linalg.norm(sideways)
+    skin = np.unique(scene.faces[on_skin])
+    placed = {}
+    for upper, lower in _LIDS:
+        if upper not in combined or lower not in combined:
+            continue
+        middle = (combined[upper][0] + combined[lower][0]) / 2
+        column = _column(scene, on_skin, middle, up, gaze, scale, rays, outside)
+        if column is None or column[1] is None:
+            continue
+        hits, (first, last) = column  # the rays run from below the point to above it
+        depth = -((hits.point - middle) @ gaze)
+        front = min(depth[0], depth[-1])
+        edges = {upper: hits.point[last + 1], lower: hits.point[first - 1]}
+        if max(depth[last + 1], depth[first - 1]) - front > SLIT_DEPTH * scale:
+            continue
+        cut = float((edges[upper] + edges[lower]) @ up) / 2
+        height = scene.vertices[skin] @ up - cut
+        for fdp, sign in ((upper, 1.0), (lower, -1.0)):
+            centre, count, spread, _, index = combined[fdp]
+            target = edges[fdp] + sideways * float((centre - edges[fdp]) @ sideways)
+            side = skin[sign * height >= 0]
+            if not len(side):
+                continue
+            vertex = side[np.argmin(np.linalg.norm(scene.vertices[side] - target, axis=1))]
+            if np.linalg.norm(scene.vertices[vertex] - centre) <= LIP_REACH * scale:
+                placed[fdp] = (scene.vertices[vertex], count, spread, "lid edge", index)
     return placed
 
 
