@@ -63,7 +63,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from ..errors import AssetError, DetectorUnavailable, FmcError
-from .render import Camera, Scene
+from .render import Camera, Hits, Scene
 
 Progress = Callable[[str, int, int], None]
 # What a landmarks file's "detected_by" says of the points placed here (model.Landmarks).
@@ -673,7 +673,7 @@ def _nose_tip(vertices: np.ndarray, skin: np.ndarray, placed: tuple, gaze: np.nd
 
 
 def _nose_base(scene: Scene, on_skin: np.ndarray, combined: dict, up: np.ndarray,
-               gaze: np.ndarray, rays: int = NOSE_BASE_RAYS, *, outside: float = 1.0) -> tuple:
+               gaze: np.ndarray, rays: int = NOSE_BASE_RAYS, *, outside: float) -> tuple:
     """9.15 is the concave corner of the midline profile between the nose tip 9.3 and the
     upper lip 8.1 (subnasale; the rule the sample's points were derived by, docs/landmarks.md).
     Rays from the front and below (45 degrees: the corner faces that way) through the chord
@@ -690,7 +690,7 @@ def _nose_base(scene: Scene, on_skin: np.ndarray, combined: dict, up: np.ndarray
     direction = -(gaze - up) / np.linalg.norm(gaze - up)
     along = tip + np.outer(np.linspace(0.05, 0.95, rays), lip - tip)
     hits = scene.cast(along - direction * 2 * length, np.tile(direction, (rays, 1)))
-    ok = _landed(hits, on_skin, outside)
+    ok = _landed(hits, on_skin, outside=outside)
     if not ok.any():
         return placed
     rel = hits.point[ok] - tip
@@ -726,7 +726,7 @@ def _ala(vertices: np.ndarray, skin: np.ndarray, combined: dict, ala: str, base:
     return point[np.flatnonzero(near)[np.argmax(lateral[near])]], count, spread, "ala", index
 
 
-def _landed(hits, on_skin: np.ndarray, outside: float = 1.0) -> np.ndarray:
+def _landed(hits: Hits, on_skin: np.ndarray, *, outside: float) -> np.ndarray:
     """Which rays met the skin from the outside (``outside``: -1 for a mesh wound inside out,
     as _place finds it): not an eyeball, a tooth, the inside of the head, or nothing."""
     landed = (hits.triangle >= 0) & (hits.facing * outside > 0)
@@ -736,7 +736,7 @@ def _landed(hits, on_skin: np.ndarray, outside: float = 1.0) -> np.ndarray:
 
 def _lip_slit(scene: Scene, on_skin: np.ndarray, combined: dict, up: np.ndarray,
               gaze: np.ndarray, scale: float, rays: int = LIP_SLIT_RAYS, *,
-              outside: float = 1.0) -> dict:
+              outside: float) -> dict:
     """2.2/2.3 are the middle points of the inner lip contours (MPEG-4): where the lips part or
     meet in the midline. MediaPipe's 13/14 lie on that line in the image, but a ray through
     them lands on the lip's front face, up to 4 % of the eye-corner distance in front of it
@@ -746,7 +746,7 @@ def _lip_slit(scene: Scene, on_skin: np.ndarray, combined: dict, up: np.ndarray,
     of the detected point. On lips welded along one crease row both cannot have it (each FDP
     is its own vertex): one takes the next row."""
     found = _slit_edges(scene, on_skin, combined["8.1"][0], combined["8.2"][0], up, gaze,
-                        scale, rays, outside)
+                        scale, rays, outside=outside)
     if found is None:
         return {}
     edges, slit = found
@@ -783,7 +783,7 @@ def _slit_edges(scene: Scene, on_skin: np.ndarray, top: np.ndarray, bottom: np.n
     chord = (bottom - top) / length
     along = top + np.outer(np.linspace(0.05, 0.95, rays), bottom - top)
     hits = scene.cast(along + gaze * 2 * length, np.tile(-gaze, (rays, 1)))  # from in front
-    landed = _landed(hits, on_skin, outside)
+    landed = _landed(hits, on_skin, outside=outside)
     if not (landed[0] and landed[-1]):
         return None
     rel = hits.point - top
@@ -806,7 +806,7 @@ def _slit_edges(scene: Scene, on_skin: np.ndarray, top: np.ndarray, bottom: np.n
 
 
 def _column(scene: Scene, on_skin: np.ndarray, point: np.ndarray, up: np.ndarray,
-            gaze: np.ndarray, scale: float, rays: int, outside: float = 1.0):
+            gaze: np.ndarray, scale: float, rays: int, *, outside: float):
     """A vertical column of rays from the front through ``point``, CORNER_SPAN above and below
     it: (hits, the first and last ray of the one run that did not land on the skin, or None
     when all did). None for the whole answer when an end of the column missed or more than one
@@ -814,7 +814,7 @@ def _column(scene: Scene, on_skin: np.ndarray, point: np.ndarray, up: np.ndarray
     span = np.linspace(-CORNER_SPAN, CORNER_SPAN, rays) * scale
     # from one eye-corner distance in front of the point, far outside any lip or lid
     hits = scene.cast(point + gaze * scale + np.outer(span, up), np.tile(-gaze, (rays, 1)))
-    landed = _landed(hits, on_skin, outside)
+    landed = _landed(hits, on_skin, outside=outside)
     missed = np.flatnonzero(~landed)
     if not (landed[0] and landed[-1]) or (len(missed) and
                                           len(missed) != missed[-1] - missed[0] + 1):
@@ -824,7 +824,7 @@ def _column(scene: Scene, on_skin: np.ndarray, point: np.ndarray, up: np.ndarray
 
 def _lip_corners(scene: Scene, on_skin: np.ndarray, combined: dict, up: np.ndarray,
                  gaze: np.ndarray, scale: float, rays: int = LIP_SLIT_RAYS, *,
-                 outside: float = 1.0) -> dict:
+                 outside: float) -> dict:
     """2.4/2.5, the inner lip contour's corners, lie in the fold where the lips meet; the rays
     through MediaPipe's 308/78 meet the lips first, up to 3 % of the eye-corner distance in
     front of it (decision 017, eighth round). A column of rays from the front through the
@@ -845,7 +845,7 @@ def _lip_corners(scene: Scene, on_skin: np.ndarray, combined: dict, up: np.ndarr
         out /= max(float(np.linalg.norm(out)), 1e-12)
         for step in np.arange(0.0, LIP_REACH + 1e-9, 0.01):
             point = centre + out * step * scale
-            column = _column(scene, on_skin, point, up, gaze, scale, rays, outside)
+            column = _column(scene, on_skin, point, up, gaze, scale, rays, outside=outside)
             if column is None or column[1] is None:
                 break
         if column is None or column[1] is not None:
@@ -863,16 +863,18 @@ def _lip_corners(scene: Scene, on_skin: np.ndarray, combined: dict, up: np.ndarr
 
 def _eye_outer_corners(scene: Scene, on_skin: np.ndarray, combined: dict, up: np.ndarray,
                        gaze: np.ndarray, scale: float, rays: int = LIP_SLIT_RAYS, *,
-                       outside: float = 1.0) -> dict:
+                       outside: float) -> dict:
     """3.7/3.12, the outer eye corners, are where the lids meet at the lateral end of the eye
     opening (ICT's are on the lid-margin ring, docs/landmarks.md); MediaPipe's 263/33 rays land
-    up to 2 % of the eye-corner distance beside it. Columns of rays (_column) are cast at
+    up to 5 % of the eye-corner distance beside it. Columns of rays (_column) are cast at
     EYE_END_STEPS of the way from the inner corner through the detected outer one; the corner
     is the middle of the last column, going out, whose rays pass into the opening (onto an
-    eyeball or through a hole). Eyes closed over by the mesh (MediaPipe's face) or open onto
-    skin (a socket) show no such column and keep their points, as does a corner farther than
-    LIP_REACH. The inner corners keep theirs: the medial canthus lies on the skin medial of
-    the opening's end (docs/landmarks.md), and moving them too was worse (decision 017)."""
+    eyeball or through a hole), if the next one is closed. An end not seen keeps the point:
+    eyes closed over by the mesh (MediaPipe's face), a column not across a single opening
+    (lashes or an occlusion mesh over it, as on ICT's full head), an opening still open at the
+    last step, or a corner farther than LIP_REACH. The inner corners keep theirs: the medial
+    canthus lies on the skin medial of the opening's end (docs/landmarks.md), and moving them
+    too was worse (decision 017)."""
     placed = {}
     for outer, inner in _EYES:
         if outer not in combined or inner not in combined:
@@ -881,12 +883,18 @@ def _eye_outer_corners(scene: Scene, on_skin: np.ndarray, combined: dict, up: np
         end = None
         for step in EYE_END_STEPS:
             column = _column(scene, on_skin, start + step * (corner - start), up, gaze, scale,
-                             rays, outside)
-            if column is None or (column[1] is None and end is not None):
-                break  # off the eye, or past the opening's end
-            if column[1] is not None:
-                hits, run = column
-                end = (hits.point[run[0] - 1] + hits.point[run[1] + 1]) / 2
+                             rays, outside=outside)
+            if column is None:  # not across a single opening (a lash, a lid's edge): unseen
+                end = None
+                break
+            if column[1] is None:
+                if end is not None:
+                    break  # the opening's end, seen: the first closed column after open ones
+                continue
+            hits, run = column
+            end = (hits.point[run[0] - 1] + hits.point[run[1] + 1]) / 2
+        else:
+            end = None  # still open at the last step: the end was not seen
         if end is not None and np.linalg.norm(end - corner) <= LIP_REACH * scale:
             _, count, spread, _, index = combined[outer]
             placed[outer] = (end, count, spread, "eye end", index)
@@ -895,14 +903,15 @@ def _eye_outer_corners(scene: Scene, on_skin: np.ndarray, combined: dict, up: np
 
 def _lid_edges(scene: Scene, on_skin: np.ndarray, combined: dict, up: np.ndarray,
                gaze: np.ndarray, scale: float, rays: int = LIP_SLIT_RAYS, *,
-               outside: float = 1.0) -> dict:
+               outside: float) -> dict:
     """3.1-3.4, the lids' mid-points, are on the lid margins: the edges of the eye opening.
     As for the lips (_lip_slit), a column of rays from the front through the middle of the
     detected upper and lower point (_column) finds them: the hits just above and below the run
     that passes into the opening (onto the eyeball), each no more than SLIT_DEPTH behind the
     column's front end. Each point keeps its detected sideways position and takes the nearest
-    skin vertex on its own side of the opening, within LIP_REACH. Eyes closed over by the mesh
-    or open onto the skin of a socket show no run and keep their points."""
+    skin vertex on its own side of the opening, within LIP_REACH. Eyes closed over by the mesh,
+    or a column not across a single opening (lashes or an occlusion mesh over it), keep their
+    points."""
     sideways = np.cross(up, gaze)
     sideways /= np.linalg.norm(sideways)
     skin = np.unique(scene.faces[on_skin])
@@ -911,7 +920,7 @@ def _lid_edges(scene: Scene, on_skin: np.ndarray, combined: dict, up: np.ndarray
         if upper not in combined or lower not in combined:
             continue
         middle = (combined[upper][0] + combined[lower][0]) / 2
-        column = _column(scene, on_skin, middle, up, gaze, scale, rays, outside)
+        column = _column(scene, on_skin, middle, up, gaze, scale, rays, outside=outside)
         if column is None or column[1] is None:
             continue
         hits, (first, last) = column  # the rays run from below the point to above it
