@@ -750,20 +750,31 @@ def _lip_slit(scene: Scene, on_skin: np.ndarray, combined: dict, up: np.ndarray,
     if found is None:
         return {}
     edges, slit = found
+    skin = np.unique(scene.faces[on_skin])
+    return _edge_vertices(scene, skin, float(slit @ up), combined, edges,
+                          {"2.2": 1.0, "2.3": -1.0}, up, gaze, scale, "lip slit")
+
+
+def _edge_vertices(scene: Scene, skin: np.ndarray, cut: float, combined: dict, edges: dict,
+                   sides: dict, up: np.ndarray, gaze: np.ndarray, scale: float,
+                   how: str) -> dict:
+    """Each FDP of ``sides`` (+1: above the height ``cut``, -1: below it) keeps its detected
+    sideways position on its edge point (a coarse mesh has no vertex under the column or on the
+    midline) and takes the nearest skin vertex on its own side, within LIP_REACH of the
+    detected point; a vertex on the cut (a crease row) belongs to both sides."""
     sideways = np.cross(up, gaze)
     sideways /= np.linalg.norm(sideways)
-    skin = np.unique(scene.faces[on_skin])
-    height = (scene.vertices[skin] - slit) @ up
+    height = scene.vertices[skin] @ up - cut
     placed = {}
-    for fdp, sign in (("2.2", 1.0), ("2.3", -1.0)):
+    for fdp, sign in sides.items():
         centre, count, spread, _, index = combined[fdp]
         target = edges[fdp] + sideways * float((centre - edges[fdp]) @ sideways)
-        side = skin[sign * height >= -1e-6 * scale]  # a crease row belongs to both sides
+        side = skin[sign * height >= -1e-6 * scale]
         if not len(side):
             continue
         vertex = side[np.argmin(np.linalg.norm(scene.vertices[side] - target, axis=1))]
         if np.linalg.norm(scene.vertices[vertex] - centre) <= LIP_REACH * scale:
-            placed[fdp] = (scene.vertices[vertex], count, spread, "lip slit", index)
+            placed[fdp] = (scene.vertices[vertex], count, spread, how, index)
     return placed
 
 
@@ -912,8 +923,6 @@ def _lid_edges(scene: Scene, on_skin: np.ndarray, combined: dict, up: np.ndarray
     skin vertex on its own side of the opening, within LIP_REACH. Eyes closed over by the mesh,
     or a column not across a single opening (lashes or an occlusion mesh over it), keep their
     points."""
-    sideways = np.cross(up, gaze)
-    sideways /= np.linalg.norm(sideways)
     skin = np.unique(scene.faces[on_skin])
     placed = {}
     for upper, lower in _LIDS:
@@ -930,16 +939,8 @@ def _lid_edges(scene: Scene, on_skin: np.ndarray, combined: dict, up: np.ndarray
         if max(depth[last + 1], depth[first - 1]) - front > SLIT_DEPTH * scale:
             continue
         cut = float((edges[upper] + edges[lower]) @ up) / 2
-        height = scene.vertices[skin] @ up - cut
-        for fdp, sign in ((upper, 1.0), (lower, -1.0)):
-            centre, count, spread, _, index = combined[fdp]
-            target = edges[fdp] + sideways * float((centre - edges[fdp]) @ sideways)
-            side = skin[sign * height >= 0]
-            if not len(side):
-                continue
-            vertex = side[np.argmin(np.linalg.norm(scene.vertices[side] - target, axis=1))]
-            if np.linalg.norm(scene.vertices[vertex] - centre) <= LIP_REACH * scale:
-                placed[fdp] = (scene.vertices[vertex], count, spread, "lid edge", index)
+        placed.update(_edge_vertices(scene, skin, cut, combined, edges,
+                                     {upper: 1.0, lower: -1.0}, up, gaze, scale, "lid edge"))
     return placed
 
 
