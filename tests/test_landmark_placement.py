@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from fmc_pipeline.landmarks import detect
+from fmc_pipeline.landmarks import detect, rules
 from fmc_pipeline.landmarks.render import Camera
 
 
@@ -22,12 +22,12 @@ def test_the_nose_tip_is_the_most_frontal_skin_vertex_within_reach():
     points[:, 2] = bump + far  # a higher bump 1.3 away must not be taken
     skin = np.arange(len(points))
     placed = (np.array([0.05, 0.05, 0.8]), 5, 0.01, "nearest vertex", 4)
-    tip, count, spread, how, index = detect._nose_tip(points, skin, placed,
+    tip, count, spread, how, index = rules.nose_tip(points, skin, placed,
                                                       np.array([0.0, 0.0, 1.0]), 0.5)
     assert np.allclose(tip, [0.2, -0.1, 1.0], atol=1e-9)
     assert (count, spread, how, index) == (5, 0.01, "most frontal", 4)
     # nothing within reach: the detected point stays
-    assert detect._nose_tip(points, skin, (np.array([5.0, 5.0, 0.0]), 1, 0.0, "x", 4),
+    assert rules.nose_tip(points, skin, (np.array([5.0, 5.0, 0.0]), 1, 0.0, "x", 4),
                             np.array([0.0, 0.0, 1.0]), 0.5)[3] == "x"
 
 
@@ -162,14 +162,14 @@ def test_the_nose_base_is_the_deepest_point_behind_the_chord_from_nose_tip_to_up
                 "8.1": (np.array([0.0, 0.0, 0.8]), 9, 0.0, "nearest vertex", 0),
                 "9.15": (np.array([0.0, 0.35, 0.85]), 7, 0.01, "nearest vertex", 2)}
     on_skin = np.ones(len(scene.faces), dtype=bool)
-    point, count, spread, how, index = detect._nose_base(scene, on_skin, combined, up, gaze,
+    point, count, spread, how, index = rules.nose_base(scene, on_skin, combined, up, gaze,
                                                          outside=1.0)
     assert np.allclose(point, [0.0, 0.2, 0.6], atol=0.02)
     assert (count, spread, how, index) == (7, 0.01, "nose base", 2)
     # no corner behind the chord (a straight stretch of the profile): the detected point stays
     straight = {**combined, "9.3": (np.array([0.0, 0.0, 0.8]), 9, 0.0, "most frontal", 4),
                 "8.1": (np.array([0.0, -0.4, 0.48]), 9, 0.0, "nearest vertex", 0)}
-    assert detect._nose_base(scene, on_skin, straight, up, gaze, outside=1.0)[3] == "nearest vertex"
+    assert rules.nose_base(scene, on_skin, straight, up, gaze, outside=1.0)[3] == "nearest vertex"
 
 
 def test_the_ala_is_the_widest_nose_point_in_front_of_its_base_and_near_the_detected_one():
@@ -191,17 +191,17 @@ def test_the_ala_is_the_widest_nose_point_in_front_of_its_base_and_near_the_dete
                 "9.5": (np.array([0.2, -0.1, 0.2]), 8, 0.01, "nearest vertex", 327),
                 "9.15": (np.array([0.0, -0.1, 0.8]), 5, 0.0, "nose base", 2),
                 "9.3": (np.array([0.0, 0.1, 1.0]), 9, 0.0, "most frontal", 4)}
-    point, count, spread, how, index = detect._ala(vertices, skin, combined, "9.1", "9.5", left,
+    point, count, spread, how, index = rules.ala(vertices, skin, combined, "9.1", "9.5", left,
                                                    up, gaze, 1.0)
     assert np.isclose(point[0], 0.26) and -0.1 <= point[1] <= 0.1
     assert (count, spread, how, index) == (6, 0.01, "ala", 331)
     # the mirror side: outward is -left
     mirrored = {f: (c[0] * [-1, 1, 1], *c[1:]) for f, c in combined.items()}
-    assert np.isclose(detect._ala(vertices, skin, mirrored, "9.1", "9.5", -left, up, gaze,
+    assert np.isclose(rules.ala(vertices, skin, mirrored, "9.1", "9.5", -left, up, gaze,
                                   1.0)[0][0], -0.26)
     # nothing in front of the base within reach: the detected point stays
     deep = {**combined, "9.5": (np.array([0.2, -0.1, 2.0]), 8, 0.01, "nearest vertex", 327)}
-    assert detect._ala(vertices, skin, deep, "9.1", "9.5", left, up, gaze, 1.0)[3] == \
+    assert rules.ala(vertices, skin, deep, "9.1", "9.5", left, up, gaze, 1.0)[3] == \
         "nearest vertex"
 
 
@@ -266,43 +266,43 @@ def test_the_inner_lip_mid_points_are_the_edges_of_the_slit_in_the_midline_profi
     scene = Scene(vertices, faces)
     assert scene.face_normals[:, 2].min() > 0  # every triangle faces the viewer
     combined = _lip_points()
-    placed = detect._lip_slit(scene, on_skin, combined, up, gaze, 1.0, outside=1.0)
+    placed = rules.lip_slit(scene, on_skin, combined, up, gaze, 1.0, outside=1.0)
     assert np.allclose(placed["2.2"][0], [0.05, 0.01, 0.5])
     assert np.allclose(placed["2.3"][0], [-0.05, -0.01, 0.5])
     assert placed["2.2"][1:] == (8, 0.01, "lip slit", 13)
     assert placed["2.3"][1:] == (7, 0.02, "lip slit", 14)
     vertices, faces, teeth = _lips(gap=True, between="teeth")
-    placed = detect._lip_slit(Scene(vertices, faces), teeth, combined, up, gaze, 1.0, outside=1.0)
+    placed = rules.lip_slit(Scene(vertices, faces), teeth, combined, up, gaze, 1.0, outside=1.0)
     assert np.allclose(placed["2.2"][0], [0.05, 0.01, 0.5])
     assert np.allclose(placed["2.3"][0], [-0.05, -0.01, 0.5])
     # the same mesh wound inside out, told so (as _place finds it)
     vertices, faces, _ = _lips(gap=True, flip=True)
     inside_out = Scene(vertices, faces)
-    assert detect._lip_slit(inside_out, on_skin, combined, up, gaze, 1.0, outside=1.0) == {}
-    placed = detect._lip_slit(inside_out, on_skin, combined, up, gaze, 1.0, outside=-1.0)
+    assert rules.lip_slit(inside_out, on_skin, combined, up, gaze, 1.0, outside=1.0) == {}
+    placed = rules.lip_slit(inside_out, on_skin, combined, up, gaze, 1.0, outside=-1.0)
     assert np.allclose(placed["2.2"][0], [0.05, 0.01, 0.5])
 
     vertices, faces, closed = _lips(gap=False)
     crease = Scene(vertices, faces)
-    placed = detect._lip_slit(crease, closed, _lip_points(gap=False), up, gaze, 1.0, outside=1.0)
+    placed = rules.lip_slit(crease, closed, _lip_points(gap=False), up, gaze, 1.0, outside=1.0)
     assert np.allclose(placed["2.2"][0], [0.05, 0.0, 0.5])
     assert np.allclose(placed["2.3"][0], [-0.05, 0.0, 0.5])
 
     vertices, faces, tongue = _lips(gap=True, between="skin")
-    assert detect._lip_slit(Scene(vertices, faces), tongue, combined, up, gaze, 1.0,
+    assert rules.lip_slit(Scene(vertices, faces), tongue, combined, up, gaze, 1.0,
                             outside=1.0) == {}
     upside_down = {**combined, "8.1": combined["8.2"], "8.2": combined["8.1"]}
-    assert detect._lip_slit(scene, on_skin, upside_down, up, gaze, 1.0, outside=1.0) == {}
+    assert rules.lip_slit(scene, on_skin, upside_down, up, gaze, 1.0, outside=1.0) == {}
     off_the_lips = {**combined, "8.1": (np.array([0.0, 0.2, 0.5]), 9, 0.0, "x", 0)}
-    assert detect._lip_slit(scene, on_skin, off_the_lips, up, gaze, 1.0, outside=1.0) == {}
+    assert rules.lip_slit(scene, on_skin, off_the_lips, up, gaze, 1.0, outside=1.0) == {}
     # the slit 0.008 behind the chord: more than SLIT_DEPTH at a tenth of the scale, and less
     # than 1 % of the chord if the chord is moved 0.006 back
-    assert detect._lip_slit(scene, on_skin, combined, up, gaze, 0.05, outside=1.0) == {}
+    assert rules.lip_slit(scene, on_skin, combined, up, gaze, 0.05, outside=1.0) == {}
     behind = {**combined, **{f: (combined[f][0] - [0, 0, 0.006], *combined[f][1:])
                              for f in ("8.1", "8.2")}}
-    assert detect._lip_slit(scene, on_skin, behind, up, gaze, 1.0, outside=1.0) == {}
+    assert rules.lip_slit(scene, on_skin, behind, up, gaze, 1.0, outside=1.0) == {}
     far = {**combined, "2.2": (np.array([0.03, 0.03, 0.65]), 8, 0.01, "nearest vertex", 13)}
-    assert "2.2" not in detect._lip_slit(scene, on_skin, far, up, gaze, 1.0,
+    assert "2.2" not in rules.lip_slit(scene, on_skin, far, up, gaze, 1.0,
                                          outside=1.0)  # LIP_REACH
 
     # and _place applies it: rays at MediaPipe's 13/14 on the lips' front faces
@@ -339,21 +339,21 @@ def test_an_inner_lip_corner_moves_back_into_the_fold_where_the_lips_meet():
     vertices, faces, on_skin = _lips(gap=True)
     gap = Scene(vertices, faces)
     corner = (np.array([0.2, 0.0, 0.52]), 6, 0.01, "nearest vertex", 308)
-    placed = detect._lip_corners(gap, on_skin, {**slit, "2.4": corner}, up, gaze, 1.0, outside=1.0)
+    placed = rules.lip_corners(gap, on_skin, {**slit, "2.4": corner}, up, gaze, 1.0, outside=1.0)
     assert 0.25 <= placed["2.4"][0][0] <= 0.27 and abs(placed["2.4"][0][1]) <= 0.01
     assert np.isclose(placed["2.4"][0][2], 0.5)
     assert placed["2.4"][1:] == (6, 0.01, "lip fold", 308)
     vertices, faces, closed = _lips(gap=False)
     crease = Scene(vertices, faces)
     above = {**slit, "2.5": (np.array([-0.2, 0.01, 0.52]), 6, 0.01, "nearest vertex", 78)}
-    assert np.allclose(detect._lip_corners(crease, closed, above, up, gaze, 1.0,
+    assert np.allclose(rules.lip_corners(crease, closed, above, up, gaze, 1.0,
                                            outside=1.0)["2.5"][0],
                        [-0.2, 0.0, 0.5], atol=1e-6)
     # the upper lip's bulge seen by a column half as tall: no fold
     bulge = {**slit, "2.4": (np.array([0.2, 0.06, 0.53]), 6, 0.01, "nearest vertex", 308)}
-    assert detect._lip_corners(crease, closed, bulge, up, gaze, 0.5, outside=1.0) == {}
+    assert rules.lip_corners(crease, closed, bulge, up, gaze, 0.5, outside=1.0) == {}
     far = {**slit, "2.4": (np.array([0.2, 0.0, 0.65]), 6, 0.01, "nearest vertex", 308)}
-    assert detect._lip_corners(gap, on_skin, far, up, gaze, 1.0, outside=1.0) == {}
+    assert rules.lip_corners(gap, on_skin, far, up, gaze, 1.0, outside=1.0) == {}
 
 
 def _eye(hole: bool = True, lash: bool = False):
@@ -402,33 +402,33 @@ def test_an_outer_eye_corner_is_the_lateral_end_of_the_eye_opening():
     inner = (np.array([0.27, 0.0, 0.0]), 9, 0.0, "nearest vertex", 362)
     for detected_x in (0.7, 0.79):  # short of the end, and beyond it
         outer = (np.array([detected_x, 0.005, 0.0]), 8, 0.01, "nearest vertex", 263)
-        placed = detect._eye_outer_corners(scene, on_skin, {"3.7": outer, "3.11": inner}, up,
+        placed = rules.eye_outer_corners(scene, on_skin, {"3.7": outer, "3.11": inner}, up,
                                            gaze, 1.0, outside=1.0)
         assert abs(placed["3.7"][0][0] - 0.75) < 0.02 and abs(placed["3.7"][0][1]) < 0.01
         assert placed["3.7"][1:] == (8, 0.01, "eye end", 263)
     assert "3.11" not in placed  # the inner corner keeps its point
     far = (np.array([0.95, 0.0, 0.0]), 8, 0.01, "nearest vertex", 263)
-    assert detect._eye_outer_corners(scene, on_skin, {"3.7": far, "3.11": inner}, up, gaze,
+    assert rules.eye_outer_corners(scene, on_skin, {"3.7": far, "3.11": inner}, up, gaze,
                                      1.0, outside=1.0) == {}
     # the right eye's pair, and the same at half the size
-    placed = detect._eye_outer_corners(scene, on_skin, {"3.12": outer, "3.8": inner}, up, gaze,
+    placed = rules.eye_outer_corners(scene, on_skin, {"3.12": outer, "3.8": inner}, up, gaze,
                                        1.0, outside=1.0)
     assert abs(placed["3.12"][0][0] - 0.75) < 0.02
     half = Scene(vertices * 0.5, faces)
     halved = {f: (c[0] * 0.5, *c[1:]) for f, c in (("3.7", outer), ("3.11", inner))}
-    placed = detect._eye_outer_corners(half, on_skin, halved, up, gaze, 0.5, outside=1.0)
+    placed = rules.eye_outer_corners(half, on_skin, halved, up, gaze, 0.5, outside=1.0)
     assert abs(placed["3.7"][0][0] - 0.375) < 0.01
     # an end not seen leaves the point: lashes over the columns, or still open at the last step
     lashes_vertices, lashes_faces, lashes_skin = _eye(lash=True)
     near_end = (np.array([0.74, 0.005, 0.0]), 8, 0.01, "nearest vertex", 263)
-    assert detect._eye_outer_corners(Scene(lashes_vertices, lashes_faces), lashes_skin,
+    assert rules.eye_outer_corners(Scene(lashes_vertices, lashes_faces), lashes_skin,
                                      {"3.7": near_end, "3.11": inner}, up, gaze, 1.0,
                                      outside=1.0) == {}
     short = (np.array([0.6, 0.0, 0.0]), 8, 0.01, "nearest vertex", 263)
-    assert detect._eye_outer_corners(scene, on_skin, {"3.7": short, "3.11": inner}, up, gaze,
+    assert rules.eye_outer_corners(scene, on_skin, {"3.7": short, "3.11": inner}, up, gaze,
                                      1.0, outside=1.0) == {}
     closed = Scene(*_eye(hole=False)[:2])
-    assert detect._eye_outer_corners(closed, _eye(hole=False)[2], {"3.7": outer, "3.11": inner},
+    assert rules.eye_outer_corners(closed, _eye(hole=False)[2], {"3.7": outer, "3.11": inner},
                                      up, gaze, 1.0, outside=1.0) == {}
     # and _place applies it (the eyeball is another mesh, so not the skin)
     rays = {detect._RAY["3.7"]: (0.79, 0.005), detect._RAY["3.11"]: (0.22, 0.0)}
@@ -454,7 +454,7 @@ def test_the_lid_mid_points_are_the_edges_of_the_eye_opening_above_and_below_the
     rim = set(unique[uses == 1].ravel().tolist())  # the opening's boundary (and the outline)
     combined = {"3.1": (np.array([0.52, 0.07, 0.0]), 9, 0.0, "nearest vertex", 386),
                 "3.3": (np.array([0.52, -0.03, 0.0]), 8, 0.0, "opening boundary", 374)}
-    placed = detect._lid_edges(scene, on_skin, combined, up, gaze, 1.0, outside=1.0)
+    placed = rules.lid_edges(scene, on_skin, combined, up, gaze, 1.0, outside=1.0)
     upper, lower = placed["3.1"][0], placed["3.3"][0]
     assert np.isclose(upper[0], 0.52) and np.isclose(lower[0], 0.52)
     assert 0.0 < upper[1] < 0.07 and -0.07 < lower[1] < 0.0
@@ -466,12 +466,12 @@ def test_the_lid_mid_points_are_the_edges_of_the_eye_opening_above_and_below_the
     # column between them is off the grid lines
     apart = {"3.2": (np.array([0.50, 0.07, 0.0]), 9, 0.0, "nearest vertex", 159),
              "3.4": (np.array([0.56, -0.03, 0.0]), 8, 0.0, "nearest vertex", 145)}
-    placed = detect._lid_edges(scene, on_skin, apart, up, gaze, 1.0, outside=1.0)
+    placed = rules.lid_edges(scene, on_skin, apart, up, gaze, 1.0, outside=1.0)
     right_upper, right_lower = placed["3.2"][0], placed["3.4"][0]
     assert np.isclose(right_upper[0], 0.50) and np.isclose(right_lower[0], 0.56)
     assert 0.03 < right_upper[1] < 0.07 and -0.07 < right_lower[1] < -0.03  # the margins
     closed_vertices, closed_faces, closed_skin = _eye(hole=False)
-    assert detect._lid_edges(Scene(closed_vertices, closed_faces), closed_skin, combined, up,
+    assert rules.lid_edges(Scene(closed_vertices, closed_faces), closed_skin, combined, up,
                              gaze, 1.0, outside=1.0) == {}
     # and _place applies it
     rays = {detect._RAY["3.1"]: (0.52, 0.07), detect._RAY["3.3"]: (0.52, -0.03)}
