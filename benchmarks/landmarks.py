@@ -12,7 +12,13 @@
    feature points, with points detected on both faces, and with the source's known points and
    the target's detected ones (a rigged source, a new target); motion error side by side, and
    how differently the two detections miss (the median "disagreement" of the two faces' offsets
-   from their known points, in each face's frame: what the clone's error follows).
+   from their known points, in each face's frame: what the clone's error follows). Then the
+   same detections repeated with both faces turned by a small random rotation (``--turns``,
+   within TURN_DEGREES about each axis; the points found are vertex indices, so the clone runs
+   on the faces as they are): a face exported a degree off is the same face, yet MediaPipe
+   reads a slightly different image, and a clone's error moves with it. The median and range
+   of the ratio over the turns say what a ratio at one pose is worth (decision 017, ninth
+   round).
 3. Time: ``import mediapipe`` on its own, then detection of a ~10k-vertex head (ICT remeshed
    to 10,000 skin vertices plus its eyes), median of 3 runs after a first one that builds the
    model; wall clock and CPU time.
@@ -71,6 +77,9 @@ MOTION_CASES = ("self_mediapipe", "warp", "remesh_50", "remesh_200", "paper_size
 QUICK_POSES = ("upright", "lying on its back")
 QUICK_PEOPLE = (1004,)
 QUICK_CASES = ("self_mediapipe", "warp")
+TURNS = 5           # detections per case in the turned repeats: upright and 4 turned (--turns)
+TURN_DEGREES = 1.0  # each turn: uniform in +-1 degree about x, y and z (seeded)
+TURN_SEED = 7
 
 
 def errors(vertices: np.ndarray, known: dict[str, int], found: dict[str, int]) -> dict:
@@ -203,6 +212,58 @@ def motion(names: list[str], settings: CloneSettings = DEFAULTS,
     return rows
 
 
+def turned_motion(names: list[str], turns: int = TURNS, settings: CloneSettings = DEFAULTS,
+                  detected_settings: CloneSettings = DETECTED) -> list[dict]:
+    """Per case, the clone's motion error with points detected on both faces and on the target
+    only, each face detected upright and then ``turns - 1`` times turned by the same small
+    seeded rotation (module docstring, 2); ratios to the known points' clone."""
+    rotations = turns_of(turns)
+    rows = []
+    for name in names:
+        case = CASES[name]()
+        known = _motion(case, dict(case.source.landmarks), dict(case.target.landmarks),
+                        settings)
+        if known <= 1e-9:  # a self-clone (self_mediapipe): no ratio to take
+            continue
+        both, target_only = [], []
+        for rotation in rotations:
+            source = detect_landmarks(case.source.points @ rotation.T,
+                                      case.source.triangles).points
+            target = detect_landmarks(case.target.points @ rotation.T,
+                                      case.target.triangles).points
+            if set(REQUIRED_FDPS) - set(source) or set(REQUIRED_FDPS) - set(target):
+                both.append(None)
+                target_only.append(None)
+                continue
+            both.append(_motion(case, source, target, detected_settings) / known)
+            target_only.append(_motion(case, dict(case.source.landmarks), target,
+                                       detected_settings) / known)
+        row = {"case": name, "known_motion": known, "turns": turns,
+               "degrees": TURN_DEGREES, "ratios": both, "target_ratios": target_only}
+        for key in ("ratios", "target_ratios"):
+            placed = [r for r in row[key] if r is not None]
+            row[key.replace("ratios", "median")] = statistics.median(placed) if placed else None
+            row[key.replace("ratios", "range")] = [min(placed), max(placed)] if placed else None
+        rows.append(row)
+        print(f"  {name}: detected on both {_band(row['median'], row['range'])}, on the "
+              f"target {_band(row['target_median'], row['target_range'])} (x known, "
+              f"{turns} turns)", flush=True)
+    return rows
+
+
+def turns_of(turns: int) -> list[np.ndarray]:
+    """(3, 3) rotations: the identity (upright, as the motion part detects), then ``turns - 1``
+    seeded turns, each uniform within TURN_DEGREES about x, y and z (the same every run)."""
+    rng = np.random.default_rng(TURN_SEED)
+    return [np.eye(3)] + [
+        Rotation.from_euler("xyz", rng.uniform(-TURN_DEGREES, TURN_DEGREES, 3),
+                            degrees=True).as_matrix() for _ in range(turns - 1)]
+
+
+def _band(median, extent) -> str:
+    return "-" if median is None else f"{median:.2f}x ({extent[0]:.2f}-{extent[1]:.2f})"
+
+
 def timing(runs: int = 3) -> dict:
     remeshed = remeshed_ict(10000, 3)
     points, triangles, _ = _with_eyes(remeshed)
@@ -311,6 +372,16 @@ def print_tables(record: dict) -> None:
             source_shown = "-" if source is None else f"{source:.2f} %"
             print(f"| {r['case']} | {r['known_motion']:.2f} % | {shown} | {ratio} | "
                   f"{target_shown} | {target_ratio} | {source_shown} | {apart} |")
+    if record.get("turned_motion"):
+        turned = record["turned_motion"]
+        print(f"\nthe same, each face also detected turned by up to {turned[0]['degrees']:g} "
+              f"degree about each axis (median and range over {turned[0]['turns']} "
+              "detections, ratio to the known points):")
+        print("| case | detected on both faces | known on the source, detected on the target |")
+        print("|---|---|---|")
+        for r in turned:
+            print(f"| {r['case']} | {_band(r['median'], r['range'])} | "
+                  f"{_band(r['target_median'], r['target_range'])} |")
     t = record["timing"]
     if t:
         cpu = f", {t['cpu_s']:.2f} s of CPU" if "cpu_s" in t else ""
@@ -348,6 +419,10 @@ def main(argv=None) -> int:
                         help="motion: where detected clones start the target's lip contours "
                              f"(default: as a run, {DETECTED.mouth_corners}), in a record of "
                              "its own")
+    parser.add_argument("--turns", type=int, default=TURNS,
+                        help="motion: detections per case in the turned repeats (upright and "
+                             f"turns - 1 turned within {TURN_DEGREES:g} degree; default "
+                             f"{TURNS}, 1: none)")
     args = parser.parse_args(argv)
     parts = set(args.parts.split(","))
     path = RESULTS / ("landmarks-quick.json" if args.quick else "landmarks-latest.json")
@@ -381,6 +456,9 @@ def main(argv=None) -> int:
         cases = (args.cases.split(",") if args.cases
                  else list(QUICK_CASES if args.quick else MOTION_CASES))
         record["motion"] = motion(cases, settings, detected_settings)
+        record["turned_motion"] = (turned_motion(cases, args.turns, settings,
+                                                 detected_settings)
+                                   if args.turns > 1 else [])
         record["motion_smoothing"] = {"known": settings.smoothing,
                                       "detected": detected_settings.smoothing}
         record["motion_mouth_corners"] = {"known": settings.mouth_corners,

@@ -4,8 +4,9 @@ benchmark itself runs the model and is not run here."""
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
-from benchmarks.landmarks import constant_shift_floor
+from benchmarks.landmarks import TURN_DEGREES, constant_shift_floor, turns_of
 
 
 def test_the_best_constant_shift_is_the_smallest_ball_around_the_faces_offsets():
@@ -32,3 +33,19 @@ def test_the_best_constant_shift_is_the_smallest_ball_around_the_faces_offsets()
     assert abs(found["worst_now"] - max(np.linalg.norm(centre + c) for c in corners)) < 1e-12
     mean = np.mean([r["offsets"]["4.6"] for r in rows[:5]], axis=0)
     assert max(np.linalg.norm(centre + c - mean) for c in corners) > 0.053  # the mean is no answer
+
+
+def test_turned_repeats_start_upright_turn_each_axis_at_most_a_degree_and_repeat_each_run():
+    """The motion part's turned repeats: the first detection is the upright one the record's
+    main table has, the others small turns (each Euler angle within TURN_DEGREES), distinct,
+    and the same in every run so that two records compare."""
+    turns = turns_of(5)
+    assert len(turns) == 5 and np.array_equal(turns[0], np.eye(3))
+    for rotation in turns[1:]:
+        angles = Rotation.from_matrix(rotation).as_euler("xyz", degrees=True)
+        assert np.all(np.abs(angles) <= TURN_DEGREES + 1e-9)
+        assert np.abs(angles).max() > 0.05  # a turn, not the identity again
+        assert np.allclose(rotation @ rotation.T, np.eye(3))
+    assert len({r.tobytes() for r in turns}) == 5
+    assert all(np.array_equal(a, b) for a, b in zip(turns, turns_of(5)))
+    assert all(np.array_equal(a, b) for a, b in zip(turns_of(3), turns[:3]))
