@@ -462,13 +462,13 @@ def test_the_lid_mid_points_are_the_edges_of_the_eye_opening_above_and_below_the
         assert int(np.flatnonzero(np.all(np.isclose(vertices, point), axis=1))[0]) in rim
     assert placed["3.1"][1:] == (9, 0.0, "lid edge", 386)
     assert placed["3.3"][1:] == (8, 0.0, "lid edge", 374)
-    # detected at different sideways positions (the right eye's pair): each keeps its own, the
-    # column between them is off the grid lines
+    # detected at different sideways positions (the right eye's pair): both take the column's,
+    # midway between them, where neither was detected
     apart = {"3.2": (np.array([0.50, 0.07, 0.0]), 9, 0.0, "nearest vertex", 159),
-             "3.4": (np.array([0.56, -0.03, 0.0]), 8, 0.0, "nearest vertex", 145)}
+             "3.4": (np.array([0.58, -0.03, 0.0]), 8, 0.0, "nearest vertex", 145)}
     placed = rules.lid_edges(scene, on_skin, apart, up, gaze, 1.0, outside=1.0)
     right_upper, right_lower = placed["3.2"][0], placed["3.4"][0]
-    assert np.isclose(right_upper[0], 0.50) and np.isclose(right_lower[0], 0.56)
+    assert np.isclose(right_upper[0], 0.54) and np.isclose(right_lower[0], 0.54)
     assert 0.03 < right_upper[1] < 0.07 and -0.07 < right_lower[1] < -0.03  # the margins
     closed_vertices, closed_faces, closed_skin = _eye(hole=False)
     assert rules.lid_edges(Scene(closed_vertices, closed_faces), closed_skin, combined, up,

@@ -165,23 +165,27 @@ def lip_slit(scene: Scene, on_skin: np.ndarray, combined: dict, up: np.ndarray,
     edges, slit = found
     skin = np.unique(scene.faces[on_skin])
     return _edge_vertices(scene, skin, float(slit @ up), combined, edges,
-                          {"2.2": 1.0, "2.3": -1.0}, up, gaze, scale, "lip slit")
+                          {"2.2": 1.0, "2.3": -1.0}, up, gaze, scale, "lip slit",
+                          keep_sideways=True)
 
 
 def _edge_vertices(scene: Scene, skin: np.ndarray, cut: float, combined: dict, edges: dict,
                    sides: dict, up: np.ndarray, gaze: np.ndarray, scale: float,
-                   how: str) -> dict:
-    """Each FDP of ``sides`` (+1: above the height ``cut``, -1: below it) keeps its detected
-    sideways position on its edge point (a coarse mesh has no vertex under the column or on the
-    midline) and takes the nearest skin vertex on its own side, within LIP_REACH of the
-    detected point; a vertex on the cut (a crease row) belongs to both sides."""
+                   how: str, *, keep_sideways: bool) -> dict:
+    """Each FDP of ``sides`` (+1: above the height ``cut``, -1: below it) takes the nearest skin
+    vertex on its own side to its edge point, within LIP_REACH of the detected point; a vertex
+    on the cut (a crease row) belongs to both sides. ``keep_sideways``: the edge point moved to
+    the detected point's sideways position first (a coarse mesh has no vertex on the midline
+    the slit's rays run down)."""
     sideways = np.cross(up, gaze)
     sideways /= np.linalg.norm(sideways)
     height = scene.vertices[skin] @ up - cut
     placed = {}
     for fdp, sign in sides.items():
         centre, count, spread, _, index = combined[fdp]
-        target = edges[fdp] + sideways * float((centre - edges[fdp]) @ sideways)
+        target = edges[fdp]
+        if keep_sideways:
+            target = target + sideways * float((centre - target) @ sideways)
         side = skin[sign * height >= -1e-6 * scale]
         if not len(side):
             continue
@@ -332,10 +336,13 @@ def lid_edges(scene: Scene, on_skin: np.ndarray, combined: dict, up: np.ndarray,
     As for the lips (lip_slit), a column of rays from the front through the middle of the
     detected upper and lower point (_column) finds them: the hits just above and below the run
     that passes into the opening (onto the eyeball), each no more than SLIT_DEPTH behind the
-    column's front end. Each point keeps its detected sideways position and takes the nearest
-    skin vertex on its own side of the opening, within LIP_REACH. Eyes closed over by the mesh,
-    or a column not across a single opening (lashes or an occlusion mesh over it), keep their
-    points."""
+    column's front end. Both take the column's sideways position, the middle of the two
+    detected points (MediaPipe's sideways reading of a lid moves with the tessellation: 3.2 on
+    the ICT face and its 200 % remesh 2.5 % of the eye-corner distance apart), and each the
+    nearest skin vertex on its own side of the opening, within LIP_REACH of its detected point
+    (decision 017, ninth round: chosen on the warp and remesh_50 clones, each detected upright
+    and turned). Eyes closed over by the mesh, or a column not across a single opening (lashes
+    or an occlusion mesh over it), keep their points."""
     skin = np.unique(scene.faces[on_skin])
     placed = {}
     for upper, lower in _LIDS:
@@ -353,5 +360,6 @@ def lid_edges(scene: Scene, on_skin: np.ndarray, combined: dict, up: np.ndarray,
             continue
         cut = float((edges[upper] + edges[lower]) @ up) / 2
         placed.update(_edge_vertices(scene, skin, cut, combined, edges,
-                                     {upper: 1.0, lower: -1.0}, up, gaze, scale, "lid edge"))
+                                     {upper: 1.0, lower: -1.0}, up, gaze, scale, "lid edge",
+                                     keep_sideways=False))
     return placed
