@@ -170,7 +170,7 @@ def disagreement(case, source, target) -> float:
 
 
 def motion(names: list[str], settings: CloneSettings = DEFAULTS,
-           detected_settings: CloneSettings = DETECTED) -> list[dict]:
+           detected_settings: CloneSettings = DETECTED, turns: int = 1) -> list[dict]:
     """Per case: motion error with the known points (``settings``) and with detected ones
     (``detected_settings``: a run fits detected points with cloning.detected_smoothing): on
     both faces (what a run with a typed source and a detected target does too, detect_both), on
@@ -205,50 +205,42 @@ def motion(names: list[str], settings: CloneSettings = DEFAULTS,
                      "source_detected_motion": source_only,
                      "target_required_median": summary(error)["required_median"],
                      "disagreement": disagreement(case, source_found, target_found)})
+        if turns > 1 and detected is not None and target_only is not None and known > 1e-9:
+            rows[-1]["turned"] = _turned(case, known, (detected / known, target_only / known),
+                                         turns_of(turns), detected_settings)
         shown = f"{detected:.2f} %" if detected is not None else f"not placed: {missing}"
+        turned = rows[-1].get("turned")
+        over = ("" if turned is None else
+                f"; over {turns} turns {_band(turned['median'], turned['range'])} on both, "
+                f"{_band(turned['target_median'], turned['target_range'])} on the target")
         print(f"  {name}: motion {known:.2f} % known, {shown} detected on both, "
               f"{target_only if target_only is None else round(target_only, 2)} % detected "
-              f"on the target", flush=True)
+              f"on the target{over}", flush=True)
     return rows
 
 
-def turned_motion(names: list[str], turns: int = TURNS, settings: CloneSettings = DEFAULTS,
-                  detected_settings: CloneSettings = DETECTED) -> list[dict]:
-    """Per case, the clone's motion error with points detected on both faces and on the target
-    only, each face detected upright and then ``turns - 1`` times turned by the same small
-    seeded rotation (module docstring, 2); ratios to the known points' clone."""
-    rotations = turns_of(turns)
-    rows = []
-    for name in names:
-        case = CASES[name]()
-        known = _motion(case, dict(case.source.landmarks), dict(case.target.landmarks),
-                        settings)
-        if known <= 1e-9:  # a self-clone (self_mediapipe): no ratio to take
+def _turned(case, known: float, upright: tuple, rotations: list[np.ndarray],
+            detected_settings: CloneSettings) -> dict:
+    """The upright ratios (detected on both faces, on the target only) and those with both faces
+    detected turned by each further rotation (module docstring, 2); median and range of each."""
+    both, target_only = [upright[0]], [upright[1]]
+    for rotation in rotations[1:]:
+        source = detect_landmarks(case.source.points @ rotation.T, case.source.triangles).points
+        target = detect_landmarks(case.target.points @ rotation.T, case.target.triangles).points
+        if set(REQUIRED_FDPS) - set(source) or set(REQUIRED_FDPS) - set(target):
+            both.append(None)
+            target_only.append(None)
             continue
-        both, target_only = [], []
-        for rotation in rotations:
-            source = detect_landmarks(case.source.points @ rotation.T,
-                                      case.source.triangles).points
-            target = detect_landmarks(case.target.points @ rotation.T,
-                                      case.target.triangles).points
-            if set(REQUIRED_FDPS) - set(source) or set(REQUIRED_FDPS) - set(target):
-                both.append(None)
-                target_only.append(None)
-                continue
-            both.append(_motion(case, source, target, detected_settings) / known)
-            target_only.append(_motion(case, dict(case.source.landmarks), target,
-                                       detected_settings) / known)
-        row = {"case": name, "known_motion": known, "turns": turns,
-               "degrees": TURN_DEGREES, "ratios": both, "target_ratios": target_only}
-        for key in ("ratios", "target_ratios"):
-            placed = [r for r in row[key] if r is not None]
-            row[key.replace("ratios", "median")] = statistics.median(placed) if placed else None
-            row[key.replace("ratios", "range")] = [min(placed), max(placed)] if placed else None
-        rows.append(row)
-        print(f"  {name}: detected on both {_band(row['median'], row['range'])}, on the "
-              f"target {_band(row['target_median'], row['target_range'])} (x known, "
-              f"{turns} turns)", flush=True)
-    return rows
+        both.append(_motion(case, source, target, detected_settings) / known)
+        target_only.append(_motion(case, dict(case.source.landmarks), target,
+                                   detected_settings) / known)
+    row = {"turns": len(rotations), "degrees": TURN_DEGREES, "ratios": both,
+           "target_ratios": target_only}
+    for key in ("ratios", "target_ratios"):
+        found = [r for r in row[key] if r is not None]
+        row[key.replace("ratios", "median")] = statistics.median(found) if found else None
+        row[key.replace("ratios", "range")] = [min(found), max(found)] if found else None
+    return row
 
 
 def turns_of(turns: int) -> list[np.ndarray]:
@@ -372,15 +364,15 @@ def print_tables(record: dict) -> None:
             source_shown = "-" if source is None else f"{source:.2f} %"
             print(f"| {r['case']} | {r['known_motion']:.2f} % | {shown} | {ratio} | "
                   f"{target_shown} | {target_ratio} | {source_shown} | {apart} |")
-    if record.get("turned_motion"):
-        turned = record["turned_motion"]
-        print(f"\nthe same, each face also detected turned by up to {turned[0]['degrees']:g} "
-              f"degree about each axis (median and range over {turned[0]['turns']} "
+    turned = [(r["case"], r["turned"]) for r in record["motion"] if r.get("turned")]
+    if turned:
+        print(f"\nthe same, each face also detected turned by up to {turned[0][1]['degrees']:g} "
+              f"degree about each axis (median and range over {turned[0][1]['turns']} "
               "detections, ratio to the known points):")
         print("| case | detected on both faces | known on the source, detected on the target |")
         print("|---|---|---|")
-        for r in turned:
-            print(f"| {r['case']} | {_band(r['median'], r['range'])} | "
+        for case, r in turned:
+            print(f"| {case} | {_band(r['median'], r['range'])} | "
                   f"{_band(r['target_median'], r['target_range'])} |")
     t = record["timing"]
     if t:
@@ -455,10 +447,7 @@ def main(argv=None) -> int:
         print("motion error:", flush=True)
         cases = (args.cases.split(",") if args.cases
                  else list(QUICK_CASES if args.quick else MOTION_CASES))
-        record["motion"] = motion(cases, settings, detected_settings)
-        record["turned_motion"] = (turned_motion(cases, args.turns, settings,
-                                                 detected_settings)
-                                   if args.turns > 1 else [])
+        record["motion"] = motion(cases, settings, detected_settings, args.turns)
         record["motion_smoothing"] = {"known": settings.smoothing,
                                       "detected": detected_settings.smoothing}
         record["motion_mouth_corners"] = {"known": settings.mouth_corners,
