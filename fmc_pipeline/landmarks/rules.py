@@ -20,7 +20,9 @@ import numpy as np
 
 from .render import Hits, Scene
 
-SLIT_DEPTH = 0.1            # x eye-corner distance: how far behind the ray's hit it may be
+# x eye-corner distance: how far behind the surface in front of it an opening's edge may lie
+# (behind a ray's hit, the lips' chord or a lid column's front end; detect.py's opening snap too)
+SLIT_DEPTH = 0.1
 NOSE_REACH = 0.25           # x eye-corner distance: the nose tip is the most frontal skin
 #                             vertex this near the detected one (decision 017)
 NOSE_BASE_RAYS = 41         # rays along the chord nose tip - upper lip that find 9.15
