@@ -407,3 +407,23 @@ def test_a_prepared_source_is_detected_once_for_every_detected_target(workspace,
     assert calls.count("detection") == 1  # the source, once; the target each time
     assert calls.count(None) == 2  # landmarks: auto, its default wording
     assert jobs[0].source.matched.points == jobs[1].source.matched.points
+
+
+def test_a_production_heads_eye_rules_see_past_its_lashes_and_occlusion_meshes(shared_data):
+    """ICT's full head (../shared/data/ict-facekit: lashes, eye occlusion and tear-line shells
+    over the lids, teeth, a mouth socket): the outer eye corners are found at the ends of the
+    openings and the lids' mid-points on their margins, as on the bare face, and all six land
+    within 2 % of the eye-corner distance of the head's known points (before the eye rules
+    looked past the open shells, the corners stayed 3.3 and 5.2 % off)."""
+    from conftest import TESTS
+
+    asset = read_face(shared_data / "ict-facekit" / "generic_neutral_mesh.obj")
+    known = load_landmarks(TESTS / "data" / "ict_full.landmarks.json").points
+    vertices = asset.mesh.points
+    found = detect_landmarks(vertices, asset.mesh.triangles())
+    scale = np.linalg.norm(vertices[known["3.7"]] - vertices[known["3.12"]])
+    for fdp, how in (("3.7", "eye end"), ("3.12", "eye end"), ("3.1", "lid edge"),
+                     ("3.2", "lid edge"), ("3.3", "lid edge"), ("3.4", "lid edge")):
+        assert found.diagnostics[fdp].snapped == how, (fdp, found.diagnostics[fdp])
+        error = np.linalg.norm(vertices[found.points[fdp]] - vertices[known[fdp]]) / scale
+        assert error < 0.02, (fdp, error)

@@ -356,8 +356,11 @@ def test_an_inner_lip_corner_moves_back_into_the_fold_where_the_lips_meet():
     assert rules.lip_corners(gap, on_skin, far, up, gaze, 1.0, outside=1.0) == {}
 
 
-def _eye(hole: bool = True, lash: bool = False):
-    """A face plane z = 0 (0.02 apart) with an almond eye opening |y| < 0.05 (1 - u^2),
+EYE_FIRST = rules.EYE_END_STEPS[0]
+
+
+def _eye(hole: bool = True, lash: bool = False, height: float = 0.05):
+    """A face plane z = 0 (0.02 apart) with an almond eye opening |y| < height (1 - u^2),
     u = (x - 0.5) / 0.25: its ends at x = 0.25 and 0.75. Behind it an eyeball plane at z = -0.2,
     another mesh (not skin); ``lash``: a separate strip in front of the upper lid's outer end
     (x 0.68-0.85, y 0.065-0.095), as lashes are."""
@@ -372,7 +375,7 @@ def _eye(hole: bool = True, lash: bool = False):
             for tri in ((a, a + 1, a + cols + 1), (a, a + cols + 1, a + cols)):
                 cx, cy = face[list(tri), :2].mean(axis=0)
                 u = (cx - 0.5) / 0.25
-                if hole and abs(u) < 1 and abs(cy) < 0.05 * (1 - u * u):
+                if hole and abs(u) < 1 and abs(cy) < height * (1 - u * u):
                     continue
                 faces.append(tri)
     skin_faces = len(faces)
@@ -424,9 +427,24 @@ def test_an_outer_eye_corner_is_the_lateral_end_of_the_eye_opening():
     assert rules.eye_outer_corners(Scene(lashes_vertices, lashes_faces), lashes_skin,
                                      {"3.7": near_end, "3.11": inner}, up, gaze, 1.0,
                                      outside=1.0) == {}
+    # ... which refine, casting the eye rules without the open shells, sees through
+    refined = rules.refine(Scene(lashes_vertices, lashes_faces),
+                           {"3.7": near_end, "3.11": inner}, lashes_skin,
+                           np.unique(lashes_faces[lashes_skin]), up, gaze, 1.0, outside=1.0)
+    assert refined["3.7"][3] == "eye end" and abs(refined["3.7"][0][0] - 0.75) < 0.02
     short = (np.array([0.6, 0.0, 0.0]), 8, 0.01, "nearest vertex", 263)
     assert rules.eye_outer_corners(scene, on_skin, {"3.7": short, "3.11": inner}, up, gaze,
                                      1.0, outside=1.0) == {}
+    # an eye wide open in the middle: the first columns (0.08 above and below) do not reach
+    # across it and are passed over until one does
+    wide_vertices, wide_faces, wide_skin = _eye(height=0.12)
+    wide = Scene(wide_vertices, wide_faces)
+    first = rules._column(wide, wide_skin, inner[0] + EYE_FIRST * (outer[0] - inner[0]), up,
+                          gaze, 1.0, rules.LIP_SLIT_RAYS, outside=1.0)
+    assert first is None
+    placed = rules.eye_outer_corners(wide, wide_skin, {"3.7": outer, "3.11": inner}, up, gaze,
+                                     1.0, outside=1.0)
+    assert abs(placed["3.7"][0][0] - 0.75) < 0.02 and abs(placed["3.7"][0][1]) < 0.01
     closed = Scene(*_eye(hole=False)[:2])
     assert rules.eye_outer_corners(closed, _eye(hole=False)[2], {"3.7": outer, "3.11": inner},
                                      up, gaze, 1.0, outside=1.0) == {}
@@ -478,3 +496,26 @@ def test_the_lid_mid_points_are_the_edges_of_the_eye_opening_above_and_below_the
     points, diagnostics, _ = detect._place(scene, _hits_at(scene, [rays] * 3), 1.0, up, gaze)
     assert diagnostics["3.1"].snapped == diagnostics["3.3"].snapped == "lid edge"
     assert np.allclose(vertices[points["3.1"]], upper)
+
+
+def test_the_eye_rules_cast_without_the_open_shells_a_head_lays_over_its_eyes():
+    """Open meshes other than the skin (lashes, occlusion shells; here the lash strip and the
+    eyeball plane of _eye) are left out of the eye rules' scene, closed ones (an eyeball
+    sphere) and the skin kept; a scene with no open shell comes back as it is."""
+    import trimesh
+
+    from fmc_pipeline.landmarks.render import Scene
+
+    vertices, faces, on_skin = _eye(lash=True)
+    ball = trimesh.creation.icosphere(subdivisions=1, radius=0.1)
+    closed = np.asarray(ball.faces) + len(vertices)
+    vertices = np.concatenate([vertices, np.asarray(ball.vertices) + [0.5, 0.0, -0.3]])
+    faces = np.concatenate([faces, closed])
+    on_skin = np.concatenate([on_skin, np.zeros(len(closed), bool)])
+    scene = Scene(vertices, faces)
+    kept, kept_skin = rules.without_open_shells(scene, on_skin)
+    assert len(kept.faces) == on_skin.sum() + len(closed)  # the plane and strip (4) are gone
+    assert kept_skin.sum() == on_skin.sum() and not kept_skin[-len(closed):].any()
+    assert np.array_equal(kept.faces[-len(closed):], closed)
+    bare = Scene(vertices, faces[on_skin | (np.arange(len(faces)) >= len(faces) - len(closed))])
+    assert rules.without_open_shells(bare, kept_skin)[0] is bare

@@ -7,8 +7,9 @@ rule here takes the combined point :mod:`.detect` found and moves it onto that g
 nose tip (9.3), the nose base (9.15), the alae (9.1/9.2), the inner-lip mid-points at the slit
 (2.2/2.3), the inner-lip corners in the fold (2.4/2.5), the outer eye corners at the opening's
 end (3.7/3.12) and the lids' mid-points on its edges (3.1-3.4). Every rule keeps the detected
-point when it finds no clear answer (the opening closed over by the mesh, lashes or teeth in
-the way, an answer farther than LIP_REACH), and works on meshes wound inside out (``outside``).
+point when it finds no clear answer (the opening closed over by the mesh, teeth in the way,
+an answer farther than LIP_REACH), and works on meshes wound inside out (``outside``). The eye
+rules look past the open shells a production head lays over its eyes (lashes, occlusion).
 
 A combined point is ``(point (3,), views used, spread, how it was placed, MediaPipe index)``;
 ``scale`` is the face's eye-corner distance, ``on_skin`` (F,) bool per triangle.
@@ -17,6 +18,8 @@ A combined point is ``(point (3,), views used, spread, how it was placed, MediaP
 from __future__ import annotations
 
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 
 from .render import Hits, Scene
 
@@ -68,10 +71,32 @@ def refine(scene: Scene, combined: dict, on_skin: np.ndarray, skin_vertices: np.
         if "2.2" in slit and "2.3" in slit:  # a mouth whose slit is seen: its corners' folds
             combined.update(lip_corners(scene, on_skin, combined, up, gaze, scale,
                                         outside=outside))
-    combined.update(eye_outer_corners(scene, on_skin, combined, up, gaze, scale,
+    eyes, on_eye_skin = without_open_shells(scene, on_skin)
+    combined.update(eye_outer_corners(eyes, on_eye_skin, combined, up, gaze, scale,
                                       outside=outside))
-    combined.update(lid_edges(scene, on_skin, combined, up, gaze, scale, outside=outside))
+    combined.update(lid_edges(eyes, on_eye_skin, combined, up, gaze, scale, outside=outside))
     return combined
+
+
+def without_open_shells(scene: Scene, on_skin: np.ndarray) -> tuple[Scene, np.ndarray]:
+    """The scene the eye rules cast into, and its ``on_skin``: the skin and every closed mesh
+    (the eyeballs), without the open shells a production head lays over and around its eyes
+    (lashes, occlusion and tear-line meshes, a cornea). A column of rays across a lid meets a
+    lash or an occlusion shell before the lid margin and is no longer across a single opening,
+    so on ICT's full head neither eye rule fired (decision 017, tenth round). The mouth's rules
+    keep the whole scene: the slit is seen into a mouth bag, which is open too. A mesh with
+    no open shell besides its skin is returned as it is."""
+    faces = scene.faces
+    count = len(scene.vertices)
+    edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    graph = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(count, count))
+    component = connected_components(graph, directed=False)[1]
+    unique, uses = np.unique(np.sort(edges, axis=1), axis=0, return_counts=True)
+    opened = np.unique(component[unique[uses == 1, 0]])  # a border edge: an open mesh
+    keep = on_skin | ~np.isin(component[faces[:, 0]], opened)
+    if keep.all():
+        return scene, on_skin
+    return Scene(scene.vertices, faces[keep]), on_skin[keep]
 
 
 def nose_tip(vertices: np.ndarray, skin: np.ndarray, placed: tuple, gaze: np.ndarray,
@@ -299,24 +324,29 @@ def eye_outer_corners(scene: Scene, on_skin: np.ndarray, combined: dict, up: np.
     up to 5 % of the eye-corner distance beside it. Columns of rays (_column) are cast at
     EYE_END_STEPS of the way from the inner corner through the detected outer one; the corner
     is the middle of the last column, going out, whose rays pass into the opening (onto an
-    eyeball or through a hole), if the next one is closed. An end not seen keeps the point:
-    eyes closed over by the mesh (MediaPipe's face), a column not across a single opening
-    (lashes or an occlusion mesh over it, as on ICT's full head), an opening still open at the
-    last step, or a corner farther than LIP_REACH. The inner corners keep theirs: the medial
-    canthus lies on the skin medial of the opening's end (docs/landmarks.md), and moving them
-    too was worse (decision 017)."""
+    eyeball or through a hole), if the next one is closed; columns before the first that
+    crosses the opening (too short for a wide-open eye's middle) are passed over. An end not
+    seen keeps the point: eyes closed over by the mesh (MediaPipe's face), a column after that
+    not across a single opening (something other than an open shell in the way: refine casts
+    the eye rules without lashes and occlusion meshes, without_open_shells), an opening still
+    open at the last step, or a corner farther than LIP_REACH. The inner corners keep theirs:
+    the medial canthus lies on the skin medial of the opening's end (docs/landmarks.md), and
+    moving them too was worse (decision 017)."""
     placed = {}
     for outer, inner in _EYES:
         if outer not in combined or inner not in combined:
             continue
         corner, start = combined[outer][0], combined[inner][0]
-        end = None
+        end, seen = None, False
         for step in EYE_END_STEPS:
             column = _column(scene, on_skin, start + step * (corner - start), up, gaze, scale,
                              rays, outside=outside)
-            if column is None:  # not across a single opening (a lash, a lid's edge): unseen
+            if column is None:  # not across a single opening (a lash, a lid's edge) ...
+                if not seen:
+                    continue  # ... not yet: too short for the eye's middle, as it opens wide
                 end = None
-                break
+                break  # ... after open ones: unseen
+            seen = True
             if column[1] is None:
                 if end is not None:
                     break  # the opening's end, seen: the first closed column after open ones
@@ -343,8 +373,9 @@ def lid_edges(scene: Scene, on_skin: np.ndarray, combined: dict, up: np.ndarray,
     the ICT face and its 200 % remesh 2.5 % of the eye-corner distance apart), and each the
     nearest skin vertex on its own side of the opening, within LIP_REACH of its detected point
     (decision 017, ninth round: chosen on the warp and remesh_50 clones, each detected upright
-    and turned). Eyes closed over by the mesh, or a column not across a single opening (lashes
-    or an occlusion mesh over it), keep their points."""
+    and turned). Eyes closed over by the mesh, or a column not across a single opening
+    (something in the way that is not an open shell: without_open_shells), keep their
+    points."""
     skin = np.unique(scene.faces[on_skin])
     placed = {}
     for upper, lower in _LIDS:
