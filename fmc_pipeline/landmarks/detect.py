@@ -53,8 +53,6 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from ..errors import AssetError, DetectorUnavailable, FmcError
@@ -532,19 +530,9 @@ def _shifted_rays(camera: Camera, origins: np.ndarray, directions: np.ndarray):
             np.concatenate([directions, np.tile(directions[0], (len(moved), 1))]))
 
 
-def _components(scene: Scene) -> np.ndarray:
-    """(N,) connected-component label per vertex (edges of the triangles)."""
-    f = scene.faces
-    n = len(scene.vertices)
-    rows = np.concatenate([f[:, 0], f[:, 1], f[:, 2]])
-    cols = np.concatenate([f[:, 1], f[:, 2], f[:, 0]])
-    graph = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n))
-    return connected_components(graph, directed=False)[1]
-
-
 def _place(scene: Scene, hits: _Hits, scale: float, up: np.ndarray,
            gaze: np.ndarray | None = None):
-    component = _components(scene)
+    component = scene.components
     tri_component = component[scene.faces[:, 0]]
     points = np.stack(hits.points)                      # (V, 478, 3)
     triangles = np.stack(hits.triangles)                # (V, 478)

@@ -14,8 +14,11 @@ view). Pixel (u, v): u to the right, v down, centres at k + 0.5, in [0, size).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 
 LIGHT = np.array([-0.35, 0.45, 1.0]) / np.linalg.norm([-0.35, 0.45, 1.0])  # camera frame
 AMBIENT, DIFFUSE = 0.18, 0.78
@@ -103,6 +106,17 @@ class Scene:
         length = np.linalg.norm(vertex_n, axis=1, keepdims=True)
         self.vertex_normals = np.divide(vertex_n, length, out=np.zeros_like(vertex_n),
                                         where=length > 0)
+
+    @cached_property
+    def components(self) -> np.ndarray:
+        """(N,) connected-component label per vertex (edges of the triangles): the skin, each
+        eyeball, tooth or lash strip its own."""
+        edges = np.concatenate([self.faces[:, [0, 1]], self.faces[:, [1, 2]],
+                                self.faces[:, [2, 0]]])
+        count = len(self.vertices)
+        graph = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])),
+                           shape=(count, count))
+        return connected_components(graph, directed=False)[1]
 
     def cast(self, origins: np.ndarray, directions: np.ndarray) -> Hits:
         """The first hit of each ray."""

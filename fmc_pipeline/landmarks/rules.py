@@ -18,8 +18,6 @@ A combined point is ``(point (3,), views used, spread, how it was placed, MediaP
 from __future__ import annotations
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 
 from .render import Hits, Scene
 
@@ -86,12 +84,9 @@ def without_open_shells(scene: Scene, on_skin: np.ndarray) -> tuple[Scene, np.nd
     so on ICT's full head neither eye rule fired (decision 017, tenth round). The mouth's rules
     keep the whole scene: the slit is seen into a mouth bag, which is open too. A mesh with
     no open shell besides its skin is returned as it is."""
-    faces = scene.faces
-    count = len(scene.vertices)
-    edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    graph = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(count, count))
-    component = connected_components(graph, directed=False)[1]
-    unique, uses = np.unique(np.sort(edges, axis=1), axis=0, return_counts=True)
+    faces, component = scene.faces, scene.components
+    edges = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    unique, uses = np.unique(edges, axis=0, return_counts=True)
     opened = np.unique(component[unique[uses == 1, 0]])  # a border edge: an open mesh
     keep = on_skin | ~np.isin(component[faces[:, 0]], opened)
     if keep.all():
