@@ -59,3 +59,15 @@ def nonzero_rows(vectors: np.ndarray) -> np.ndarray:
 
 def bounding_box_diagonal(points: np.ndarray) -> float:
     return float(np.linalg.norm(points.max(axis=0) - points.min(axis=0)))
+
+
+def boundary_vertices(triangles: np.ndarray, count: int) -> np.ndarray:
+    """(count,) bool: the vertices on a border edge (an edge of one triangle only)."""
+    edges = np.sort(np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]],
+                                    triangles[:, [2, 0]]]), axis=1)
+    keys, counts = np.unique(edges[:, 0] * count + edges[:, 1], return_counts=True)
+    mask = np.zeros(count, dtype=bool)
+    once = keys[counts == 1]
+    mask[once // count] = True
+    mask[once % count] = True
+    return mask

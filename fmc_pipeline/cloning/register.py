@@ -37,7 +37,7 @@ import scipy.sparse
 import scipy.sparse.linalg
 from scipy.spatial import cKDTree
 
-from ..geometry import face_normals, vertex_normals
+from ..geometry import boundary_vertices, face_normals, vertex_normals
 from .project import _allowed_groups
 from .raycast import Surface
 
@@ -102,17 +102,6 @@ class _Cholesky:
         out = np.zeros_like(rhs)
         self._solver.solve(np.ascontiguousarray(rhs, dtype=np.float64), out)
         return out
-
-
-def _boundary_vertices(triangles: np.ndarray, count: int) -> np.ndarray:
-    edges = np.sort(np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]],
-                                    triangles[:, [2, 0]]]), axis=1)
-    keys, counts = np.unique(edges[:, 0] * count + edges[:, 1], return_counts=True)
-    mask = np.zeros(count, dtype=bool)
-    once = keys[counts == 1]
-    mask[once // count] = True
-    mask[once % count] = True
-    return mask
 
 
 def _vertex_pairs(target: Surface, allowed: np.ndarray | None,
@@ -216,8 +205,8 @@ def register(fitted: np.ndarray, triangles: np.ndarray, target: Surface,
     bending3 = scipy.sparse.kron(graph.bending, scipy.sparse.identity(3), format="csr")
     # the node graph's bending stands for the vertices' (count / nodes of them per node)
     scale = used.sum() / nodes
-    source_boundary = _boundary_vertices(triangles, count)
-    target_boundary = _boundary_vertices(target.triangles, len(target.points))
+    source_boundary = boundary_vertices(triangles, count)
+    target_boundary = boundary_vertices(target.triangles, len(target.points))
     target_normals = vertex_normals(target.points, target.triangles)
     trees: dict = {}
     groups = [(vertices[used[vertices] & ~source_boundary[vertices]],

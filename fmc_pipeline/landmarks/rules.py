@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..geometry import boundary_vertices
 from .render import Hits, Scene
 
 # x eye-corner distance: how far behind the surface in front of it an opening's edge may lie
@@ -85,9 +86,7 @@ def without_open_shells(scene: Scene, on_skin: np.ndarray) -> tuple[Scene, np.nd
     keep the whole scene: the slit is seen into a mouth bag, which is open too. A mesh with
     no open shell besides its skin is returned as it is."""
     faces, component = scene.faces, scene.components
-    edges = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
-    unique, uses = np.unique(edges, axis=0, return_counts=True)
-    opened = np.unique(component[unique[uses == 1, 0]])  # a border edge: an open mesh
+    opened = np.unique(component[boundary_vertices(faces, len(scene.vertices))])
     keep = on_skin | ~np.isin(component[faces[:, 0]], opened)
     if keep.all():
         return scene, on_skin
