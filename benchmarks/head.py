@@ -146,6 +146,17 @@ class HeadCase:
     fit_fdps: tuple[str, ...]
     source_closure_landmarks: dict[str, int]
 
+    @property
+    def skin(self) -> np.ndarray:
+        """The face part's vertices: where the suite's other cases score motion (their skin)."""
+        return self.groups["Face"]
+
+    @property
+    def interior(self) -> np.ndarray:
+        """The mouth's inside (socket, gums and tongue, teeth): moved by the interior steps,
+        which take the mouth's corners from the feature points too."""
+        return np.concatenate([self.groups[n] for n in ("MouthSocket", "GumsTongue", "Teeth")])
+
 
 def _hat(remeshed: Remeshed) -> tuple[np.ndarray, np.ndarray]:
     """A shell HAT_OFFSET off the top of the head-and-neck part (its upper third)."""

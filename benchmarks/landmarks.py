@@ -73,7 +73,8 @@ POSES = {  # name: (rotation, scale, render size)
 }
 PEOPLE = tuple(range(1001, 1007))
 CHOSEN_ON = ("ict_face", "person_1001", "person_1002", "person_1003")  # detect.BIAS
-MOTION_CASES = ("self_mediapipe", "warp", "remesh_50", "remesh_200", "paper_size")
+MOTION_CASES = ("self_mediapipe", "warp", "remesh_50", "remesh_200", "paper_size",
+                "head_60_warp1", "head_40_warp2")
 QUICK_POSES = ("upright", "lying on its back")
 QUICK_PEOPLE = (1004,)
 QUICK_CASES = ("self_mediapipe", "warp")
@@ -137,16 +138,40 @@ def _accuracy_row(name, vertices, pose, seconds, found, known) -> dict:
     return row
 
 
-def _motion(case, source_points: dict, target_points: dict,
-            settings: CloneSettings = DEFAULTS) -> float:
+def _case(name: str):
+    """A benchmark case by name: benchmarks/cases.py's, or a production head
+    (benchmarks/head.py; ``head_*``: the avatars benchmark's two, every part of ICT's full head
+    remeshed, the whole warped, a hat; its points detected on the whole multi-part mesh)."""
+    if name in CASES:
+        return CASES[name]()
+    from . import avatars, cases, head
+
+    spec = {s["name"]: s for s in (avatars.TUNING, avatars.HELD_OUT)}[name]
+    return head.build(head.remesh_parts(spec["share"], spec["seed"]), head.SHAPES,
+                      getattr(cases, spec["warp"]))
+
+
+def clone_scores(case, source_points: dict, target_points: dict,
+            settings: CloneSettings = DEFAULTS) -> dict[str, float]:
+    """Motion error of the clone on the case's skin, and on its mouth's inside where it has
+    one (a production head's ``interior``)."""
     fdps = tuple(f for f in case.fit_fdps if f in source_points and f in target_points)
     source = Face(case.source.points, case.source.triangles, source_points, case.source.parts,
                   case.source.label)
     target = Face(case.target.points, case.target.triangles, target_points, case.target.parts,
                   case.target.label)
     result = clone(source, target, case.shapes, fdps, settings, parts=case.parts)
-    metrics = evaluate(case.target.points, case.reference, result.deltas, vertices=case.skin)
-    return float(metrics["overall"]["motion"])
+    scored = {"skin": case.skin}
+    if hasattr(case, "interior"):
+        scored["interior"] = case.interior
+    return {where: float(evaluate(case.target.points, case.reference, result.deltas,
+                                  vertices=vertices)["overall"]["motion"])
+            for where, vertices in scored.items()}
+
+
+def _motion(case, source_points: dict, target_points: dict,
+            settings: CloneSettings = DEFAULTS) -> float:
+    return clone_scores(case, source_points, target_points, settings)["skin"]
 
 
 def offsets(vertices: np.ndarray, known: dict[str, int], found, fdps) -> dict:
@@ -178,14 +203,18 @@ def motion(names: list[str], settings: CloneSettings = DEFAULTS,
     keeps its own points and its lip corners)."""
     rows = []
     for name in names:
-        case = CASES[name]()
+        case = _case(name)
         source_found = detect_landmarks(case.source.points, case.source.triangles)
         target_found = detect_landmarks(case.target.points, case.target.triangles)
         detected_source, detected_target = source_found.points, target_found.points
-        known = _motion(case, dict(case.source.landmarks), dict(case.target.landmarks), settings)
+        known_scores = clone_scores(case, dict(case.source.landmarks),
+                                    dict(case.target.landmarks), settings)
+        known = known_scores["skin"]
         missing = sorted(set(REQUIRED_FDPS) - (set(detected_source) & set(detected_target)))
-        detected = None if missing else _motion(case, detected_source, detected_target,
-                                                detected_settings)
+        detected_scores = (None if missing else
+                           clone_scores(case, detected_source, detected_target,
+                                        detected_settings))
+        detected = None if detected_scores is None else detected_scores["skin"]
         target_missing = sorted(set(REQUIRED_FDPS) - set(detected_target))
         target_only = (None if target_missing
                        else _motion(case, dict(case.source.landmarks), detected_target,
@@ -205,6 +234,10 @@ def motion(names: list[str], settings: CloneSettings = DEFAULTS,
                      "source_detected_motion": source_only,
                      "target_required_median": summary(error)["required_median"],
                      "disagreement": disagreement(case, source_found, target_found)})
+        if "interior" in known_scores:  # upright only
+            rows[-1]["interior_known_motion"] = known_scores["interior"]
+            rows[-1]["interior_detected_motion"] = (None if detected_scores is None
+                                                    else detected_scores["interior"])
         if turns > 1 and detected is not None and target_only is not None and known > 1e-9:
             rows[-1]["turned"] = _turned(case, known, (detected / known, target_only / known),
                                          turns_of(turns), detected_settings)
@@ -364,6 +397,14 @@ def print_tables(record: dict) -> None:
             source_shown = "-" if source is None else f"{source:.2f} %"
             print(f"| {r['case']} | {r['known_motion']:.2f} % | {shown} | {ratio} | "
                   f"{target_shown} | {target_ratio} | {source_shown} | {apart} |")
+    inside = [r for r in record["motion"] if r.get("interior_detected_motion") is not None]
+    if inside:
+        print("\nthe production heads' mouth inside (socket, gums and tongue, teeth), upright:")
+        print("| case | motion error, known points | detected on both faces | ratio |")
+        print("|---|---|---|---|")
+        for r in inside:
+            known, found = r["interior_known_motion"], r["interior_detected_motion"]
+            print(f"| {r['case']} | {known:.2f} % | {found:.2f} % | {found / known:.2f}x |")
     turned = [(r["case"], r["turned"]) for r in record["motion"] if r.get("turned")]
     if turned:
         print(f"\nthe same, each face also detected turned by up to {turned[0][1]['degrees']:g} "

@@ -89,3 +89,25 @@ def test_the_shipped_head_config_clones_the_exported_case(tmp_path):
     for part in ("Hat", "EyeBlendLeft", "EyeBlendRight"):
         assert all(np.abs(d[exported[part]]).max() == 0 for d in shapes.values())
     assert np.abs(shapes["jawOpen"][exported["Teeth"]]).max() > 0.5  # the lower teeth drop
+
+
+def test_points_detected_on_the_whole_head_clone_it_nearly_as_well_as_known_ones():
+    """`landmarks: auto` on a production head: the real model on the whole multi-part mesh
+    (lashes, occlusion and tear-line shells, mouth socket, teeth, a hat) and on the source, the
+    points fitted as a run fits detected ones. The face's motion error stays within 1.25x of the
+    known points' (measured 1.09x at this size) and the mouth's inside, which the interior
+    steps move from the feature points' mouth corners, within 1.05x (0.99x)."""
+    from benchmarks.landmarks import DETECTED, clone_scores
+    from fmc_pipeline.landmarks import REQUIRED_FDPS
+    from fmc_pipeline.landmarks.detect import detect_landmarks
+
+    case = head.build(head.stored_small(), SHAPES)
+    source = detect_landmarks(case.source.points, case.source.triangles).points
+    target = detect_landmarks(case.target.points, case.target.triangles).points
+    assert set(REQUIRED_FDPS) <= set(source) and set(REQUIRED_FDPS) <= set(target)
+    known = clone_scores(case, case.source.landmarks, case.target.landmarks)
+    detected = clone_scores(case, source, target, DETECTED)
+    assert set(known) == set(detected) == {"skin", "interior"}
+    assert known["skin"] < 0.1 * known["interior"]  # the two are scored apart: 2.2 and 37.6 %
+    assert detected["skin"] <= 1.25 * known["skin"]
+    assert detected["interior"] <= 1.05 * known["interior"]
