@@ -78,6 +78,24 @@ def test_swapped_inner_lips_are_an_error_naming_both(faces, name):
     assert only.message == "2.2 (upper inner lip) is below 2.3 (lower inner lip): swapped?"
 
 
+@pytest.mark.parametrize("person", range(1001, 1007))
+def test_closed_lips_pressed_together_pass_and_their_swaps_do_not(faces, shared_data, person):
+    """ICT's six other people (../shared/data: their known points are the sample's): on three
+    of them (1002, 1003, 1006) the closed inner lips overlap by up to 0.0066 D, so upper lies a
+    little below lower although each point is on its own lip; the surface says which (the
+    upper lip's slit faces down). A swap of 2.2/2.3 or 2.6/2.8 is caught on all six, by the
+    height where the lips part and by the facing where they press together."""
+    from benchmarks.cases import identity_points
+
+    _, triangles, points = faces["ict"]
+    vertices = identity_points(person)
+    assert errors(check_landmarks(vertices, triangles, points)) == []
+    for upper, lower in (("2.2", "2.3"), ("2.6", "2.8")):
+        swapped = {**points, upper: points[lower], lower: points[upper]}
+        (only,) = errors(check_landmarks(vertices, triangles, swapped))
+        assert only.fdps == (upper, lower) and only.message.endswith(": swapped?")
+
+
 @pytest.mark.parametrize("pair, words", [
     (("3.1", "3.3"), "3.1 (left upper lid) is below 3.3 (left lower lid)"),
     (("3.7", "3.11"), "3.11 (left eye inner corner) is outside 3.7 (left eye outer corner)"),

@@ -95,6 +95,11 @@ SIDE_TOLERANCE = 0.01       # a lateral point this close to the midline plane co
 MIDLINE_WARNING = 0.06      # midline point this far off the symmetry plane: unusual face?
 MIDLINE_ERROR = 0.20        # ... this far: a lateral point given for a midline one
 ORDER_TOLERANCE = 0.002     # upper below lower by more than this (ICT's closed lips: 0.0085)
+PRESSED = 0.03              # closed inner lips may overlap this far (ICT's people: to 0.0066)
+FACING = 0.5                # an inner-lip point faces the other lip: |normal . up| above this
+# the inner lips' (upper, lower) pairs, where the surface says which lip a point is on: the
+# upper lip's slit faces down, the lower's up (0.83-1.0 on ICT's faces, 0.51 on MediaPipe's)
+INNER_LIPS = frozenset({("2.2", "2.3"), ("2.6", "2.8"), ("2.7", "2.9")})
 LATERAL_TOLERANCE = 0.02    # inner lip corner outside the outer corner by more than this
 NOSE_AHEAD = 0.1            # nose tip in front of the eye corners by at least this
 BACK_DEPTH = 0.3            # behind the eye corners by more than this, facing backwards: back
@@ -198,7 +203,8 @@ def check_landmarks(vertices: np.ndarray, faces: np.ndarray, points: dict[str, i
     facing = {f: float(normals[i] @ frame.gaze) for f, i in fitted.items()}
     found = _sides(x)
     found += _midline(x)
-    found += _vertical_order(y)
+    rise = {f: float(normals[i] @ frame.up) for f, i in fitted.items()}
+    found += _vertical_order(y, rise)
     if not any(f.message.startswith("the file is mirrored") for f in found):
         found += _lips_inside(x) + _eye_and_brow_ends(x)  # else only the mirroring's echoes
     found += _front_and_back(z, facing)
@@ -248,10 +254,24 @@ def _midline(x: dict[str, float]) -> list[Finding]:
     return found
 
 
-def _vertical_order(y: dict[str, float]) -> list[Finding]:
+def _vertical_order(y: dict[str, float], rise: dict[str, float]) -> list[Finding]:
+    """Upper points above lower ones. Closed inner lips press into each other, so there a
+    little overlap is fine when each point's surface faces the other lip (people 1002, 1003
+    and 1006 of ICT's model), and points that face the wrong way are a swap however they lie."""
     found = []
     for upper, lower, same_kind in ABOVE:
-        if upper in y and lower in y and y[upper] < y[lower] - ORDER_TOLERANCE:
+        if upper not in y or lower not in y:
+            continue
+        overlap = y[lower] - y[upper]
+        if (upper, lower) in INNER_LIPS and overlap <= PRESSED:
+            if rise[upper] < -FACING and rise[lower] > FACING:
+                continue  # lips pressed together, each on its own side
+            if overlap <= ORDER_TOLERANCE and rise[upper] > FACING and rise[lower] < -FACING:
+                found.append(Finding("error", (upper, lower),
+                                     f"{name(upper)} faces up and {name(lower)} down: "
+                                     f"swapped?"))
+                continue
+        if overlap > ORDER_TOLERANCE:
             story = "swapped?" if same_kind else "misplaced?"
             found.append(Finding("error", (upper, lower),
                                  f"{name(upper)} is below {name(lower)}: {story}"))
