@@ -14,19 +14,10 @@ import numpy as np
 
 from .errors import ConfigError, FmcError, blame
 from .io import ReadOptions, read_face
-from .io.atomic import atomic_write_text, same_file
+from .io.atomic import atomic_write_text
 from .landmarks import load_landmarks, validate_landmarks
 from .model import FaceAsset, select_vertices
-from .outputs import clean, config_inputs, input_set, planned_files, write_checked
-
-
-def _refuse_inputs(output: Path, inputs: list[Path], flag: str) -> None:
-    """Early, before any reading: the output and what its writer adds (a .gltf's .bin)."""
-    for planned in planned_files(Path(output), []):
-        for item in inputs:
-            if item is not None and same_file(planned, item):
-                raise ConfigError(f"would overwrite the input {item}", file=str(output),
-                                  field=flag)
+from .outputs import clean, config_inputs, input_set, refuse_destination, write_checked
 
 
 def _png(path: Path, flag: str) -> None:
@@ -51,7 +42,7 @@ def evaluate(args) -> list[str]:
         _png(args.plot, "--plot")
     for output, flag in ((args.json, "--json"), (args.plot, "--plot")):
         if output is not None:
-            _refuse_inputs(output, [*config_inputs(config), args.reference], flag)
+            refuse_destination(output, [*config_inputs(config), args.reference], flag)
     job = prepare(config)
     target = job.target.asset
     if reference.mesh.vertex_count != target.mesh.vertex_count:
@@ -100,7 +91,7 @@ def animate(args) -> tuple[list[str], list[str]]:
     from .mpeg4.fapstream import read_fap
 
     inputs = input_set([args.asset, args.stream, args.landmarks])
-    _refuse_inputs(args.output, inputs, "--output")
+    refuse_destination(args.output, inputs, "--output")
     suffix = args.output.suffix.lower()
     if suffix not in (".glb", ".gltf", ".usd", ".usda", ".usdc"):
         raise ConfigError("animations are written as .glb, .gltf, .usd, .usda or .usdc",
@@ -134,7 +125,7 @@ def preview(args) -> list[str]:
     from . import preview as render
 
     _png(args.output, "--output")
-    _refuse_inputs(args.output, input_set([*args.assets, args.stream]), "--output")
+    refuse_destination(args.output, input_set([*args.assets, args.stream]), "--output")
     mesh = getattr(args, "mesh", None)
     assets = [read_face(path, ReadOptions(mesh=mesh)) for path in args.assets]
     if args.stream is not None:
@@ -167,7 +158,7 @@ def synthesize(args) -> tuple[list[str], list[str]]:
     from .mpeg4.synthesize import synthesize as make_shapes
 
     inputs = input_set([args.asset, args.landmarks])
-    _refuse_inputs(args.output, inputs, "--output")
+    refuse_destination(args.output, inputs, "--output")
     asset = _asset_with_landmarks(args.asset, args.landmarks, getattr(args, "mesh", None))
     landmarks = asset.metadata.get("landmarks")
     if not landmarks:
@@ -208,7 +199,7 @@ def _synthesize_from_rig(args, asset: FaceAsset, landmarks: dict, skin: np.ndarr
     table_path = args.output.with_name(args.output.stem + ".fap-table.json")
     report_path = args.output.with_name(args.output.stem + ".rig-solve.json")
     for path in (table_path, report_path):
-        _refuse_inputs(path, [args.asset, args.landmarks] +
+        refuse_destination(path, [args.asset, args.landmarks] +
                        ([Path(args.fap_table)] if args.fap_table else []), "--output")
     with blame(clean(args.asset), "--from-rig"):
         result = solve_from_rig(asset.mesh.points, asset.mesh.triangles(), landmarks,

@@ -70,28 +70,55 @@ def input_set(paths: list[Path | None]) -> list[Path]:
     return out
 
 
+def refuse_destination(output: Path, inputs: list[Path | None], flag: str) -> None:
+    """Early, before any reading or work: a command's output (and what its writer adds beside
+    it, a .gltf's .bin) may not land on an input, be a folder or lie under a file."""
+    output = Path(output)
+    for planned in planned_files(output, []):
+        for item in inputs:
+            if item is not None and same_file(planned, item):
+                raise ConfigError(f"would overwrite the input {item}", file=str(output),
+                                  field=flag)
+    if output.is_dir():
+        raise ConfigError("is a folder", file=str(output), field=flag)
+    above = next((p for p in output.absolute().parents if p.exists()), None)
+    if above is not None and not above.is_dir():
+        raise ConfigError(f"{above} is not a folder", file=str(output), field=flag)
+
+
 def write_checked(destination: Path, field: str, inputs: list[Path],
                   write: Callable[[Path], list[Path]]) -> list[Path]:
     """A command's output: ``write(staged_path)`` writes it (and whatever its writer adds beside
     it) into a hidden folder beside ``destination``; every file is checked against ``inputs``
     before anything is renamed into place. Returns the final paths."""
-    destination = clean(destination)
+    return write_all_checked([(destination, field, write)], inputs)
+
+
+def write_all_checked(items: list[tuple[Path, str, Callable[[Path], list[Path]]]],
+                      inputs: list[Path]) -> list[Path]:
+    """:func:`write_checked` for several outputs of one command (destination, field, write):
+    all are staged and checked before any is renamed into place, so a failure writes none."""
     staging = _Staging()
+    named: dict[Path, Path] = {}  # each file written -> the destination that asked for it
     try:
-        folder = staging._folder(destination, field)
-        files = write(folder / destination.name)
-        staging.moves += [(f, destination.parent / f.name, field) for f in files]
-        for _, final, _ in staging.moves:
+        for destination, field, write in items:
+            destination = clean(destination)
+            folder = staging._folder(destination, field)
+            files = write(folder / destination.name)
+            staging.moves += [(f, destination.parent / f.name, field) for f in files]
+            named.update({destination.parent / f.name: destination for f in files})
+        for _, final, field in staging.moves:
             for item in inputs:
                 if same_file(final, item):
                     raise ConfigError(f"writing {final.name} would overwrite the input {item}",
-                                      file=str(destination), field=field)
+                                      file=str(named[final]), field=field)
             if final.is_dir():
-                raise OutputError(f"a folder is in the way of {final}", file=str(destination),
-                                  field=field)
+                raise OutputError(f"a folder is in the way of {final}",
+                                  file=str(named[final]), field=field)
         staging.commit()
     except OSError as error:
-        raise OutputError(f"cannot write {staging.current[0]}: {error.strerror or error}",
+        destination, field = staging.current
+        raise OutputError(f"cannot write {destination}: {error.strerror or error}",
                           file=str(destination), field=field) from None
     finally:
         staging.clean_up()

@@ -137,9 +137,26 @@ def _check_side_file(config: Config, path: Path, field: str, what: str) -> None:
               for k, output in enumerate(config.outputs)]
     problem = "is a folder" if path.is_dir() else next(
         (why for item, why in taken if same_file(path, item)), None)
+    if problem is None and path.is_file():
+        problem = _not_a_detection(path)
     if problem:
         raise ConfigError(f"the {what} would be written to {path}, which {problem}",
                           file=str(config.path), field=field)
+
+
+def _not_a_detection(path: Path) -> str | None:
+    """Why an existing file beside the report may not be replaced by a detection: it holds
+    points a person placed or checked (no ``detected_by``), or is not feature points at all."""
+    from .landmarks.io import load_landmarks
+
+    try:
+        earlier = load_landmarks(path)
+    except FmcError:
+        return "exists and is not a landmarks file; move it away"
+    if earlier.detected_by is None:
+        return (f"holds {len(earlier.points)} feature points not marked as detected (placed or "
+                f"checked by hand); name it in landmarks: instead of auto, or move it away")
+    return None
 
 
 def _check_detected_paths(config: Config) -> None:

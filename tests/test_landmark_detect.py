@@ -164,6 +164,67 @@ def test_detect_writes_json_only(tmp_path, capsys):
                                        f"are written as .json\n")
 
 
+def _gltf_with_files(folder):
+    """The face as a .gltf whose buffer is ``geom.json`` and which names an image ``tex.png``:
+    files the face reads that a careless output could replace."""
+    from fmc_pipeline.io import write_face
+
+    write_face(folder / "face.gltf", read_face(MP))
+    document = json.loads((folder / "face.gltf").read_text())
+    (folder / "face.bin").rename(folder / "geom.json")
+    document["buffers"][0]["uri"] = "geom.json"
+    document["images"] = [{"uri": "tex.png"}]
+    (folder / "face.gltf").write_text(json.dumps(document))
+    (folder / "tex.png").write_bytes(b"\x89PNG\r\n\x1a\n the asset's own texture")
+    return folder / "face.gltf"
+
+
+@pytest.mark.parametrize("flag, name", [("--preview", "tex.png"), ("-o", "geom.json")])
+def test_detect_never_writes_over_a_file_the_face_reads(tmp_path, capsys, flag, name):
+    face = _gltf_with_files(tmp_path)
+    before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
+    argv = ["landmarks", "detect", str(face), "-o", str(tmp_path / "out.json"), flag,
+            str(tmp_path / name)]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"would overwrite the input {tmp_path / name}" in err
+    assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == before
+
+
+def test_detect_refuses_an_unwritable_place_before_detecting_and_writes_nothing(tmp_path,
+                                                                                capsys):
+    (tmp_path / "blocker").write_text("a file, not a folder")
+    out = tmp_path / "face.landmarks.json"
+    argv = ["landmarks", "detect", str(MP), "-o", str(out), "--preview",
+            str(tmp_path / "blocker" / "face.png")]
+    assert main(argv) == 2
+    assert capsys.readouterr().err == (f"error: {tmp_path / 'blocker' / 'face.png'}: "
+                                       f"--preview: {tmp_path / 'blocker'} is not a folder\n")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["blocker"]
+
+
+def test_detect_replaces_a_detection_but_not_hand_placed_points_unless_forced(tmp_path,
+                                                                              capsys):
+    out = tmp_path / "face.landmarks.json"
+    typed = (SAMPLE / "mediapipe_face.landmarks.json").read_bytes()  # no detected_by
+    out.write_bytes(typed)
+    argv = ["landmarks", "detect", str(MP), "-o", str(out), "-q"]
+    assert main(argv) == 2
+    assert capsys.readouterr().err.startswith(
+        f"error: {out}: --output: holds 57 feature points not marked as detected (placed or "
+        f"checked by hand); --force replaces them")
+    assert out.read_bytes() == typed
+    assert main(argv + ["--force"]) == 0
+    assert json.loads(out.read_text())["detected_by"] == DETECTED_BY
+    out.write_text(out.read_text().replace('"comment": "', '"comment": "run 1: '))
+    assert main(argv) == 0  # an earlier detection is replaced as it is
+    assert "run 1" not in out.read_text()
+    (tmp_path / "notes.json").write_text("{}")
+    assert main(["landmarks", "detect", str(MP), "-o", str(tmp_path / "notes.json")]) == 2
+    assert "exists and is not a landmarks file; --force replaces it" in capsys.readouterr().err
+    assert (tmp_path / "notes.json").read_text() == "{}"
+
+
 def test_landmarks_auto_detects_writes_beside_the_report_and_repeats(workspace, capsys):
     target = {"path": "in/mediapipe_face.obj", "landmarks": "auto"}
     config = workspace.small_config(target=target)
@@ -201,6 +262,16 @@ def test_landmarks_auto_detects_writes_beside_the_report_and_repeats(workspace, 
     assert json.loads(workspace.path("typed/face.report.json").read_text())["smoothing"][
         "setting"] == "smoothing"
     assert workspace.path("typed/face.glb").read_bytes() != first
+    # checked by hand where it lies (the key deleted): the auto run no longer replaces it
+    detected.write_text(json.dumps(typed))
+    kept = {p: p.read_bytes() for p in workspace.path("out").iterdir()}
+    for command in ("validate", "run"):
+        assert main([command, "-q", config]) == 2
+        err = capsys.readouterr().err
+        refusal = (f"the detected points would be written to {detected}, which holds 55 "
+                   f"feature points not marked as detected")
+        assert err.count("\n") == 1 and refusal in err
+    assert {p: p.read_bytes() for p in workspace.path("out").iterdir()} == kept
 
 
 def test_a_typed_source_is_detected_too_when_the_target_is(workspace, capsys):

@@ -9,11 +9,11 @@ from __future__ import annotations
 from dataclasses import replace
 from pathlib import Path
 
-from ..errors import AssetError, ConfigError, blame
+from ..errors import AssetError, ConfigError, FmcError, blame
 from ..io import ReadOptions, read_face
-from ..io.atomic import same_file
+from ..io.atomic import atomic_write_bytes, atomic_write_text
 from ..model import FaceAsset, Landmarks
-from ..outputs import clean
+from ..outputs import clean, input_set, refuse_destination, write_all_checked
 from .io import load_landmarks, validate_landmarks
 
 
@@ -54,21 +54,28 @@ def check(args) -> tuple[list[str], list[str]]:
 
 def detect(args) -> tuple[list[str], list[str]]:
     """Detect the feature points of a face and write them (and a preview); the same checks as
-    ``landmarks check`` run first, so an implausible detection writes nothing."""
+    ``landmarks check`` run first, so an implausible detection writes nothing. Where the
+    outputs may go is decided before the detection: never onto anything the face reads (a
+    .gltf's buffers and textures), never over hand-placed points unless ``--force``, and the
+    file and the preview are written together or not at all."""
     from .checks import check_landmarks, enforce
     from .detect import DETECTED_BY, detect_landmarks, up_hint
-    from .io import REQUIRED_FDPS, write_landmarks
+    from .io import REQUIRED_FDPS, landmarks_text
+    from .preview import preview_png
 
     output = clean(args.output)
+    preview = None if args.preview is None else clean(args.preview)
     if output.suffix.lower() != ".json":
         raise ConfigError("landmarks are written as .json", file=str(output), field="--output")
-    if args.preview is not None and args.preview.suffix.lower() != ".png":
-        raise ConfigError("the preview is written as .png", file=str(args.preview),
+    if preview is not None and preview.suffix.lower() != ".png":
+        raise ConfigError("the preview is written as .png", file=str(preview),
                           field="--preview")
-    for written, flag in ((output, "--output"), (args.preview, "--preview")):
-        if written is not None and same_file(written, args.face):
-            raise ConfigError(f"would overwrite the input {args.face}", file=str(written),
-                              field=flag)
+    inputs = input_set([args.face])
+    for written, flag in ((output, "--output"), (preview, "--preview")):
+        if written is not None:
+            refuse_destination(written, inputs, flag)
+    if not getattr(args, "force", False):
+        _refuse_hand_placed(output)
     asset = read_asset(args.face, args.mesh)
     mesh = asset.mesh
     with blame(clean(args.face), "--mesh" if args.mesh else None):
@@ -81,20 +88,45 @@ def detect(args) -> tuple[list[str], list[str]]:
                           detected_by=DETECTED_BY)
     validate_landmarks(landmarks, mesh.vertex_count, mesh_label=mesh.name)
     findings = check_landmarks(mesh.points, mesh.triangles(), found.points)
-    warnings = enforce(findings, file=str(output), mesh_label=mesh.name)
-    write_landmarks(output, landmarks, mesh=mesh.name, comment=detection_comment(args.face))
+    warnings = enforce(findings, file=str(clean(args.face)), mesh_label=mesh.name)
+    text = landmarks_text(landmarks, mesh=mesh.name, comment=detection_comment(args.face),
+                          file=str(output))
+    items = [(output, "--output", _writer(lambda staged: atomic_write_text(staged, text)))]
+    if preview is not None:
+        png = preview_png(mesh.points, mesh.triangles(), found.points, up=found.up,
+                          gaze=found.gaze,
+                          title=f"{Path(args.face).name}: {len(found.points)} detected FDPs")
+        items.append((preview, "--preview",
+                      _writer(lambda staged: atomic_write_bytes(staged, png))))
+    written = write_all_checked(items, inputs)
     summary = (f"detected {len(found.points)} feature points on {mesh.name} "
                f"({mesh.vertex_count} vertices) in {found.seconds:.1f} s, "
                f"{found.views_used} views")
-    lines = [summary, f"wrote {output}"]
-    if args.preview is not None:
-        from .preview import write_preview
+    return [summary, *(f"wrote {path}" for path in written)], warnings
 
-        path = write_preview(clean(args.preview), mesh.points, mesh.triangles(), found.points,
-                             up=found.up, gaze=found.gaze,
-                             title=f"{Path(args.face).name}: {len(found.points)} detected FDPs")
-        lines.append(f"wrote {path}")
-    return lines, warnings
+
+def _writer(write):
+    """A write_all_checked writer from a function that writes one file at the staged path."""
+    def staged_file(staged: Path) -> list[Path]:
+        write(staged)
+        return [staged]
+    return staged_file
+
+
+def _refuse_hand_placed(output: Path) -> None:
+    """A detection replaces an earlier detection, not points placed or checked by hand (a file
+    without ``detected_by``) nor a file that is not feature points at all."""
+    if not output.exists():
+        return
+    try:
+        earlier = load_landmarks(output)
+    except FmcError:
+        raise ConfigError("exists and is not a landmarks file; --force replaces it",
+                          file=str(output), field="--output") from None
+    if earlier.detected_by is None:
+        raise ConfigError(f"holds {len(earlier.points)} feature points not marked as detected "
+                          f"(placed or checked by hand); --force replaces them",
+                          file=str(output), field="--output")
 
 
 def detection_comment(face: Path) -> str:
@@ -134,6 +166,9 @@ def add_commands(actions, handler_for) -> None:
                           help="the mesh/group inside FACE that is the head; repeatable")
     detector.add_argument("--preview", type=Path,
                           help="also write a PNG of the face, front and side, every FDP labelled")
+    detector.add_argument("--force", action="store_true",
+                          help="replace an existing output that holds points not marked as "
+                               "detected (placed or checked by hand)")
     detector.set_defaults(handler=handler_for(detect))
     for command in (checker, detector):
         command.add_argument("-q", "--quiet", action="store_true", help="print errors only")

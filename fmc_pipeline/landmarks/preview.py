@@ -9,12 +9,10 @@ side view) are drawn hollow. matplotlib (the ``preview`` extra) lays out and enc
 from __future__ import annotations
 
 import io
-from pathlib import Path
 
 import numpy as np
 
 from ..errors import FmcError
-from ..io.atomic import atomic_write_bytes
 from .render import Camera, Scene
 
 CELL_PX = 480
@@ -29,10 +27,9 @@ def _turn(vector: np.ndarray, axis: np.ndarray, degrees: float) -> np.ndarray:
             + axis * float(axis @ vector) * (1 - np.cos(a)))
 
 
-def write_preview(path: str | Path, vertices: np.ndarray, faces: np.ndarray,
-                  points: dict[str, int], *, up: np.ndarray, gaze: np.ndarray,
-                  title: str) -> Path:
-    """Write the PNG: front view and side view side by side, each FDP a dot and its id."""
+def preview_png(vertices: np.ndarray, faces: np.ndarray, points: dict[str, int], *,
+                up: np.ndarray, gaze: np.ndarray, title: str) -> bytes:
+    """The PNG: front view and side view side by side, each FDP a dot and its id."""
     try:
         from matplotlib.backends.backend_agg import FigureCanvasAgg
         from matplotlib.figure import Figure
@@ -71,5 +68,4 @@ def write_preview(path: str | Path, vertices: np.ndarray, faces: np.ndarray,
         axes.set_ylim(CELL_PX, 0)
     buffer = io.BytesIO()
     figure.savefig(buffer, format="png", dpi=_DPI, facecolor="white", metadata={"Software": None})
-    atomic_write_bytes(Path(path), buffer.getvalue())
-    return Path(path)
+    return buffer.getvalue()
