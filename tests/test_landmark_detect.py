@@ -68,11 +68,15 @@ def test_the_canonical_face_gets_every_fdp_near_its_own_landmark(face, upright):
     assert all(d.views >= 1 for d in upright.diagnostics.values())
 
 
-@pytest.mark.parametrize("turn", ["lying on its back", "turned 90 degrees"])
+TURNS = {"lying on its back": ("x", -90), "turned 90 degrees": ("y", 90),
+         # between two axis views: MediaPipe finds it from neither (the views half-way do)
+         "turned 45 degrees": ("y", 45), "turned -50 degrees": ("y", -50)}
+
+
+@pytest.mark.parametrize("turn", TURNS)
 def test_a_face_lying_down_or_turned_is_found_the_same(face, upright, turn):
     vertices, triangles = face
-    rotation = (Rotation.from_euler("x", -90, degrees=True) if turn.startswith("lying")
-                else Rotation.from_euler("y", 90, degrees=True))
+    rotation = Rotation.from_euler(*TURNS[turn], degrees=True)
     found = detect_landmarks(vertices @ rotation.as_matrix().T * 10.0, triangles)
     assert found.views_searched > 1  # the upright front view saw no face
     assert rotation.apply([0.0, 1.0, 0.0]) @ found.up > 0.95
@@ -86,8 +90,9 @@ def test_no_face_is_a_clear_error():
     import trimesh
 
     ball = trimesh.creation.icosphere(subdivisions=3)
-    with pytest.raises(AssetError, match=r"^no face found in any of 24 views; is it a head\? "
-                                         r"choose the head mesh with --mesh$"):
+    with pytest.raises(AssetError, match=r"^no face found in any of 72 views; is it a head\? "
+                                         r"choose the head mesh \(--mesh, or mesh: in a "
+                                         r"config\)$"):
         detect_landmarks(ball.vertices, ball.faces)
 
 
@@ -102,7 +107,7 @@ def test_no_face_on_the_source_is_the_assets_matter_not_the_machines(tmp_path):
     trimesh.creation.icosphere(subdivisions=3).export(path)
     found = detect_to_match(read_face(path), source=str(path))
     assert isinstance(found, Unmatched) and not found.detector_unavailable
-    assert found.why.startswith("no face found in any of 24 views")
+    assert found.why.startswith("no face found in any of 72 views")
 
 
 def _two_objects(tmp_path):

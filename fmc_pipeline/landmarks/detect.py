@@ -19,6 +19,9 @@ eye-corner distance, with misses over the openings):
    estimate agrees with the mesh's (:func:`_find_face`: rolled, upside-down and hollow-mask
    "faces" do not); the face's own up, left and gaze then come from its landmarks cast onto
    the mesh, so a head turned +-90 degrees or lying down is found and then seen square-on.
+   When no axis view shows it surely (GOOD_DEPTH), the 48 views half-way between two axes
+   follow, and the best of all is taken: a head turned by 40-55 degrees lies outside what
+   MediaPipe finds from either axis, and may show an upside-down "face" that agrees fairly.
 2. *Views.* Yaw 0/+-20 degrees by pitch 0/+-15 degrees about the face found (nine), framed on
    the face; each detection's 478 pixels are cast back along the very rays that drew them
    (brow points from their landmark's pixel moved by a measured offset, BIAS).
@@ -182,7 +185,7 @@ def detect_landmarks(vertices: np.ndarray, faces: np.ndarray, *, up: np.ndarray 
         found, searched = _find_face(scene, model, up, gaze, step)
         if found is None:
             raise AssetError(f"no face found in any of {searched} views; is it a head? "
-                             f"choose the head mesh with --mesh")
+                             f"choose the head mesh (--mesh, or mesh: in a config)")
         frame_up, frame_gaze, scale, centre, half = found
         hits, used = _placement_hits(scene, model, frame_up, frame_gaze, centre, half, size,
                                      scale, step)
@@ -331,6 +334,20 @@ def _unusable(error: Exception) -> DetectorUnavailable:
 # ----------------------------------------------------------------------------- finding it
 
 
+def _between_views():
+    """(gaze, up) pairs half-way between two axes: each of the 12 gazes with the four ups at
+    right angles to it that are axes or half-way ones (48)."""
+    axes = np.eye(3)
+    for a, b in ((0, 1), (0, 2), (1, 2)):
+        third = axes[3 - a - b]
+        for sa in (1.0, -1.0):
+            for sb in (1.0, -1.0):
+                gaze = (sa * axes[a] + sb * axes[b]) / np.sqrt(2)
+                across = (sa * axes[a] - sb * axes[b]) / np.sqrt(2)
+                for view_up in (third, -third, across, -across):
+                    yield gaze, view_up
+
+
 def _axis_views(up: np.ndarray | None, gaze: np.ndarray | None):
     """(gaze, up) pairs to try: the hint (or MPEG-4's +Z gaze, +Y up) first, then all 24
     axis-aligned ones."""
@@ -361,18 +378,21 @@ def _find_face(scene: Scene, model: _FaceMesh, up, gaze, step: Progress):
     above FAIR_DEPTH.
     """
     searched, best = 0, None
-    for view_gaze, view_up in _axis_views(up, gaze):
-        searched += 1
-        step("find face", searched, 24)
-        camera = Camera.looking(view_gaze, view_up, scene.vertices, size=SEARCH_SIZE)
-        found = _framed_landmarks(scene, model, camera)
-        if found is None:
-            continue
-        marks, frame = found
-        agreement = _depth_agreement(scene, camera, marks)
-        if best is None or agreement > best[0]:
-            best = (agreement, camera, marks, frame)
-        if agreement >= GOOD_DEPTH:
+    for views, total in ((_axis_views(up, gaze), 24), (_between_views(), 72)):
+        for view_gaze, view_up in views:
+            searched += 1
+            step("find face", searched, total)
+            camera = Camera.looking(view_gaze, view_up, scene.vertices, size=SEARCH_SIZE)
+            found = _framed_landmarks(scene, model, camera)
+            if found is None:
+                continue
+            marks, frame = found
+            agreement = _depth_agreement(scene, camera, marks)
+            if best is None or agreement > best[0]:
+                best = (agreement, camera, marks, frame)
+            if agreement >= GOOD_DEPTH:
+                break
+        if best is not None and best[0] >= GOOD_DEPTH:
             break
     if best is None or best[0] < FAIR_DEPTH:
         return None, searched
