@@ -96,6 +96,25 @@ def test_closed_lips_pressed_together_pass_and_their_swaps_do_not(faces, shared_
         assert only.fdps == (upper, lower) and only.message.endswith(": swapped?")
 
 
+@pytest.mark.parametrize("name", ["ict", "mp"])
+def test_a_mesh_wound_inside_out_is_one_error_that_says_so_not_a_mirrored_file(faces, name):
+    """Triangles reversed: the normals point into the head, so the frame's gaze is backwards
+    and every pair reads mirrored; the checks say what is wrong with the mesh instead, and
+    still read the file in the mesh's true frame (a swap on it is caught as well)."""
+    from fmc_pipeline.landmarks.checks import INSIDE_OUT
+
+    vertices, triangles, points = faces[name]
+    inward = triangles[:, ::-1]
+    (only,) = check_landmarks(vertices, inward, points)
+    assert only.severity == "error" and only.message == INSIDE_OUT
+    swapped = {**points, "2.2": points["2.3"], "2.3": points["2.2"]}
+    assert [f.fdps for f in errors(check_landmarks(vertices, inward, swapped))] == [
+        (), ("2.2", "2.3")]
+    # a mirrored file on the sound mesh is still the mirrored file (its nose is in front)
+    (mirror,) = check_landmarks(vertices, triangles, mirrored(points))
+    assert mirror.message.startswith("the file is mirrored")
+
+
 @pytest.mark.parametrize("pair, words", [
     (("3.1", "3.3"), "3.1 (left upper lid) is below 3.3 (left lower lid)"),
     (("3.7", "3.11"), "3.11 (left eye inner corner) is outside 3.7 (left eye outer corner)"),

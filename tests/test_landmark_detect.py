@@ -230,6 +230,27 @@ def test_detect_replaces_a_detection_but_not_hand_placed_points_unless_forced(tm
     assert (tmp_path / "notes.json").read_text() == "{}"
 
 
+def test_detect_on_a_mesh_wound_inside_out_names_the_mesh_and_its_winding(tmp_path, capsys):
+    """The detection sees through the winding; the checks then refuse the mesh (not the
+    file, which is not written), and --no-landmark-checks writes the points anyway."""
+    lines = [line if not line.startswith("f ") else " ".join(["f", *line.split()[:0:-1]])
+             for line in MP.read_text().splitlines()]
+    inward = tmp_path / "inward.obj"
+    inward.write_text("\n".join(lines) + "\n")
+    out = tmp_path / "inward.landmarks.json"
+    assert main(["landmarks", "detect", str(inward), "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {inward}: points: 1 implausible feature point placement(s) "
+                          f"on the inward mesh: the mesh is inside out")
+    assert "(hint: fix the mesh's winding, or turn the checks off" in err
+    assert not out.exists()
+    assert main(["landmarks", "detect", str(inward), "-o", str(out), "-q",
+                 "--no-landmark-checks"]) == 0
+    points = load_landmarks(out).points
+    error = errors_in_eye_corner_distances(read_face(MP).mesh.points, points)
+    assert np.median([error[f] for f in REQUIRED_FDPS]) < 0.08  # the right points, unmirrored
+
+
 def test_landmarks_auto_detects_writes_beside_the_report_and_repeats(workspace, capsys):
     target = {"path": "in/mediapipe_face.obj", "landmarks": "auto"}
     config = workspace.small_config(target=target)

@@ -105,6 +105,8 @@ NOSE_AHEAD = 0.1            # nose tip in front of the eye corners by at least t
 BACK_DEPTH = 0.3            # behind the eye corners by more than this, facing backwards: back
 MAX_LISTED = 3              # errors spelled out in the one-line error message
 BACK_FACING = -0.3          # ... where the point's normal . gaze is below this
+INSIDE_OUT = ("the mesh is inside out: its faces are wound inward, so its normals point into "
+              "the head (the checks then read the points in the mesh's true frame)")
 
 
 @dataclass(frozen=True)
@@ -194,14 +196,19 @@ def check_landmarks(vertices: np.ndarray, faces: np.ndarray, points: dict[str, i
     """Every plausibility problem of ``points`` on the mesh, errors first, in a stable order."""
     v = np.asarray(vertices, dtype=np.float64)
     normals = vertex_normals(v, faces)
-    frame = face_frame(v, faces, points, up=up, normals=normals)
     fitted = {f: int(i) for f, i in points.items() if f in FDPS and f not in FMC_EXCLUDED}
+    frame = face_frame(v, faces, points, up=up, normals=normals)
+    found: list[Finding] = []
+    if _wound_inward(v, frame, fitted):
+        normals = -normals
+        frame = face_frame(v, faces, points, up=up, normals=normals)
+        found.append(Finding("error", (), INSIDE_OUT))
     rel = {f: (v[i] - frame.origin) / frame.scale for f, i in fitted.items()}
     x = {f: float(p @ frame.left) for f, p in rel.items()}
     y = {f: float(p @ frame.up) for f, p in rel.items()}
     z = {f: float(p @ frame.gaze) for f, p in rel.items()}
     facing = {f: float(normals[i] @ frame.gaze) for f, i in fitted.items()}
-    found = _sides(x)
+    found += _sides(x)
     found += _midline(x)
     rise = {f: float(normals[i] @ frame.up) for f, i in fitted.items()}
     found += _vertical_order(y, rise)
@@ -213,6 +220,24 @@ def check_landmarks(vertices: np.ndarray, faces: np.ndarray, points: dict[str, i
                                             f"it is used on {mesh_name!r}"))
     errors = [f for f in found if f.severity == "error"]
     return errors + [f for f in found if f.severity != "error"]
+
+
+def _wound_inward(v: np.ndarray, frame: FaceFrame, fitted: dict[str, int]) -> bool:
+    """The mesh's normals point into the head: its gaze (the mean normal) is backwards, so
+    the nose tip lies behind the eye corners *and* nearly every left point at the face's
+    right. A mirrored file on a sound mesh has its nose in front; a misplaced nose tip alone
+    leaves the sides as they are."""
+    corners = [f for f in ("3.7", "3.8", "3.11", "3.12") if f in fitted]
+    if "9.3" not in fitted or not corners:
+        return False
+    depth = {f: float((v[i] - frame.origin) @ frame.gaze) / frame.scale
+             for f, i in fitted.items()}
+    if depth["9.3"] > np.mean([depth[f] for f in corners]) - NOSE_AHEAD:
+        return False
+    x = {f: float((v[i] - frame.origin) @ frame.left) / frame.scale for f, i in fitted.items()}
+    present = [(a, b) for a, b in PAIRS if a in x and b in x]
+    swapped = [(a, b) for a, b in present if x[a] < x[b] - SIDE_TOLERANCE]
+    return len(present) >= 3 and len(swapped) >= 0.75 * len(present)
 
 
 def _sides(x: dict[str, float]) -> list[Finding]:
@@ -347,8 +372,10 @@ def enforce(findings: list[Finding], *, file: str | None, mesh_label: str,
         raise LandmarkError(f"{made_for}{len(errors)} implausible feature point placement(s) "
                             f"on the {mesh_label} mesh: {listing}", file=file,
                             field=f"points.{fdps[0]}" if len(fdps) == 1 else "points",
-                            hint="fix the file, or turn the checks off for an unusual face "
-                                 "(--no-landmark-checks, or landmark_checks: false)")
+                            hint=("fix the mesh's winding" if errors[0].message == INSIDE_OUT
+                                  else "fix the file") + ", or turn the checks off for an "
+                                 "unusual face (--no-landmark-checks, or landmark_checks: "
+                                 "false)")
     return [f"{mesh_label}: landmarks: {f.message}" for f in findings]
 
 

@@ -87,8 +87,10 @@ def detect(args) -> tuple[list[str], list[str]]:
     landmarks = Landmarks(found.points, source=str(output), mesh=mesh.name,
                           detected_by=DETECTED_BY)
     validate_landmarks(landmarks, mesh.vertex_count, mesh_label=mesh.name)
-    findings = check_landmarks(mesh.points, mesh.triangles(), found.points)
-    warnings = enforce(findings, file=str(clean(args.face)), mesh_label=mesh.name)
+    warnings: list[str] = []
+    if not getattr(args, "no_landmark_checks", False):
+        findings = check_landmarks(mesh.points, mesh.triangles(), found.points)
+        warnings = enforce(findings, file=str(clean(args.face)), mesh_label=mesh.name)
     text = landmarks_text(landmarks, mesh=mesh.name, comment=detection_comment(args.face),
                           file=str(output))
     items = [(output, "--output", _writer(lambda staged: atomic_write_text(staged, text)))]
@@ -166,6 +168,9 @@ def add_commands(actions, handler_for) -> None:
                           help="the mesh/group inside FACE that is the head; repeatable")
     detector.add_argument("--preview", type=Path,
                           help="also write a PNG of the face, front and side, every FDP labelled")
+    detector.add_argument("--no-landmark-checks", action="store_true",
+                          help="write the points without the plausibility checks (an unusual "
+                               "face)")
     detector.add_argument("--force", action="store_true",
                           help="replace an existing output that holds points not marked as "
                                "detected (placed or checked by hand)")
