@@ -19,9 +19,10 @@ eye-corner distance, with misses over the openings):
    estimate agrees with the mesh's (:func:`_find_face`: rolled, upside-down and hollow-mask
    "faces" do not); the face's own up, left and gaze then come from its landmarks cast onto
    the mesh, so a head turned +-90 degrees or lying down is found and then seen square-on.
-   When no axis view shows it surely (GOOD_DEPTH), the 48 views half-way between two axes
-   follow, and the best of all is taken: a head turned by 40-55 degrees lies outside what
-   MediaPipe finds from either axis, and may show an upside-down "face" that agrees fairly.
+   When the axis views' face, seen again square-on, does not agree surely (GOOD_DEPTH), the
+   48 views half-way between two axes follow: a head turned by 40-55 degrees lies outside
+   what MediaPipe finds from either axis, and may show an upside-down "face" that agrees
+   fairly.
 2. *Views.* Yaw 0/+-20 degrees by pitch 0/+-15 degrees about the face found (nine), framed on
    the face; each detection's 478 pixels are cast back along the very rays that drew them
    (brow points from their landmark's pixel moved by a measured offset, BIAS).
@@ -375,10 +376,14 @@ def _find_face(scene: Scene, model: _FaceMesh, up, gaze, step: Progress):
     apart: against the depth of the landmarks cast onto the mesh it correlates by 0.9-0.97 in
     the right views, 0.5-0.77 in rolled or upside-down ones and below 0 from behind (measured on
     the sample faces). The first view that correlates by GOOD_DEPTH wins; else the best one
-    above FAIR_DEPTH.
+    above FAIR_DEPTH. Seen again square-on, a right face agrees by GOOD_DEPTH; when the axis
+    views' face does not, the views half-way between axes are searched too (a head turned by
+    40-55 degrees: from the axes MediaPipe sees no face, or an upside-down one that agrees
+    fairly), and their face is taken if it does.
     """
-    searched, best = 0, None
+    searched, fallback = 0, None
     for views, total in ((_axis_views(up, gaze), 24), (_between_views(), 72)):
+        best = None
         for view_gaze, view_up in views:
             searched += 1
             step("find face", searched, total)
@@ -392,20 +397,31 @@ def _find_face(scene: Scene, model: _FaceMesh, up, gaze, step: Progress):
                 best = (agreement, camera, marks, frame)
             if agreement >= GOOD_DEPTH:
                 break
-        if best is not None and best[0] >= GOOD_DEPTH:
-            break
-    if best is None or best[0] < FAIR_DEPTH:
-        return None, searched
-    _, camera, marks, (frame_up, frame_gaze, scale) = best
-    # Look again square-on (the file's face may be turned by any angle), framed on the face.
+        if best is None or best[0] < FAIR_DEPTH:
+            continue
+        face, agreement, looks = _square_on(scene, model, *best[1:])
+        searched += looks
+        if agreement >= GOOD_DEPTH:
+            return face, searched
+        fallback = fallback or face
+    return fallback, searched
+
+
+def _square_on(scene: Scene, model: _FaceMesh, camera: Camera, marks: np.ndarray, frame):
+    """Look again square-on at a face found (the file's face may be turned by any angle),
+    framed on it, twice: the face's (up, gaze, scale, centre, half-width), how well the last
+    view's depth agrees, and the views rendered."""
+    frame_up, frame_gaze, scale = frame
+    looks = 0
     for _ in range(2):
-        camera = _face_camera(scene, camera, marks, frame_up, frame_gaze, SEARCH_SIZE)
-        searched += 1
-        found = _framed_landmarks(scene, model, camera)
+        turned = _face_camera(scene, camera, marks, frame_up, frame_gaze, SEARCH_SIZE)
+        looks += 1
+        found = _framed_landmarks(scene, model, turned)
         if found is None:
             break
-        marks, (frame_up, frame_gaze, scale) = found
-    return (frame_up, frame_gaze, scale, camera.centre, camera.half), searched
+        camera, (marks, (frame_up, frame_gaze, scale)) = turned, found
+    agreement = _depth_agreement(scene, camera, marks)
+    return (frame_up, frame_gaze, scale, camera.centre, camera.half), agreement, looks
 
 
 def _depth_agreement(scene: Scene, camera: Camera, marks: np.ndarray) -> float:
