@@ -167,7 +167,8 @@ def add_commands(actions, handler_for) -> None:
     detector.add_argument("--mesh", action="append", metavar="NAME",
                           help="the mesh/group inside FACE that is the head; repeatable")
     detector.add_argument("--preview", type=Path,
-                          help="also write a PNG of the face, front and side, every FDP labelled")
+                          help="also write a PNG of the face, front and side and the mouth, nose "
+                               "and eyes close up, every FDP labelled")
     detector.add_argument("--no-landmark-checks", action="store_true",
                           help="write the points without the plausibility checks (an unusual "
                                "face)")
