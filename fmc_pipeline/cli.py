@@ -27,7 +27,7 @@ class _Progress:
     def __call__(self, stage: str, done: int, total: int) -> None:
         if not self.enabled:
             return
-        label = f"{done}/{total}" if stage == "transfer" else f"round {done}, {total} pairs"
+        label = f"round {done}, {total} pairs" if stage == "refine" else f"{done}/{total}"
         sys.stderr.write(f"\r\033[K{stage}: {label}")
         sys.stderr.flush()
 
@@ -61,7 +61,11 @@ def _validate(args) -> int:
     from .pipeline import prepare
 
     config = _checked(load_config(args.config), args)
-    job = prepare(config)
+    progress = _Progress(not args.quiet)  # landmarks: auto detects here too
+    try:
+        job = prepare(config, progress=progress)
+    finally:
+        progress.close()
     _say(args.quiet, f"ok: {config.path}: source {job.source.asset.mesh.vertex_count} vertices, "
                      f"{len(job.names)} shapes to clone; target "
                      f"{job.target.asset.mesh.vertex_count} vertices; {len(config.outputs)} "

@@ -87,7 +87,8 @@ class Job:
 
 # --------------------------------------------------------------------------------- reading
 
-def load_face(spec: FaceSpec, label: str, *, detected_to: Path | None = None) -> LoadedFace:
+def load_face(spec: FaceSpec, label: str, *, detected_to: Path | None = None,
+              progress: Progress | None = None) -> LoadedFace:
     """Read a face and its feature points, and check they belong together.
 
     An error that names no field gets the config key that named the file (``target.path``).
@@ -102,7 +103,8 @@ def load_face(spec: FaceSpec, label: str, *, detected_to: Path | None = None) ->
         key = f"{label}.blendshapes" if error.file in shape_files else f"{label}.path"
         raise located(error, path, key) from None
     if spec.landmarks_auto:
-        landmarks, where = _detected(asset, path, label, detected_to), (path, f"{label}.landmarks")
+        landmarks = _detected(asset, path, label, detected_to, progress)
+        where = (path, f"{label}.landmarks")
     else:
         landmarks, where = _landmarks(spec, asset, path, label)
     with blame(*where):
@@ -116,12 +118,21 @@ def load_face(spec: FaceSpec, label: str, *, detected_to: Path | None = None) ->
                       detected_to if spec.landmarks_auto else None)
 
 
-def _detected(asset: FaceAsset, path: Path, label: str, detected_to: Path | None) -> Landmarks:
+def _detected(asset: FaceAsset, path: Path, label: str, detected_to: Path | None,
+              progress: Progress | None = None) -> Landmarks:
     """landmarks: auto - the feature points detected on the face (landmarks/detect.py)."""
     from .landmarks.detect import detect_face_landmarks
 
     with blame(path, f"{label}.landmarks"):
-        return detect_face_landmarks(asset, source=str(detected_to or path))
+        return detect_face_landmarks(asset, source=str(detected_to or path),
+                                     progress=_detection_progress(progress, label))
+
+
+def _detection_progress(progress: Progress | None, label: str) -> Progress | None:
+    """A detection's stages ("find face", "detect") as the run's progress shows them."""
+    if progress is None:
+        return None
+    return lambda stage, done, total: progress(f"{label} feature points, {stage}", done, total)
 
 
 def _check_side_file(config: Config, path: Path, field: str, what: str) -> None:
@@ -168,7 +179,8 @@ def _check_detected_paths(config: Config) -> None:
 
 
 def _match_detection(config: Config, source: LoadedFace, target: LoadedFace,
-                     prepared: PreparedSource, warnings: list[str]) -> LoadedFace:
+                     prepared: PreparedSource, warnings: list[str],
+                     progress: Progress | None = None) -> LoadedFace:
     """``cloning.detect_both``: when the target's feature points were detected and the
     source's typed, the source's are detected too, and the clone fits detected to detected;
     returns the source (with ``matched`` when it was).
@@ -193,7 +205,8 @@ def _match_detection(config: Config, source: LoadedFace, target: LoadedFace,
 
     if "source" not in prepared.detections:
         prepared.detections["source"] = detect_to_match(
-            source.asset, source=str(source.spec.path), checks=source.spec.landmark_checks)
+            source.asset, source=str(source.spec.path), checks=source.spec.landmark_checks,
+            progress=_detection_progress(progress, "source"))
     found = prepared.detections["source"]
     if isinstance(found, Unmatched):
         warnings.append(f"cloning.detect_both: the source's typed points are fitted against the "
@@ -303,10 +316,11 @@ class PreparedSource:
 
 
 @_within_asset_roots
-def prepare_source(config: Config) -> PreparedSource:
+def prepare_source(config: Config, progress: Progress | None = None) -> PreparedSource:
     """Read and check the source face and its parts (synthesizing its shapes if asked)."""
     source = load_face(config.source, "source",
-                       detected_to=detected_landmarks_path(config, config.source, "source"))
+                       detected_to=detected_landmarks_path(config, config.source, "source"),
+                       progress=progress)
     source_parts = _part_vertices(config, source, "source")
     mesh_roles = _source_mesh_roles(config, source, source_parts)
     # Nothing is written into the source's file: its document (a GLB's whole buffer, hundreds
@@ -368,15 +382,17 @@ def _source_mesh_roles(config: Config, source: LoadedFace, parts: dict[str, np.n
 
 
 @_within_asset_roots
-def prepare(config: Config, prepared: PreparedSource | None = None) -> Job:
+def prepare(config: Config, prepared: PreparedSource | None = None,
+            progress: Progress | None = None) -> Job:
     """Every check that needs no fitting: outputs first, then both faces and the parts.
 
     prepared : the source as :func:`prepare_source` made it for this config (a batch's cache).
+    progress : called with a detection's stages (``landmarks: auto``, ``detect_both``).
     """
     check_outputs(config)
     _check_detected_paths(config)
     reused = prepared is not None
-    prepared = prepared or prepare_source(config)
+    prepared = prepared or prepare_source(config, progress)
     source, source_parts, warnings = prepared.face, dict(prepared.parts), list(prepared.warnings)
     if reused and source.detected is not None:
         # A source prepared for an earlier item: its detected points go beside this item's
@@ -386,7 +402,8 @@ def prepare(config: Config, prepared: PreparedSource | None = None) -> Job:
             source.landmarks, source=str(detected)))
     rig_solve = prepared.rig_solve
     target = load_face(config.target, "target",
-                       detected_to=detected_landmarks_path(config, config.target, "target"))
+                       detected_to=detected_landmarks_path(config, config.target, "target"),
+                       progress=progress)
     for k, output in enumerate(config.outputs):
         if output.options.get("mode") == "layer" and target.asset.format != "usd":
             raise ConfigError("a layer goes over a USD target; this target is "
@@ -403,7 +420,7 @@ def prepare(config: Config, prepared: PreparedSource | None = None) -> Job:
     warnings = [*source.warnings, *target.warnings, *warnings]
     target_parts = _part_vertices(config, target, "target")
     mesh_roles, auto_parts = _mesh_roles(config, target, target_parts, source, source_parts)
-    source = _match_detection(config, source, target, prepared, warnings)
+    source = _match_detection(config, source, target, prepared, warnings, progress)
     return Job(source, target, names, source_parts, target_parts, tuple(warnings), output_names,
                rig_solve, mesh_roles, auto_parts,
                source_cache=prepared.clone_cache if reused else None,
@@ -646,7 +663,7 @@ def run(config: Config, progress: Progress | None = None,
     worker keeps it.
     """
     started = time.perf_counter()
-    job = prepare(config, prepared)
+    job = prepare(config, prepared, progress)
     source, target, names = job.source, job.target, job.names
     read_at = time.perf_counter()
     shapes = {s.name: s for s in source.asset.blendshapes}

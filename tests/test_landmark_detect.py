@@ -300,6 +300,23 @@ def test_landmarks_auto_detects_writes_beside_the_report_and_repeats(workspace, 
     assert {p: p.read_bytes() for p in workspace.path("out").iterdir()} == kept
 
 
+def test_a_run_reports_its_detections_progress(workspace):
+    """landmarks: auto on the target and detect_both's detection of the typed source show as
+    stages of the run's progress (a terminal's status line), each view counted."""
+    from fmc_pipeline.config import load_config
+    from fmc_pipeline.pipeline import run
+
+    config = load_config(workspace.small_config(target={"path": "in/mediapipe_face.obj",
+                                                        "landmarks": "auto"}))
+    seen: dict[str, tuple[int, int]] = {}
+    run(config, progress=lambda stage, done, total: seen.__setitem__(stage, (done, total)))
+    for label in ("target", "source"):
+        assert seen[f"{label} feature points, detect"] == (9, 9)  # the nine placement views
+        done, total = seen[f"{label} feature points, find face"]
+        assert 1 <= done <= total
+    assert "transfer" in seen  # the clone's own stages follow
+
+
 def test_a_typed_source_is_detected_too_when_the_target_is(workspace, capsys):
     """cloning.detect_both: a typed source and a detected target clone as if both were
     detected (the same bytes), the source's own file is left alone and the points fitted are

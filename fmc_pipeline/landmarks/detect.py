@@ -195,7 +195,8 @@ def detect_landmarks(vertices: np.ndarray, faces: np.ndarray, *, up: np.ndarray 
                      time.perf_counter() - started, missing)
 
 
-def detect_face_landmarks(asset, *, source: str, what: str = "landmarks: auto"):
+def detect_face_landmarks(asset, *, source: str, what: str = "landmarks: auto",
+                          progress: Progress | None = None):
     """The :class:`~fmc_pipeline.model.Landmarks` detected on a FaceAsset's mesh (its file's up
     axis as the hint), marked ``detected_by``; a LandmarkError names the required FDPs no view
     could place. ``source``: the file the points will be written to (or read from)."""
@@ -203,7 +204,8 @@ def detect_face_landmarks(asset, *, source: str, what: str = "landmarks: auto"):
     from ..model import Landmarks
     from .io import REQUIRED_FDPS
 
-    found = detect_landmarks(asset.mesh.points, asset.mesh.triangles(), up=up_hint(asset))
+    found = detect_landmarks(asset.mesh.points, asset.mesh.triangles(), up=up_hint(asset),
+                             progress=progress)
     missing = [f for f in REQUIRED_FDPS if f not in found.points]
     if missing:
         raise LandmarkError(f"{what} could not place the required FDP(s) {', '.join(missing)}")
@@ -220,7 +222,8 @@ class Unmatched:
     detector_unavailable: bool
 
 
-def detect_to_match(asset, *, source: str, checks: bool = True):
+def detect_to_match(asset, *, source: str, checks: bool = True,
+                    progress: Progress | None = None):
     """``cloning.detect_both``'s detection of a face whose points are typed: its checked
     Landmarks and the soft checks' warnings, or :class:`Unmatched` saying why there are none,
     for the caller to warn with and fit the typed points instead."""
@@ -229,7 +232,8 @@ def detect_to_match(asset, *, source: str, checks: bool = True):
 
     notes: list[str] = []
     try:
-        found = detect_face_landmarks(asset, source=source, what="detection")
+        found = detect_face_landmarks(asset, source=source, what="detection",
+                                      progress=progress)
         validate_landmarks(found, asset.mesh.vertex_count, mesh_label="source")
         if checks:
             notes = plausible(asset.mesh, found, "source")
