@@ -226,7 +226,9 @@ def inspect(args) -> list[str]:
                  f"{stream.fps:g} fps")]
     if suffix == ".json":
         landmarks = load_landmarks(path)
-        return [f"{clean(path)}: {len(landmarks.points)} feature points"]
+        made = "" if landmarks.mesh is None else f" for mesh {landmarks.mesh!r}"
+        how = ", detected" if landmarks.detected_by else ""
+        return [f"{clean(path)}: {len(landmarks.points)} feature points{made}{how}"]
     if suffix in (".yaml", ".yml"):
         from .config import load_config
 
@@ -234,5 +236,8 @@ def inspect(args) -> list[str]:
         return [f"{clean(path)}: config with {len(config.outputs)} output(s)"]
     asset = read_face(path)
     mesh = asset.mesh
+    # the names --mesh (target.mesh in a config) can choose: otherwise only a wrong one says
+    groups = "" if len(mesh.groups) < 2 else f"; {len(mesh.groups)} meshes/groups (--mesh): " + \
+        ", ".join(f"{name} ({len(vertices)} vertices)" for name, vertices in mesh.groups.items())
     return [(f"{clean(path)}: {mesh.vertex_count} vertices, {len(mesh.face_vertex_counts)} "
-             f"faces, {len(asset.blendshapes)} blendshapes")]
+             f"faces, {len(asset.blendshapes)} blendshapes{groups}")]

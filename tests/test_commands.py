@@ -114,3 +114,18 @@ def test_preview_names_a_missing_shape(sample_run, capsys, tmp_path):
                  str(tmp_path / "g.png")]) == 2
     assert "--shapes: has no shape 'nope'" in capsys.readouterr().err
     assert not (tmp_path / "g.png").exists()
+
+
+def test_inspect_names_the_meshes_a_file_holds_and_what_a_landmarks_file_is(shared_data,
+                                                                           capsys):
+    """The names --mesh (target.mesh) can choose, with their sizes: ICT's head is 12 material
+    groups; and a landmarks file's mesh, and whether its points were detected."""
+    assert main(["inspect", str(shared_data / "ict-facekit" / "generic_neutral_mesh.obj")]) == 0
+    line = capsys.readouterr().out
+    assert line.count("\n") == 1
+    assert "26719 vertices" in line and "12 meshes/groups (--mesh): M_Face (9409 vertices)," in line
+    assert "M_EyeLashes (1368 vertices)" in line
+    from conftest import SAMPLE
+
+    assert main(["inspect", str(SAMPLE / "ict_face.landmarks.json")]) == 0
+    assert capsys.readouterr().out.endswith(": 59 feature points for mesh 'ict_face'\n")
