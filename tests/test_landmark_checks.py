@@ -237,3 +237,20 @@ def test_soft_findings_go_to_the_report_as_warnings(workspace):
     warnings = json.loads(report.read_text())["warnings"]
     assert ("target: landmarks: 9.12 (Middle lower edge of nose bone (or nose bump)) is 0.10 "
             "eye-corner distances off the face's symmetry plane") in warnings
+
+
+def test_landmarks_check_finds_the_file_beside_the_face(tmp_path, capsys):
+    """No file given and none stored on the mesh: FACE's stem .landmarks.json beside it (where
+    landmarks edit saves), or one line saying neither is there."""
+    import shutil
+
+    face = tmp_path / "mediapipe_face.obj"
+    shutil.copyfile(MP, face)
+    assert main(["landmarks", "check", str(face)]) == 2
+    assert capsys.readouterr().err == (
+        f"error: {face}: LANDMARKS: mediapipe_face.obj stores no feature points and there is no "
+        f"mediapipe_face.landmarks.json beside it; give a landmarks file\n")
+    shutil.copyfile(MP_POINTS, tmp_path / "mediapipe_face.landmarks.json")
+    assert main(["landmarks", "check", str(face)]) == 0
+    assert capsys.readouterr().out.startswith(
+        f"ok: {tmp_path / 'mediapipe_face.landmarks.json'}: 57 feature points plausible")

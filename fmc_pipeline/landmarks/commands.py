@@ -14,7 +14,7 @@ from ..io import ReadOptions, read_face
 from ..io.atomic import atomic_write_bytes, atomic_write_text
 from ..model import FaceAsset, Landmarks
 from ..outputs import clean, input_set, refuse_destination, write_all_checked
-from .io import load_landmarks, validate_landmarks
+from .io import landmarks_beside, load_landmarks, validate_landmarks
 
 
 def read_asset(path: Path, mesh: list[str] | None) -> FaceAsset:
@@ -24,13 +24,19 @@ def read_asset(path: Path, mesh: list[str] | None) -> FaceAsset:
 
 
 def _points_for(asset: FaceAsset, path: Path, landmarks: Path | None) -> Landmarks:
+    """The file given; else the points the face stores (a USD mesh's); else the file beside
+    the face (``head.landmarks.json``, where ``landmarks edit`` saves)."""
     if landmarks is not None:
         return load_landmarks(clean(landmarks))
     stored = asset.metadata.get("landmarks")
-    if not stored:
-        raise ConfigError(f"{path.name} stores no feature points; give a landmarks file",
-                          file=str(clean(path)), field="LANDMARKS")
-    return Landmarks(dict(stored), source=str(clean(path)))
+    if stored:
+        return Landmarks(dict(stored), source=str(clean(path)))
+    beside = landmarks_beside(clean(path))
+    if beside.is_file():
+        return load_landmarks(beside)
+    raise ConfigError(f"{path.name} stores no feature points and there is no {beside.name} "
+                      f"beside it; give a landmarks file", file=str(clean(path)),
+                      field="LANDMARKS")
 
 
 def check(args) -> tuple[list[str], list[str]]:
@@ -150,7 +156,8 @@ def add_commands(actions, handler_for) -> None:
                     "rest warnings.")
     checker.add_argument("face", type=Path, help="the face (.obj .gltf .glb .usd .usda .usdc)")
     checker.add_argument("landmarks", type=Path, nargs="?",
-                         help="landmarks JSON (default: the points stored on a USD face)")
+                         help="landmarks JSON (default: the points stored on a USD face, else "
+                              "FACE's stem .landmarks.json beside it)")
     checker.add_argument("--mesh", action="append", metavar="NAME",
                          help="the mesh/group inside FACE the points belong to; repeatable")
     checker.set_defaults(handler=handler_for(check))

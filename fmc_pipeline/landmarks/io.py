@@ -55,6 +55,13 @@ IGNORED_FDPS: tuple[str, ...] = FMC_EXCLUDED
 
 
 @lru_cache(maxsize=1)
+def landmarks_beside(face: str | os.PathLike) -> Path:
+    """``head.obj`` -> ``head.landmarks.json`` beside it: where ``landmarks edit`` saves by
+    default and ``landmarks check`` looks when given no file."""
+    face = Path(face)
+    return face.with_name(face.stem + ".landmarks.json")
+
+
 def landmarks_schema() -> dict:
     """The v1 JSON schema, read from the installed package (``fmc_pipeline/schemas``)."""
     text = (resources.files("fmc_pipeline") / "schemas" / SCHEMA_NAME).read_text("utf-8")

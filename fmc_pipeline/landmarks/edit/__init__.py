@@ -14,13 +14,13 @@ from pathlib import Path
 
 from ...errors import AssetError, LandmarkError
 from ...io import ReadOptions, read_face, side_files
-from ..io import load_landmarks
+from ..io import landmarks_beside, load_landmarks
 from .session import EditSession, file_mesh_name
 
 
 def default_output(face: Path) -> Path:
     """``head.obj`` -> ``head.landmarks.json`` beside it (the name ``landmarks detect`` uses)."""
-    return face.with_name(face.stem + ".landmarks.json")
+    return landmarks_beside(face)
 
 
 def open_session(face: Path, *, mesh: str | None = None, landmarks: Path | None = None,
