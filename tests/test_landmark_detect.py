@@ -86,11 +86,32 @@ def test_a_face_lying_down_or_turned_is_found_the_same(face, upright, turn):
     assert np.median(list(error.values())) < np.median(list(upright_error.values())) + 0.02
 
 
+def test_a_head_on_a_body_is_found_close_up(face):
+    """The face on a body four times its height, one mesh (a character not split into
+    meshes): too small in any view of the whole for MediaPipe, it is found in a view of the
+    mesh's top, and every point lies on the face, not the body."""
+    import trimesh
+
+    vertices, triangles = face
+    height = float(np.ptp(vertices[:, 1]))
+    body = trimesh.creation.capsule(height=4 * height, radius=height / 2, count=[32, 32])
+    below = np.asarray(body.vertices)[:, [0, 2, 1]]  # standing along +Y
+    below[:, 1] += vertices[:, 1].min() - below[:, 1].max() + 0.05 * height
+    below[:, 2] += vertices[:, 2].min() - 0.3 * below[:, 2].max()
+    found = detect_landmarks(np.vstack([vertices, below]),
+                             np.vstack([triangles, np.asarray(body.faces) + len(vertices)]))
+    assert found.views_searched > 72  # not in any view of the whole figure
+    assert set(REQUIRED_FDPS) <= set(found.points)
+    assert max(found.points.values()) < len(vertices)
+    error = errors_in_eye_corner_distances(vertices, found.points)
+    assert np.median([error[f] for f in REQUIRED_FDPS]) < 0.08  # measured 0.027
+
+
 def test_no_face_is_a_clear_error():
     import trimesh
 
     ball = trimesh.creation.icosphere(subdivisions=3)
-    with pytest.raises(AssetError, match=r"^no face found in any of 72 views; is it a head\? "
+    with pytest.raises(AssetError, match=r"^no face found in any of 120 views; is it a head\? "
                                          r"choose the head mesh \(--mesh, or mesh: in a "
                                          r"config\)$"):
         detect_landmarks(ball.vertices, ball.faces)
@@ -107,7 +128,7 @@ def test_no_face_on_the_source_is_the_assets_matter_not_the_machines(tmp_path):
     trimesh.creation.icosphere(subdivisions=3).export(path)
     found = detect_to_match(read_face(path), source=str(path))
     assert isinstance(found, Unmatched) and not found.detector_unavailable
-    assert found.why.startswith("no face found in any of 72 views")
+    assert found.why.startswith("no face found in any of 120 views")
 
 
 def _two_objects(tmp_path):

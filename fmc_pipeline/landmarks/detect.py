@@ -22,7 +22,8 @@ eye-corner distance, with misses over the openings):
    When the axis views' face, seen again square-on, does not agree surely (GOOD_DEPTH), the
    48 views half-way between two axes follow: a head turned by 40-55 degrees lies outside
    what MediaPipe finds from either axis, and may show an upside-down "face" that agrees
-   fairly.
+   fairly. When no view of the whole mesh shows a face, the top of the mesh is searched close
+   up in each axis view (a head on a body, in one mesh or a file read without --mesh).
 2. *Views.* Yaw 0/+-20 degrees by pitch 0/+-15 degrees about the face found (nine), framed on
    the face; each detection's 478 pixels are cast back along the very rays that drew them
    (brow points from their landmark's pixel moved by a measured offset, BIAS).
@@ -140,6 +141,7 @@ GOOD_DEPTH = 0.9            # depth agreement of a view that surely shows the fa
 FAIR_DEPTH = 0.8            # the least agreement of a view accepted after trying all 24
 FRONTAL = 0.7              # a face found in a view must look at it within ~45 degrees
 FACE_MARGIN = 0.25          # framing around the detected face, of its extent
+WINDOWS = (0.4, 0.2)        # top windows searched last, x the mesh's largest extent (a body)
 
 
 @dataclass(frozen=True)
@@ -353,6 +355,21 @@ def _between_views():
                     yield gaze, view_up
 
 
+def _top_windows(scene: Scene, views):
+    """Cameras on the top of the mesh in each (gaze, up) view, a square WINDOWS of its largest
+    extent wide, its top edge at the mesh's: a head on a body (one mesh, or one file without
+    --mesh) is too small in a view of the whole figure for MediaPipe to find."""
+    for view_gaze, view_up in views:
+        whole = Camera.looking(view_gaze, view_up, scene.vertices, size=SEARCH_SIZE, margin=0.0)
+        coords = (scene.vertices - whole.centre) @ np.stack([whole.right, whole.up], axis=1)
+        top, largest = float(coords[:, 1].max()), float(np.ptp(scene.vertices, axis=0).max())
+        for share in WINDOWS:
+            half = largest * share / 2
+            centre = whole.centre + whole.up * (top - half)
+            yield Camera.looking(view_gaze, view_up, scene.vertices, size=SEARCH_SIZE,
+                                 centre=centre, half=half)
+
+
 def _axis_views(up: np.ndarray | None, gaze: np.ndarray | None):
     """(gaze, up) pairs to try: the hint (or MPEG-4's +Z gaze, +Y up) first, then all 24
     axis-aligned ones."""
@@ -383,15 +400,21 @@ def _find_face(scene: Scene, model: _FaceMesh, up, gaze, step: Progress):
     above FAIR_DEPTH. Seen again square-on, a right face agrees by GOOD_DEPTH; when the axis
     views' face does not, the views half-way between axes are searched too (a head turned by
     40-55 degrees: from the axes MediaPipe sees no face, or an upside-down one that agrees
-    fairly), and their face is taken if it does.
+    fairly), and their face is taken if it does. When neither shows a face at all, the top of
+    the mesh is searched close up in each axis view (:func:`_top_windows`: a head on a body).
     """
     searched, fallback = 0, None
-    for views, total in ((_axis_views(up, gaze), 24), (_between_views(), 72)):
+    whole = lambda views: (Camera.looking(g, u, scene.vertices, size=SEARCH_SIZE)  # noqa: E731
+                           for g, u in views)
+    tiers = ((whole(_axis_views(up, gaze)), 24), (whole(_between_views()), 72),
+             (_top_windows(scene, _axis_views(up, gaze)), 72 + 24 * len(WINDOWS)))
+    for tier, (cameras, total) in enumerate(tiers):
+        if tier == 2 and fallback is not None:
+            break  # a face was seen whole: no need to look for a small one
         best = None
-        for view_gaze, view_up in views:
+        for camera in cameras:
             searched += 1
             step("find face", searched, total)
-            camera = Camera.looking(view_gaze, view_up, scene.vertices, size=SEARCH_SIZE)
             found = _framed_landmarks(scene, model, camera)
             if found is None:
                 continue
