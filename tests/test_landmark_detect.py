@@ -162,6 +162,9 @@ def test_detect_on_a_multi_mesh_file(tmp_path):
     argv = ["landmarks", "detect", str(_two_objects(tmp_path)), "-o", str(out), "-q"]
     assert main(argv + ["--mesh", "face"]) == 0
     assert json.loads(out.read_text())["mesh"] == "face"
+    assert json.loads(out.read_text())["comment"].endswith(  # the indices are the object's
+        "; the vertex indices are of --mesh face only: use it with target.mesh (or "
+        "source.mesh): [face]")
     points = json.loads(out.read_text())["points"]
     vertices = read_face(MP).mesh.points  # the face comes first in both vertex orders
     error = errors_in_eye_corner_distances(vertices, points)

@@ -97,8 +97,8 @@ def detect(args) -> tuple[list[str], list[str]]:
     if not getattr(args, "no_landmark_checks", False):
         findings = check_landmarks(mesh.points, mesh.triangles(), found.points)
         warnings = enforce(findings, file=str(clean(args.face)), mesh_label=mesh.name)
-    text = landmarks_text(landmarks, mesh=mesh.name, comment=detection_comment(args.face),
-                          file=str(output))
+    text = landmarks_text(landmarks, mesh=mesh.name,
+                          comment=detection_comment(args.face, args.mesh), file=str(output))
     items = [(output, "--output", _writer(lambda staged: atomic_write_text(staged, text)))]
     if preview is not None:
         png = preview_png(mesh.points, mesh.triangles(), found.points, up=found.up,
@@ -137,9 +137,14 @@ def _refuse_hand_placed(output: Path) -> None:
                           file=str(output), field="--output")
 
 
-def detection_comment(face: Path) -> str:
+def detection_comment(face: Path, mesh: list[str] | None = None) -> str:
+    """The file's comment: where the points came from, and which meshes they index (a file
+    made with --mesh numbers the vertices of those meshes only)."""
+    chosen = ("" if not mesh else f"; the vertex indices are of --mesh {', '.join(mesh)} "
+              f"only: use it with target.mesh (or source.mesh): [{', '.join(mesh)}]")
     return (f"detected on {Path(face).name} by fmc-pipeline landmarks detect (MediaPipe Face "
-            f"Mesh 0.10.14 on grey renders, back-projected; fmc_pipeline/landmarks/detect.py)")
+            f"Mesh 0.10.14 on grey renders, back-projected; fmc_pipeline/landmarks/detect.py)"
+            f"{chosen}")
 
 
 def add_commands(actions, handler_for) -> None:
