@@ -126,6 +126,9 @@ class Landmarks:
     # clone fits detected points more smoothly (cloning.detected_smoothing), and the file says
     # so, so a run repeated with the file its `landmarks: auto` wrote makes the same bytes.
     detected_by: str | None = None
+    # FDPs a person moved or removed (landmarks edit) after the detection (the file's "edited"):
+    # hand work that a later detection does not replace unless forced
+    edited: tuple[str, ...] = ()
 
     def position(self, mesh_points: np.ndarray, fdp: str) -> np.ndarray:
         return mesh_points[self.points[fdp]]

@@ -156,18 +156,12 @@ def _check_side_file(config: Config, path: Path, field: str, what: str) -> None:
 
 
 def _not_a_detection(path: Path) -> str | None:
-    """Why an existing file beside the report may not be replaced by a detection: it holds
-    points a person placed or checked (no ``detected_by``), or is not feature points at all."""
-    from .landmarks.io import load_landmarks
+    """Why an existing file beside the report may not be replaced by a detection (hand work,
+    :func:`~fmc_pipeline.landmarks.io.hand_work`), with what to do instead."""
+    from .landmarks.io import hand_work
 
-    try:
-        earlier = load_landmarks(path)
-    except FmcError:
-        return "exists and is not a landmarks file; move it away"
-    if earlier.detected_by is None:
-        return (f"holds {len(earlier.points)} feature points not marked as detected (placed or "
-                f"checked by hand); name it in landmarks: instead of auto, or move it away")
-    return None
+    why = hand_work(path)
+    return why and f"{why}; name it in landmarks: instead of auto, or move it away"
 
 
 def _check_detected_paths(config: Config) -> None:

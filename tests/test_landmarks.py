@@ -45,7 +45,8 @@ def test_schema_from_package_resources():
     jsonschema.Draft202012Validator.check_schema(schema)
     assert tuple(schema["properties"]["points"]["propertyNames"]["enum"]) == FDP_IDS
     assert schema["additionalProperties"] is False
-    assert set(schema["properties"]) == {"version", "mesh", "comment", "detected_by", "points"}
+    assert set(schema["properties"]) == {"version", "mesh", "comment", "detected_by", "edited",
+                                         "points"}
 
 
 def test_fdp_sets():

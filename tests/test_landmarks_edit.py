@@ -174,6 +174,35 @@ def test_save_keeps_the_files_detected_by(tmp_path):
     assert load_landmarks(plain.save()).points == load_landmarks(MP_LANDMARKS).points
 
 
+def test_hand_edits_of_a_detection_are_marked_and_undone_with_it(tmp_path):
+    """Moving or removing a detected point marks it as hand work ("edited"), which a later
+    detection will not replace unasked (landmarks/io.py hand_work); the marks survive a
+    reopen, undo takes them back, and a new detection clears them."""
+    from fmc_pipeline.landmarks.io import hand_work
+
+    detected = tmp_path / "detected.json"
+    document = json.loads(MP_LANDMARKS.read_text())
+    detected.write_text(json.dumps({**document, "detected_by": "a detector"}))
+    assert hand_work(detected) is None  # a detection as it came
+    session = open_session(OBJ, landmarks=detected)
+    session.place("2.2", 77)
+    session.remove("9.3")
+    session.place("3.7", document["points"]["3.7"])  # no move, no mark
+    saved = load_landmarks(session.save())
+    assert saved.edited == ("2.2", "9.3") and saved.detected_by == "a detector"
+    assert hand_work(detected) == "holds a detection with 2 point(s) moved by hand (2.2, 9.3)"
+    again = open_session(OBJ, landmarks=detected)
+    assert again.undo() is False and again.edited == {"2.2", "9.3"}
+    again.place("2.3", 78)
+    assert again.undo() and again.edited == {"2.2", "9.3"}
+    again.replace_all({**document["points"]}, "a detector")
+    assert load_landmarks(again.save()).edited == ()
+    plain = open_session(OBJ, landmarks=MP_LANDMARKS, output=tmp_path / "plain.json")
+    plain.place("2.2", 77)  # hand-placed points are hand work already: no marks
+    assert load_landmarks(plain.save()).edited == ()
+    assert hand_work(tmp_path / "plain.json").startswith("holds 57 feature points not marked")
+
+
 def test_refuses_to_save_over_the_mesh(tmp_path):
     face = tmp_path / "head.obj"
     shutil.copy(OBJ, face)

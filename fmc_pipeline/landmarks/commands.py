@@ -9,12 +9,12 @@ from __future__ import annotations
 from dataclasses import replace
 from pathlib import Path
 
-from ..errors import AssetError, ConfigError, FmcError, blame
+from ..errors import AssetError, ConfigError, blame
 from ..io import ReadOptions, read_face
 from ..io.atomic import atomic_write_bytes, atomic_write_text
 from ..model import FaceAsset, Landmarks
 from ..outputs import clean, input_set, refuse_destination, write_all_checked
-from .io import landmarks_beside, load_landmarks, validate_landmarks
+from .io import hand_work, landmarks_beside, load_landmarks, validate_landmarks
 
 
 def read_asset(path: Path, mesh: list[str] | None) -> FaceAsset:
@@ -83,25 +83,27 @@ def detect(args) -> tuple[list[str], list[str]]:
     if not getattr(args, "force", False):
         _refuse_hand_placed(output)
     asset = read_asset(args.face, args.mesh)
-    mesh = asset.mesh
-    with blame(clean(args.face), "--mesh" if args.mesh else None):
-        found = detect_landmarks(mesh.points, mesh.triangles(), up=up_hint(asset))
+    mesh, face = asset.mesh, clean(args.face)
+    triangles = mesh.triangles()
+    with blame(face, "--mesh" if args.mesh else None):
+        found = detect_landmarks(mesh.points, triangles, up=up_hint(asset))
     missing = [f for f in REQUIRED_FDPS if f not in found.points]
     if missing:
         raise AssetError(f"could not place the required FDP(s) {', '.join(missing)}",
-                         file=str(clean(args.face)))
-    landmarks = Landmarks(found.points, source=str(output), mesh=mesh.name,
+                         file=str(face))
+    # refusals name the face: the file is not written
+    landmarks = Landmarks(found.points, source=str(face), mesh=mesh.name,
                           detected_by=DETECTED_BY)
     validate_landmarks(landmarks, mesh.vertex_count, mesh_label=mesh.name)
     warnings: list[str] = []
     if not getattr(args, "no_landmark_checks", False):
-        findings = check_landmarks(mesh.points, mesh.triangles(), found.points)
-        warnings = enforce(findings, file=str(clean(args.face)), mesh_label=mesh.name)
+        findings = check_landmarks(mesh.points, triangles, found.points)
+        warnings = enforce(findings, file=str(face), mesh_label=mesh.name)
     text = landmarks_text(landmarks, mesh=mesh.name,
                           comment=detection_comment(args.face, args.mesh), file=str(output))
     items = [(output, "--output", _writer(lambda staged: atomic_write_text(staged, text)))]
     if preview is not None:
-        png = preview_png(mesh.points, mesh.triangles(), found.points, up=found.up,
+        png = preview_png(mesh.points, triangles, found.points, up=found.up,
                           gaze=found.gaze,
                           title=f"{Path(args.face).name}: {len(found.points)} detected FDPs")
         items.append((preview, "--preview",
@@ -122,19 +124,10 @@ def _writer(write):
 
 
 def _refuse_hand_placed(output: Path) -> None:
-    """A detection replaces an earlier detection, not points placed or checked by hand (a file
-    without ``detected_by``) nor a file that is not feature points at all."""
-    if not output.exists():
-        return
-    try:
-        earlier = load_landmarks(output)
-    except FmcError:
-        raise ConfigError("exists and is not a landmarks file; --force replaces it",
-                          file=str(output), field="--output") from None
-    if earlier.detected_by is None:
-        raise ConfigError(f"holds {len(earlier.points)} feature points not marked as detected "
-                          f"(placed or checked by hand); --force replaces them",
-                          file=str(output), field="--output")
+    """A detection replaces an earlier one, not hand work (:func:`.io.hand_work`)."""
+    why = hand_work(output) if output.exists() else None
+    if why:
+        raise ConfigError(f"{why}; --force replaces it", file=str(output), field="--output")
 
 
 def detection_comment(face: Path, mesh: list[str] | None = None) -> str:

@@ -54,7 +54,6 @@ IGNORED_FDPS: tuple[str, ...] = FMC_EXCLUDED
 """Tongue, teeth, ears, hair thickness (paper's exclusion rule): accepted, never fitted."""
 
 
-@lru_cache(maxsize=1)
 def landmarks_beside(face: str | os.PathLike) -> Path:
     """``head.obj`` -> ``head.landmarks.json`` beside it: where ``landmarks edit`` saves by
     default and ``landmarks check`` looks when given no file."""
@@ -62,6 +61,7 @@ def landmarks_beside(face: str | os.PathLike) -> Path:
     return face.with_name(face.stem + ".landmarks.json")
 
 
+@lru_cache(maxsize=1)
 def landmarks_schema() -> dict:
     """The v1 JSON schema, read from the installed package (``fmc_pipeline/schemas``)."""
     text = (resources.files("fmc_pipeline") / "schemas" / SCHEMA_NAME).read_text("utf-8")
@@ -89,8 +89,29 @@ def load_landmarks(path: str | os.PathLike) -> Landmarks:
     _check_document(document, source)
     points = {f: int(document["points"][f]) for f in standard_order(document["points"])}
     mesh = document.get("mesh")
+    try:
+        edited = standard_order(document.get("edited", ()))
+    except LandmarkError as error:
+        raise LandmarkError(error.bare_message, file=source, field="edited") from None
     return Landmarks(points=points, source=source, mesh=mesh if isinstance(mesh, str) else None,
-                     detected_by=document.get("detected_by"))
+                     detected_by=document.get("detected_by"), edited=edited)
+
+
+def hand_work(path: str | os.PathLike) -> str | None:
+    """Why an existing file may not be replaced by a detection, or None when it may (an earlier
+    detection nobody edited): it holds points placed by hand (no ``detected_by``), a detection
+    a person corrected (``edited``), or no feature points at all."""
+    try:
+        earlier = load_landmarks(path)
+    except LandmarkError:
+        return "exists and is not a landmarks file"
+    if earlier.detected_by is None:
+        return (f"holds {len(earlier.points)} feature points not marked as detected (placed or "
+                f"checked by hand)")
+    if earlier.edited:
+        return (f"holds a detection with {len(earlier.edited)} point(s) moved by hand "
+                f"({', '.join(earlier.edited)})")
+    return None
 
 
 def _parse_json(text: str, source: str):
@@ -215,6 +236,8 @@ def landmarks_text(landmarks: Landmarks, *, mesh: str | None = None, comment: st
         document["comment"] = comment
     if landmarks.detected_by is not None:
         document["detected_by"] = landmarks.detected_by
+    if landmarks.edited:
+        document["edited"] = list(standard_order(landmarks.edited))
     document["points"] = dict(_ordered_items(landmarks))
     _check_document(document, file)  # never write a file load_landmarks would refuse
     return json.dumps(document, indent=2) + "\n"

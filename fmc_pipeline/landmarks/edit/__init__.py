@@ -32,9 +32,10 @@ def open_session(face: Path, *, mesh: str | None = None, landmarks: Path | None 
         raise AssetError("has no triangles to show", file=str(face))
     start: dict[str, int] = {}
     named = comment = detected_by = None
+    edited: tuple[str, ...] = ()
     if landmarks is not None:
         loaded = load_landmarks(landmarks)
-        start, detected_by = dict(loaded.points), loaded.detected_by
+        start, detected_by, edited = dict(loaded.points), loaded.detected_by, loaded.edited
         named, comment = file_mesh_name(landmarks)
         outside = [f"{f} -> {i}" for f, i in start.items() if i >= len(points)]
         if outside:
@@ -46,7 +47,8 @@ def open_session(face: Path, *, mesh: str | None = None, landmarks: Path | None 
                        protected=[face, *side_files(face)],
                        # the OBJ reader names a selected mesh after the file's first object
                        mesh_name=mesh if isinstance(mesh, str) else asset.mesh.name,
-                       file_mesh_name=named, comment=comment, detected_by=detected_by)
+                       file_mesh_name=named, comment=comment, detected_by=detected_by,
+                       edited=edited)
 
 
 def detector_for(session: EditSession):

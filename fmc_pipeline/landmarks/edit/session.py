@@ -74,7 +74,7 @@ class EditSession:
     def __init__(self, points: np.ndarray, triangles: np.ndarray, landmarks: dict[str, int], *,
                  output: Path, protected: list[Path], mesh_name: str | None = None,
                  file_mesh_name: str | None = None, comment: str | None = None,
-                 detected_by: str | None = None,
+                 detected_by: str | None = None, edited: tuple[str, ...] = (),
                  checks: Callable[..., list[Finding]] = run_checks):
         self.points = np.asarray(points, dtype=np.float64)
         self.triangles = np.asarray(triangles, dtype=np.int64)
@@ -85,9 +85,11 @@ class EditSession:
         self.file_mesh_name = file_mesh_name
         self.comment = comment
         self.detected_by = detected_by  # kept from the file, or set by the detect button
+        # the detection's points a person moved or removed here (the file's "edited")
+        self.edited = set(edited)
         self._checks = checks
-        # (points, detected_by) before each step: undoing a detection unmarks the file
-        self._history: list[tuple[dict[str, int], str | None]] = []
+        # (points, detected_by, edited) before each step: undoing a detection unmarks the file
+        self._history: list[tuple[dict[str, int], str | None, set[str]]] = []
         self.saved = dict(self.landmarks)
         self._refuse_protected(self.output)
         mesh = trimesh.Trimesh(self.points, self.triangles, process=False)
@@ -146,27 +148,34 @@ class EditSession:
                                 f"vertices")
         if self.landmarks.get(fdp) == vertex:
             return
-        self._history.append((dict(self.landmarks), self.detected_by))
+        self._remember(fdp)
         self.landmarks[fdp] = int(vertex)
         self.landmarks = {f: self.landmarks[f] for f in standard_order(self.landmarks)}
 
     def remove(self, fdp: str) -> None:
         if fdp in self.landmarks:
-            self._history.append((dict(self.landmarks), self.detected_by))
+            self._remember(fdp)
             del self.landmarks[fdp]
+
+    def _remember(self, fdp: str) -> None:
+        """Before a hand edit of ``fdp``: the undo step, and on a detection the mark that a
+        person changed it (so a later detection does not replace the work unasked)."""
+        self._history.append((dict(self.landmarks), self.detected_by, set(self.edited)))
+        if self.detected_by is not None:
+            self.edited.add(fdp)
 
     def replace_all(self, landmarks: dict[str, int], detected_by: str | None = None) -> None:
         """Take a whole proposal (the detector's, which names itself in ``detected_by``) as one
         undoable step."""
-        self._history.append((dict(self.landmarks), self.detected_by))
+        self._history.append((dict(self.landmarks), self.detected_by, set(self.edited)))
         self.landmarks = {f: int(landmarks[f]) for f in standard_order(landmarks)}
         if detected_by is not None:
-            self.detected_by = detected_by
+            self.detected_by, self.edited = detected_by, set()
 
     def undo(self) -> bool:
         if not self._history:
             return False
-        self.landmarks, self.detected_by = self._history.pop()
+        self.landmarks, self.detected_by, self.edited = self._history.pop()
         return True
 
     def mirror_image(self, vertex: int) -> np.ndarray:
@@ -252,7 +261,8 @@ class EditSession:
         self._refuse_protected(self.output)
         write_landmarks(self.output, Landmarks(points=dict(self.landmarks),
                                                source=str(self.output),
-                                               detected_by=self.detected_by),
+                                               detected_by=self.detected_by,
+                                               edited=tuple(standard_order(self.edited))),
                         mesh=self.mesh_name or self.file_mesh_name, comment=self.comment)
         self.saved = dict(self.landmarks)
         return self.output
