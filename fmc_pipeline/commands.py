@@ -236,8 +236,10 @@ def inspect(args) -> list[str]:
         return [f"{clean(path)}: config with {len(config.outputs)} output(s)"]
     asset = read_face(path)
     mesh = asset.mesh
-    # the names --mesh (target.mesh in a config) can choose: otherwise only a wrong one says
-    groups = "" if len(mesh.groups) < 2 else f"; {len(mesh.groups)} meshes/groups (--mesh): " + \
-        ", ".join(f"{name} ({len(vertices)} vertices)" for name, vertices in mesh.groups.items())
+    # an OBJ's groups are the names --mesh (target.mesh) chooses: otherwise only a wrong one
+    # lists them (glTF and USD groups also hold primitives and subsets, which --mesh refuses)
+    groups = ("" if asset.format != "obj" or len(mesh.groups) < 2 else
+              f"; {len(mesh.groups)} groups (--mesh): " + ", ".join(
+                  f"{name} ({len(vertices)} vertices)" for name, vertices in mesh.groups.items()))
     return [(f"{clean(path)}: {mesh.vertex_count} vertices, {len(mesh.face_vertex_counts)} "
              f"faces, {len(asset.blendshapes)} blendshapes{groups}")]

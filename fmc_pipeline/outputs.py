@@ -107,14 +107,8 @@ def write_all_checked(items: list[tuple[Path, str, Callable[[Path], list[Path]]]
             files = write(folder / destination.name)
             staging.moves += [(f, destination.parent / f.name, field) for f in files]
             named.update({destination.parent / f.name: destination for f in files})
-        for _, final, field in staging.moves:
-            for item in inputs:
-                if same_file(final, item):
-                    raise ConfigError(f"writing {final.name} would overwrite the input {item}",
-                                      file=str(named[final]), field=field)
-            if final.is_dir():
-                raise OutputError(f"a folder is in the way of {final}",
-                                  file=str(named[final]), field=field)
+        check_destinations([(final, field) for _, final, field in staging.moves], inputs,
+                           named.__getitem__)
         staging.commit()
     except OSError as error:
         destination, field = staging.current
@@ -164,24 +158,29 @@ def check_planned(config: Config, shape_names: list[str]) -> None:
 
 
 def _check_destinations(config: Config, destinations: list[tuple[Path, str]]) -> None:
+    """A run's :func:`check_destinations`, its errors naming the config."""
+    check_destinations(destinations, config_inputs(config), lambda _: config.path)
+
+
+def check_destinations(destinations: list[tuple[Path, str]], inputs: list[Path],
+                       named: Callable[[Path], Path]) -> None:
     """After staging, before any rename: no two files, and no input, in one place; no folder in
-    the way (writers add files beside an output, e.g. ``face.bin`` or ``face_jawOpen.obj``)."""
-    inputs = config_inputs(config)
+    the way (writers add files beside an output, e.g. ``face.bin`` or ``face_jawOpen.obj``);
+    nothing read-only replaced. ``named(path)``: the file an error names."""
     for k, (path, field) in enumerate(destinations):
+        where = str(named(path))
         for other, other_field in destinations[:k]:
             if same_file(path, other):
                 raise ConfigError(f"{path} would be written twice (also by {other_field})",
-                                  file=str(config.path), field=field)
+                                  file=where, field=field)
         for item in inputs:
             if same_file(path, item):
                 raise ConfigError(f"writing {path.name} would overwrite the input {item}",
-                                  file=str(config.path), field=field)
+                                  file=where, field=field)
         if path.is_dir():
-            raise OutputError(f"a folder is in the way of {path}", file=str(config.path),
-                              field=field)
+            raise OutputError(f"a folder is in the way of {path}", file=where, field=field)
         if path.exists() and not path.stat().st_mode & 0o222:
-            raise OutputError(f"{path} exists and is read-only", file=str(config.path),
-                              field=field)
+            raise OutputError(f"{path} exists and is read-only", file=where, field=field)
 
 
 def _make_folder(folder: Path, created: list[Path]) -> None:
@@ -245,6 +244,8 @@ class _Staging:
         with _stops_held(held):
             for staged, destination, field in self.moves:
                 self.current = (destination, field)
+                with contextlib.suppress(OSError):  # a replaced file keeps its permissions
+                    shutil.copymode(destination, staged)
                 while staged.exists():
                     try:
                         os.replace(staged, destination)

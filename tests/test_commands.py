@@ -118,14 +118,33 @@ def test_preview_names_a_missing_shape(sample_run, capsys, tmp_path):
 
 def test_inspect_names_the_meshes_a_file_holds_and_what_a_landmarks_file_is(shared_data,
                                                                            capsys):
-    """The names --mesh (target.mesh) can choose, with their sizes: ICT's head is 12 material
-    groups; and a landmarks file's mesh, and whether its points were detected."""
+    """An OBJ's groups, the names --mesh (target.mesh) chooses, with their sizes: ICT's head
+    is 12 material groups; and a landmarks file's mesh, and whether it was detected."""
     assert main(["inspect", str(shared_data / "ict-facekit" / "generic_neutral_mesh.obj")]) == 0
     line = capsys.readouterr().out
     assert line.count("\n") == 1
-    assert "26719 vertices" in line and "12 meshes/groups (--mesh): M_Face (9409 vertices)," in line
+    assert "26719 vertices" in line and "12 groups (--mesh): M_Face (9409 vertices)," in line
     assert "M_EyeLashes (1368 vertices)" in line
     from conftest import SAMPLE
 
     assert main(["inspect", str(SAMPLE / "ict_face.landmarks.json")]) == 0
     assert capsys.readouterr().out.endswith(": 59 feature points for mesh 'ict_face'\n")
+    assert main(["inspect", str(SAMPLE / "ict_face.glb")]) == 0  # its names: --mesh says them
+    assert capsys.readouterr().out.endswith(": 12549 vertices, 24724 faces, 53 blendshapes\n")
+
+
+def test_an_output_that_is_a_folder_or_under_a_file_is_refused_first(tmp_path, capsys):
+    """Before any reading: one line, exit 2, nothing made (synthesize and animate share it)."""
+    from conftest import SAMPLE
+
+    (tmp_path / "x.glb").mkdir()
+    (tmp_path / "blocker").write_text("")
+    base = ["synthesize", str(SAMPLE / "mediapipe_face.obj"), "--landmarks",
+            str(SAMPLE / "mediapipe_face.landmarks.json"), "-o"]
+    assert main(base + [str(tmp_path / "x.glb")]) == 2
+    assert capsys.readouterr().err == f"error: {tmp_path / 'x.glb'}: --output: is a folder\n"
+    assert main(base + [str(tmp_path / "blocker" / "y.glb")]) == 2
+    assert capsys.readouterr().err == (f"error: {tmp_path / 'blocker' / 'y.glb'}: --output: "
+                                       f"{tmp_path / 'blocker'} is not a folder\n")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["blocker", "x.glb"]
+    assert not any((tmp_path / "x.glb").iterdir())

@@ -232,6 +232,40 @@ def test_detect_refuses_an_unwritable_place_before_detecting_and_writes_nothing(
     assert sorted(p.name for p in tmp_path.iterdir()) == ["blocker"]
 
 
+def test_detect_writes_its_two_files_together_or_neither(tmp_path, capsys, monkeypatch):
+    """The preview's staging folder cannot be made (the disk's doing, injected at the second
+    mkdtemp, after the points are staged): nothing is written, the earlier detection stays,
+    and a replaced file keeps its permissions; a read-only one is refused, even forced."""
+    import tempfile
+
+    from fmc_pipeline import outputs
+
+    out, picture = tmp_path / "face.landmarks.json", tmp_path / "face.png"
+    argv = ["landmarks", "detect", str(MP), "-o", str(out), "-q"]
+    assert main(argv) == 0
+    out.chmod(0o640)
+    earlier = out.read_bytes()
+    calls = []
+
+    def second_fails(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 2:
+            raise OSError(28, "No space left on device")
+        return tempfile.mkdtemp(*args, **kwargs)
+
+    monkeypatch.setattr(outputs.tempfile, "mkdtemp", second_fails)
+    assert main(argv + ["--preview", str(picture)]) == 1
+    assert "No space left on device" in capsys.readouterr().err
+    assert out.read_bytes() == earlier and not picture.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["face.landmarks.json"]
+    monkeypatch.undo()
+    assert main(argv + ["--preview", str(picture)]) == 0
+    assert out.stat().st_mode & 0o777 == 0o640 and picture.exists()
+    out.chmod(0o444)
+    assert main(argv + ["--force"]) == 1
+    assert "exists and is read-only" in capsys.readouterr().err
+
+
 def test_detect_replaces_a_detection_but_not_hand_placed_points_unless_forced(tmp_path,
                                                                               capsys):
     out = tmp_path / "face.landmarks.json"
@@ -241,13 +275,20 @@ def test_detect_replaces_a_detection_but_not_hand_placed_points_unless_forced(tm
     assert main(argv) == 2
     assert capsys.readouterr().err.startswith(
         f"error: {out}: --output: holds 57 feature points not marked as detected (placed or "
-        f"checked by hand); --force replaces them")
+        f"checked by hand); --force replaces it")
     assert out.read_bytes() == typed
     assert main(argv + ["--force"]) == 0
     assert json.loads(out.read_text())["detected_by"] == DETECTED_BY
     out.write_text(out.read_text().replace('"comment": "', '"comment": "run 1: '))
     assert main(argv) == 0  # an earlier detection is replaced as it is
     assert "run 1" not in out.read_text()
+    corrected = json.loads(out.read_text())  # ... but not once a person moved a point
+    out.write_text(json.dumps({**corrected, "edited": ["2.2"]}))
+    assert main(argv) == 2
+    assert capsys.readouterr().err.startswith(
+        f"error: {out}: --output: holds a detection with 1 point(s) moved by hand (2.2); "
+        f"--force replaces it")
+    assert json.loads(out.read_text())["edited"] == ["2.2"]
     (tmp_path / "notes.json").write_text("{}")
     assert main(["landmarks", "detect", str(MP), "-o", str(tmp_path / "notes.json")]) == 2
     assert "exists and is not a landmarks file; --force replaces it" in capsys.readouterr().err
@@ -332,12 +373,13 @@ def test_a_run_reports_its_detections_progress(workspace):
 
     config = load_config(workspace.small_config(target={"path": "in/mediapipe_face.obj",
                                                         "landmarks": "auto"}))
-    seen: dict[str, tuple[int, int]] = {}
-    run(config, progress=lambda stage, done, total: seen.__setitem__(stage, (done, total)))
+    calls: list[tuple[str, int, int]] = []
+    run(config, progress=lambda stage, done, total: calls.append((stage, done, total)))
+    seen = {stage: (done, total) for stage, done, total in calls}  # each stage's last
     for label in ("target", "source"):
         assert seen[f"{label} feature points, detect"] == (9, 9)  # the nine placement views
-        done, total = seen[f"{label} feature points, find face"]
-        assert 1 <= done <= total
+        assert seen[f"{label} feature points, find face"][0] >= 1
+    assert all(1 <= done <= total for _, done, total in calls)
     assert "transfer" in seen  # the clone's own stages follow
 
 

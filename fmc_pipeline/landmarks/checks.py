@@ -282,13 +282,14 @@ def _midline(x: dict[str, float]) -> list[Finding]:
 def _vertical_order(y: dict[str, float], rise: dict[str, float]) -> list[Finding]:
     """Upper points above lower ones. Closed inner lips press into each other, so there a
     little overlap is fine when each point's surface faces the other lip (people 1002, 1003
-    and 1006 of ICT's model), and points that face the wrong way are a swap however they lie."""
+    and 1006 of ICT's model), and near-closed points that face the wrong way are a swap
+    however they lie (apart by more than PRESSED, the heights alone decide)."""
     found = []
     for upper, lower, same_kind in ABOVE:
         if upper not in y or lower not in y:
             continue
         overlap = y[lower] - y[upper]
-        if (upper, lower) in INNER_LIPS and overlap <= PRESSED:
+        if (upper, lower) in INNER_LIPS and abs(overlap) <= PRESSED:
             if rise[upper] < -FACING and rise[lower] > FACING:
                 continue  # lips pressed together, each on its own side
             if overlap <= ORDER_TOLERANCE and rise[upper] > FACING and rise[lower] < -FACING:

@@ -403,7 +403,7 @@ def _find_face(scene: Scene, model: _FaceMesh, up, gaze, step: Progress):
     fairly), and their face is taken if it does. When neither shows a face at all, the top of
     the mesh is searched close up in each axis view (:func:`_top_windows`: a head on a body).
     """
-    searched, fallback = 0, None
+    searched, tried, fallback = 0, 0, None
     whole = lambda views: (Camera.looking(g, u, scene.vertices, size=SEARCH_SIZE)  # noqa: E731
                            for g, u in views)
     tiers = ((whole(_axis_views(up, gaze)), 24), (whole(_between_views()), 72),
@@ -414,7 +414,8 @@ def _find_face(scene: Scene, model: _FaceMesh, up, gaze, step: Progress):
         best = None
         for camera in cameras:
             searched += 1
-            step("find face", searched, total)
+            tried += 1  # the views of the search, not the square-on looks
+            step("find face", tried, total)
             found = _framed_landmarks(scene, model, camera)
             if found is None:
                 continue
@@ -440,15 +441,17 @@ def _square_on(scene: Scene, model: _FaceMesh, camera: Camera, marks: np.ndarray
     view's depth agrees, and the views rendered."""
     frame_up, frame_gaze, scale = frame
     looks = 0
+    framed = camera
     for _ in range(2):
-        turned = _face_camera(scene, camera, marks, frame_up, frame_gaze, SEARCH_SIZE)
+        # framed on the face the last reading found, even when this look finds none
+        framed = _face_camera(scene, camera, marks, frame_up, frame_gaze, SEARCH_SIZE)
         looks += 1
-        found = _framed_landmarks(scene, model, turned)
+        found = _framed_landmarks(scene, model, framed)
         if found is None:
             break
-        camera, (marks, (frame_up, frame_gaze, scale)) = turned, found
+        camera, (marks, (frame_up, frame_gaze, scale)) = framed, found
     agreement = _depth_agreement(scene, camera, marks)
-    return (frame_up, frame_gaze, scale, camera.centre, camera.half), agreement, looks
+    return (frame_up, frame_gaze, scale, framed.centre, framed.half), agreement, looks
 
 
 def _depth_agreement(scene: Scene, camera: Camera, marks: np.ndarray) -> float:
