@@ -445,10 +445,10 @@ def _obj_points(text: str) -> np.ndarray:
 
 
 @lru_cache(maxsize=None)
-def identity_points(identity: int) -> np.ndarray:
-    """(12,549, 3) person ``identity``'s face region and eyeballs, in the sample's vertex order
-    (cached as .npy: the archive is read once)."""
-    cached = CACHE / f"identity_{identity}.npy"
+def identity_head(identity: int) -> np.ndarray:
+    """(26,719, 3) person ``identity``'s whole head in ICT's full-head topology (every part:
+    mouth socket, teeth, eyes, lashes...; cached as .npy: the archive is read once)."""
+    cached = CACHE / f"identity_{identity}_head.npy"
     if cached.exists():
         return np.load(cached)
     import tarfile
@@ -456,6 +456,19 @@ def identity_points(identity: int) -> np.ndarray:
     with tarfile.open(IDENTITIES) as archive:
         text = archive.extractfile(f"identity_{identity}.obj").read().decode()
     head = _obj_points(text)
+    CACHE.mkdir(parents=True, exist_ok=True)
+    np.save(cached, head)
+    return head
+
+
+@lru_cache(maxsize=None)
+def identity_points(identity: int) -> np.ndarray:
+    """(12,549, 3) person ``identity``'s face region and eyeballs, in the sample's vertex order
+    (cached as .npy)."""
+    cached = CACHE / f"identity_{identity}.npy"
+    if cached.exists():
+        return np.load(cached)
+    head = identity_head(identity)
     points = np.vstack([head[:SKIN], head[ICT_EYES[0]:ICT_EYES[1]]])
     if len(points) != len(ict().points):
         raise ValueError(f"identity_{identity}.obj: {len(head)} vertices, not ICT's topology")

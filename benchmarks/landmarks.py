@@ -5,7 +5,9 @@
    on the ICT sample face, the full ICT head (../shared/data/ict-facekit) and the MediaPipe
    canonical face, upright (512 px views, the default, and 256 px), in metres instead of
    centimetres, turned 90 degrees and lying on its back; and upright on the six ICT FaceKit
-   identities (other people in ICT's topology, so the sample's points are their known points).
+   identities (other people in ICT's topology, so the sample's points are their known points),
+   cut to the sample's face region and eyes and as whole heads (``full_head_*``: every part, with
+   the full head's known points).
    The brow offsets (detect.BIAS) were chosen on the ICT sample face and identities 1001-1003:
    the rows say so; identities 1004-1006, the full head and the MediaPipe face are held out.
 2. What it costs the clone: benchmark cases (benchmarks/cases.py) cloned with the known
@@ -122,6 +124,18 @@ def accuracy(poses: list[str], people: tuple[int, ...] = PEOPLE) -> list[dict]:
             rows.append(_accuracy_row(f"person_{person}", vertices, "upright",
                                       time.perf_counter() - started, found,
                                       dict(data.landmarks)))
+        # the same people's whole heads, every part as ICT's full head has them (lashes,
+        # occlusion shells, mouth socket, teeth): a production head nobody here cut
+        from .cases import identity_head
+
+        head_path, head_points = FACES["ict_full_head"]
+        head_mesh, head_known = read_face(head_path).mesh, dict(load_landmarks(head_points).points)
+        for person in people:
+            vertices = identity_head(person)
+            started = time.perf_counter()
+            found = detect_landmarks(vertices, head_mesh.triangles())
+            rows.append(_accuracy_row(f"full_head_{person}", vertices, "upright",
+                                      time.perf_counter() - started, found, head_known))
     return rows
 
 
@@ -152,7 +166,7 @@ def _case(name: str):
 
 
 def clone_scores(case, source_points: dict, target_points: dict,
-            settings: CloneSettings = DEFAULTS) -> dict[str, float]:
+                 settings: CloneSettings = DEFAULTS) -> dict[str, float]:
     """Motion error of the clone on the case's skin, and on its mouth's inside where it has
     one (a production head's ``interior``)."""
     fdps = tuple(f for f in case.fit_fdps if f in source_points and f in target_points)
