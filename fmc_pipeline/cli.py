@@ -16,24 +16,7 @@ from pathlib import Path
 
 from . import __version__
 from .errors import FmcError
-
-
-class _Progress:
-    """One self-overwriting status line on a terminal; silent when stderr is not a terminal."""
-
-    def __init__(self, enabled: bool):
-        self.enabled = enabled and sys.stderr.isatty()
-
-    def __call__(self, stage: str, done: int, total: int) -> None:
-        if not self.enabled:
-            return
-        label = f"round {done}, {total} pairs" if stage == "refine" else f"{done}/{total}"
-        sys.stderr.write(f"\r\033[K{stage}: {label}")
-        sys.stderr.flush()
-
-    def close(self) -> None:
-        if self.enabled:
-            sys.stderr.write("\r\033[K")
+from .progress import TerminalProgress
 
 
 def _say(quiet: bool, text: str) -> None:
@@ -61,7 +44,7 @@ def _validate(args) -> int:
     from .pipeline import prepare
 
     config = _checked(load_config(args.config), args)
-    progress = _Progress(not args.quiet)  # landmarks: auto detects here too
+    progress = TerminalProgress(not args.quiet)  # landmarks: auto detects here too
     try:
         job = prepare(config, progress=progress)
     finally:
@@ -81,7 +64,7 @@ def _run(args) -> int:
     from .pipeline import run
 
     config = _checked(load_config(args.config), args)
-    progress = _Progress(not args.quiet)
+    progress = TerminalProgress(not args.quiet)
     try:
         report = run(config, progress)
     finally:

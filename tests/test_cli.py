@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from fmc_pipeline import cli, outputs, pipeline
+from fmc_pipeline import outputs, pipeline
 from fmc_pipeline.cli import main
 
 REPO = Path(__file__).resolve().parents[1]
@@ -305,6 +305,27 @@ def test_progress_shows_on_a_terminal(workspace, capsys, monkeypatch):
     assert out.startswith("cloned 1 shapes: ")
 
 
+def test_a_detections_progress_shows_on_a_terminal(workspace, capsys, monkeypatch):
+    """landmarks: auto in validate, and landmarks detect: the search and the placement views
+    on the status line, cleared when done; nothing of it with --quiet or in a pipe."""
+    from conftest import SAMPLE
+
+    config = workspace.small_config(target={"path": "in/mediapipe_face.obj",
+                                            "landmarks": "auto"})
+    _terminal(monkeypatch)
+    assert main(["validate", config]) == 0
+    err = capsys.readouterr().err
+    assert "\r\033[Ktarget feature points, find face: 1/24" in err
+    assert "\r\033[Ktarget feature points, detect: 9/9" in err and err.endswith("\r\033[K")
+    out = workspace.path("face.landmarks.json")
+    assert main(["landmarks", "detect", str(SAMPLE / "mediapipe_face.obj"), "-o", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert "\r\033[Kfeature points, detect: 9/9" in err and err.endswith("\r\033[K")
+    assert main(["landmarks", "detect", str(SAMPLE / "mediapipe_face.obj"), "-o", str(out),
+                 "-q"]) == 0
+    assert capsys.readouterr() == ("", "")
+
+
 def test_quiet_prints_nothing_even_on_a_terminal(workspace, capsys, monkeypatch):
     config = workspace.small_config()
     _terminal(monkeypatch)
@@ -314,10 +335,12 @@ def test_quiet_prints_nothing_even_on_a_terminal(workspace, capsys, monkeypatch)
 
 
 def test_progress_is_off_when_stderr_is_not_a_terminal(monkeypatch):
+    from fmc_pipeline.progress import TerminalProgress
+
     monkeypatch.setattr(sys.stderr, "isatty", lambda: False)
-    assert not cli._Progress(True).enabled
+    assert not TerminalProgress(True).enabled
     monkeypatch.setattr(sys.stderr, "isatty", lambda: True)
-    assert cli._Progress(True).enabled and not cli._Progress(False).enabled
+    assert TerminalProgress(True).enabled and not TerminalProgress(False).enabled
 
 
 def test_printed_paths_are_normalised(workspace, capsys):

@@ -14,6 +14,7 @@ from ..io import ReadOptions, read_face
 from ..io.atomic import atomic_write_bytes, atomic_write_text
 from ..model import FaceAsset, Landmarks
 from ..outputs import clean, input_set, refuse_destination, write_all_checked
+from ..progress import TerminalProgress
 from .io import hand_work, landmarks_beside, load_landmarks, validate_landmarks
 
 
@@ -85,8 +86,14 @@ def detect(args) -> tuple[list[str], list[str]]:
     asset = read_asset(args.face, args.mesh)
     mesh, face = asset.mesh, clean(args.face)
     triangles = mesh.triangles()
-    with blame(face, "--mesh" if args.mesh else None):
-        found = detect_landmarks(mesh.points, triangles, up=up_hint(asset))
+    progress = TerminalProgress(not getattr(args, "quiet", False))
+    try:
+        with blame(face, "--mesh" if args.mesh else None):
+            found = detect_landmarks(mesh.points, triangles, up=up_hint(asset),
+                                     progress=lambda stage, done, total: progress(
+                                         f"feature points, {stage}", done, total))
+    finally:
+        progress.close()
     missing = [f for f in REQUIRED_FDPS if f not in found.points]
     if missing:
         raise AssetError(f"could not place the required FDP(s) {', '.join(missing)}",
