@@ -404,8 +404,10 @@ def _find_face(scene: Scene, model: _FaceMesh, up, gaze, step: Progress):
     the mesh is searched close up in each axis view (:func:`_top_windows`: a head on a body).
     """
     searched, tried, fallback = 0, 0, None
-    whole = lambda views: (Camera.looking(g, u, scene.vertices, size=SEARCH_SIZE)  # noqa: E731
-                           for g, u in views)
+
+    def whole(views):  # cameras on the whole mesh
+        return (Camera.looking(g, u, scene.vertices, size=SEARCH_SIZE) for g, u in views)
+
     tiers = ((whole(_axis_views(up, gaze)), 24), (whole(_between_views()), 72),
              (_top_windows(scene, _axis_views(up, gaze)), 72 + 24 * len(WINDOWS)))
     for tier, (cameras, total) in enumerate(tiers):
