@@ -337,7 +337,7 @@ def timing(runs: int = 3) -> dict:
             "cpu_s": statistics.median(cpu), "find_face_cpu_s": statistics.median(finding)}
 
 
-def constant_shift_floor(rows: list[dict]) -> dict[str, dict]:
+def constant_shift_floor(rows: list[dict], whole_heads: bool = False) -> dict[str, dict]:
     """Per required FDP, how near its known points the best *constant 3-D shift* of the found
     points could bring it on the faces in ICT's topology (the ICT face, the full head and the
     six identities, upright): the radius of the smallest ball holding the detected-minus-known
@@ -345,11 +345,17 @@ def constant_shift_floor(rows: list[dict]) -> dict[str, dict]:
     It is chosen knowing the answers on every face. A fixed correction of the detector (such as
     detect.BIAS, which moves rays in the image before they hit and snap) is not exactly such a
     shift, so this is a near bound, not a proof: a radius over 6 % says that the worst-point
-    target needs a per-face signal (decision 017, seventh round)."""
+    target needs a per-face signal (decision 017, seventh round). ``whole_heads``: over the
+    whole heads instead (the full head and the people's, ``full_head_*``), where the brows miss
+    alike (decision 017, eleventh round)."""
     from scipy.optimize import minimize
 
-    faces = [r for r in rows if r["pose"] == "upright" and r.get("offsets")
-             and (r["face"].startswith("ict_") or r["face"].startswith("person_"))]
+    def counted(face: str) -> bool:
+        if whole_heads:
+            return face == "ict_full_head" or face.startswith("full_head_")
+        return face.startswith("ict_") or face.startswith("person_")
+
+    faces = [r for r in rows if r["pose"] == "upright" and r.get("offsets") and counted(r["face"])]
     floor = {}
     for fdp in sorted(REQUIRED_FDPS):
         points = np.array([r["offsets"][fdp] for r in faces if fdp in r["offsets"]])
@@ -381,11 +387,14 @@ def print_tables(record: dict) -> None:
               f"{100 * r['required_median']:.2f} % | {100 * r['required_worst']:.2f} % "
               f"({r['required_worst_fdp']}) | {100 * r['all_median']:.2f} % | "
               f"{r['seconds']:.1f} |")
-    floor = record.get("constant_shift_floor") or {}
-    if floor:
+    for key, which in (("constant_shift_floor", "faces in ICT's topology"),
+                       ("constant_shift_floor_whole_heads", "whole heads")):
+        floor = record.get(key) or {}
+        if not floor:
+            continue
         print("\nthe best constant correction per required FDP, chosen knowing the answers on "
-              f"the {max(f['faces'] for f in floor.values())} faces in ICT's topology (worst "
-              "offset left, x eye-corner distance; the five largest):")
+              f"the {max(f['faces'] for f in floor.values())} {which} (worst offset left, x "
+              "eye-corner distance; the five largest):")
         print("| FDP | worst now | worst after the best constant shift |")
         print("|---|---|---|")
         for fdp, f in sorted(floor.items(), key=lambda kv: -kv[1]["best_constant_shift_worst"]
@@ -498,6 +507,8 @@ def main(argv=None) -> int:
         record["accuracy"] = (accuracy(list(QUICK_POSES), QUICK_PEOPLE) if args.quick
                               else accuracy(list(POSES)))
         record["constant_shift_floor"] = constant_shift_floor(record["accuracy"])
+        record["constant_shift_floor_whole_heads"] = constant_shift_floor(record["accuracy"],
+                                                                          whole_heads=True)
     if "motion" in parts:
         print("motion error:", flush=True)
         cases = (args.cases.split(",") if args.cases

@@ -35,6 +35,19 @@ def test_the_best_constant_shift_is_the_smallest_ball_around_the_faces_offsets()
     assert max(np.linalg.norm(centre + c - mean) for c in corners) > 0.053  # the mean is no answer
 
 
+def test_the_whole_heads_bound_counts_only_the_whole_heads():
+    """Over the full head and the people's whole heads (full_head_*), not the cuts nor the
+    MediaPipe face: two offsets 0.1 apart leave 0.05 about their midpoint."""
+    rows = [{"face": "ict_full_head", "pose": "upright", "offsets": {"4.6": [0.0, 0.0, 0.0]}},
+            {"face": "full_head_1001", "pose": "upright", "offsets": {"4.6": [0.1, 0.0, 0.0]}},
+            {"face": "person_1001", "pose": "upright", "offsets": {"4.6": [5.0, 0.0, 0.0]}},
+            {"face": "ict_face", "pose": "upright", "offsets": {"4.6": [-5.0, 0.0, 0.0]}}]
+    whole = constant_shift_floor(rows, whole_heads=True)["4.6"]
+    assert whole["faces"] == 2 and abs(whole["best_constant_shift_worst"] - 0.05) < 1e-6
+    assert np.allclose(whole["shift"], [0.05, 0, 0], atol=1e-5)
+    assert constant_shift_floor(rows)["4.6"]["faces"] == 3  # the cuts' bound: ict_, person_
+
+
 def test_turned_repeats_start_upright_turn_each_axis_at_most_a_degree_and_repeat_each_run():
     """The motion part's turned repeats: the first detection is the upright one the record's
     main table has, the others small turns (each Euler angle within TURN_DEGREES), distinct,
