@@ -185,8 +185,8 @@ def add_commands(actions, handler_for) -> None:
                           help="write the points without the plausibility checks (an unusual "
                                "face)")
     detector.add_argument("--force", action="store_true",
-                          help="replace an existing output that holds points not marked as "
-                               "detected (placed or checked by hand)")
+                          help="replace an existing output that holds hand work: points not "
+                               "marked as detected, or a detection corrected in landmarks edit")
     detector.set_defaults(handler=handler_for(detect))
     for command in (checker, detector):
         command.add_argument("-q", "--quiet", action="store_true", help="print errors only")
