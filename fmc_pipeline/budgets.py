@@ -22,7 +22,8 @@ from .errors import AssetError, ConfigError, FmcError
 
 @dataclass(frozen=True)
 class Budgets:
-    """file_mb: one input file; config_kb: a YAML config; vertices / shapes / frames: counts;
+    """file_mb: one input file; config_kb: a YAML config or a landmarks JSON;
+    vertices / shapes / frames: counts;
     shape_memory_mb: dense shape deltas (shapes x vertices x 24 bytes) one asset may unpack;
     nesting: JSON/YAML depth; yaml_nodes: YAML nodes after aliases are expanded;
     digits: decimal digits of one integer."""

@@ -231,3 +231,13 @@ def test_any_distinct_indices_round_trip(data):
     assert list(back.points) == [f for f in FDP_IDS if f in landmarks.points]
     validate_landmarks(back, vertex_count, required=ids)
     assert fitting_fdps(back) == tuple(f for f in FMC_CANDIDATES if f in ids)
+
+
+def test_a_landmarks_file_over_the_size_budget_is_refused_before_it_is_read(tmp_path):
+    """A landmarks file holds a few KB; one of 2 MB (say a mesh saved under the wrong name) is
+    refused by its size, in one line naming it (budgets.config_kb, 1024 KB)."""
+    big = tmp_path / "huge.landmarks.json"
+    big.write_text('{"version": 1, "points": {}, "comment": "' + "x" * (2 << 20) + '"}')
+    with pytest.raises(LandmarkError, match=r"1024") as caught:
+        load_landmarks(big)
+    assert caught.value.file == str(big)

@@ -78,6 +78,9 @@ def load_landmarks(path: str | os.PathLike) -> Landmarks:
     source = str(path)
     try:
         trust.check_input(path, error=LandmarkError)
+        # the size first: a landmarks file holds at most 84 points, a few KB
+        budgets.check("config_kb", round(os.stat(path).st_size / 1024, 1), file=source,
+                      field=None, error=LandmarkError, unit=" KB")
         text = Path(path).read_text("utf-8")
     except FileNotFoundError:
         raise LandmarkError("landmarks file not found", file=source) from None
