@@ -395,7 +395,10 @@ def find_mesh(stage: Usd.Stage, selector: str | list[str] | None, file: str) -> 
         named = [m for m in meshes if m.GetName() == selector]
         if len(named) == 1:
             return named[0]
-        listing = ", ".join(str(m.GetPath()) for m in (named or meshes)) or "none"
+        listing = ", ".join(str(m.GetPath()) for m in (named or meshes)) or "(no meshes)"
+        if not named:  # worded as the glTF reader words it
+            raise AssetError(f"no mesh named {selector!r}; the stage has: {listing}", file=file,
+                             field="mesh")
         raise AssetError(f"{len(named)} meshes are named {selector!r}; name one by prim path "
                          f"(meshes: {listing})", file=file, field="mesh")
     if not meshes:

@@ -253,7 +253,7 @@ def test_several_meshes_and_no_path_are_read_as_one_face_or_one_by_name(tmp_path
 @pytest.mark.parametrize("selector, words", [
     ("/Root/C", ["no prim at /Root/C"]),
     ("/Root", ["/Root is a", "not a Mesh"]),
-    ("C", ["0 meshes are named 'C'", "/Root/A"]),
+    ("C", ["no mesh named 'C'; the stage has: /Root/A, /Root/B"]),
     (["/Root/A", "/Root/C"], ["no prim at /Root/C"]),
 ])
 def test_a_bad_mesh_selector_names_what_is_there(tmp_path, selector, words):
