@@ -76,7 +76,7 @@ POSES = {  # name: (rotation, scale, render size)
 PEOPLE = tuple(range(1001, 1007))
 CHOSEN_ON = ("ict_face", "person_1001", "person_1002", "person_1003")  # detect.BIAS
 MOTION_CASES = ("self_mediapipe", "warp", "remesh_50", "remesh_200", "paper_size",
-                "head_60_warp1", "head_40_warp2")
+                *(f"people_{k}" for k in range(1001, 1007)), "head_60_warp1", "head_40_warp2")
 QUICK_POSES = ("upright", "lying on its back")
 QUICK_PEOPLE = (1004,)
 QUICK_CASES = ("self_mediapipe", "warp")
@@ -475,6 +475,10 @@ def main(argv=None) -> int:
                         help="motion: where detected clones start the target's lip contours "
                              f"(default: as a run, {DETECTED.mouth_corners}), in a record of "
                              "its own")
+    parser.add_argument("--outlier-scale", type=float,
+                        help="motion: detected clones weigh outlying points from this x the "
+                             f"median miss (default: as a run, {DETECTED.outlier_scale:g}; 0: "
+                             "all alike), in a record of its own")
     parser.add_argument("--turns", type=int, default=TURNS,
                         help="motion: detections per case in the turned repeats (upright and "
                              f"turns - 1 turned within {TURN_DEGREES:g} degree; default "
@@ -495,6 +499,10 @@ def main(argv=None) -> int:
         detected_settings = dataclasses.replace(detected_settings,
                                                 mouth_corners=args.mouth_corners)
         path = path.with_name(f"{path.stem}-mouth-corners-{args.mouth_corners}.json")
+    if args.outlier_scale is not None:
+        detected_settings = dataclasses.replace(detected_settings,
+                                                outlier_scale=args.outlier_scale)
+        path = path.with_name(f"{path.stem}-outlier-scale-{args.outlier_scale:g}.json")
     record = json.loads(path.read_text()) if path.exists() else {}
     record.setdefault("accuracy", [])
     record.setdefault("motion", [])
@@ -518,6 +526,8 @@ def main(argv=None) -> int:
                                       "detected": detected_settings.smoothing}
         record["motion_mouth_corners"] = {"known": settings.mouth_corners,
                                           "detected": detected_settings.mouth_corners}
+        record["motion_outlier_scale"] = {"known": settings.outlier_scale,
+                                          "detected": detected_settings.outlier_scale}
     print_tables(record)
     RESULTS.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(record, indent=2) + "\n")

@@ -153,8 +153,8 @@ def _match_detection(source, source_lm: Landmarks, target_lm: Landmarks,
 
 def _default_settings(source: Landmarks, target: Landmarks) -> CloneSettings:
     """A run's defaults: detected feature points on either face are fitted as a run fits them
-    (CloningOptions.detected_settings: ``detected_smoothing``, ``detected_mouth_corners``), so
-    clone_prims and ``run`` agree."""
+    (CloningOptions.detected_settings: ``detected_smoothing``, ``detected_outlier_scale``,
+    ``detected_mouth_corners``), so clone_prims and ``run`` agree."""
     detected = source.detected_by is not None or target.detected_by is not None
     return dataclasses.replace(CloneSettings(), **CloningOptions().detected_settings(
         detected, target.detected_by is not None))

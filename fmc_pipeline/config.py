@@ -161,6 +161,9 @@ class CloningOptions:
     smoothing: float = 2.0  # x ENS0; 0 = the paper's interpolation (docs/decisions/003, 004)
     # instead of smoothing when either face's feature points were detected (decision 017)
     detected_smoothing: float = 12.0
+    # with detected points, a point the fit misses by over this x the median miss weighs less
+    # (0 = all alike; set a priori, decision 017, twelfth round)
+    detected_outlier_scale: float = 2.0
     # with detected points, where the target's lip contours start: "fit" (where G puts the
     # source's corners) or "points" (the detected corners); decision 017
     detected_mouth_corners: str = "fit"
@@ -187,6 +190,7 @@ class CloningOptions:
         for ``run``, batch items and authoring.clone_prims. A typed target keeps its corners."""
         target = detected if target_detected is None else target_detected
         return {"smoothing": self.smoothing_for(detected)[1],
+                "outlier_scale": self.detected_outlier_scale if detected else 0.0,
                 "mouth_corners": self.detected_mouth_corners if target else "points"}
 
     def __post_init__(self):
@@ -754,7 +758,7 @@ class _Builder:
         # Only keys present are passed, so the dataclass defaults stay the one source of truth.
         return CloningOptions(
             **{k: float(data[k]) for k in ("moving_threshold", "ray_length", "smoothing",
-                                           "detected_smoothing")
+                                           "detected_smoothing", "detected_outlier_scale")
                if k in data},
             refine=RefineOptions(**{k: _REFINE_TYPES[k](v) for k, v in refine.items()}),
             projection_ray_length=float(projection["ray_length"])

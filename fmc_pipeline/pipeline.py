@@ -580,7 +580,7 @@ def detected_sides(job: Job) -> list[str]:
 def settings_from(config: Config, detected: bool = False,
                   target_detected: bool | None = None) -> CloneSettings:
     """The core's settings; ``detected``: either face's feature points were detected, so the
-    fit takes ``cloning.detected_smoothing``, and when the target's were (``target_detected``,
+    fit takes ``cloning.detected_smoothing`` and ``detected_outlier_scale``, and when the target's were (``target_detected``,
     default ``detected``) its lip contours start at ``cloning.detected_mouth_corners``
     (decision 017)."""
     options = config.cloning
@@ -628,7 +628,10 @@ def _smoothing_report(config: Config, job: Job) -> dict:
            else "no feature points were detected")
     if matched:
         why += f", and on the {matched[0]} to match them (cloning.detect_both)"
-    return {"value": value, "setting": setting, "why": why}
+    report = {"value": value, "setting": setting, "why": why}
+    if detected:
+        report["outlier_scale"] = config.cloning.detected_outlier_scale
+    return report
 
 
 def clone_job(config: Config, job: Job, progress: Progress | None = None) -> CloneResult:

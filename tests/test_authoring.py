@@ -237,9 +237,9 @@ def test_clone_prims_authors_what_the_core_clones(usd_faces):
 
 
 def test_clone_prims_fits_detected_points_as_a_run_does(usd_faces):
-    """Landmarks that say they were detected get a run's detected settings (detected_smoothing,
-    the lip corners from the fit), and the other prim's typed points are detected too
-    (detect_both), as in ``run``; ``detect_both=False`` fits the typed ones."""
+    """Landmarks that say they were detected get a run's detected settings (detected_smoothing
+    and its outlier weights, the lip corners from the fit), and the other prim's typed points
+    are detected too (detect_both), as in ``run``; ``detect_both=False`` fits the typed ones."""
     from fmc_pipeline.authoring import _default_settings
     from fmc_pipeline.landmarks.detect import detect_face_landmarks
 
@@ -253,7 +253,8 @@ def test_clone_prims_fits_detected_points_as_a_run_does(usd_faces):
     assert _default_settings(src_lm, detected) == as_detected
     assert _default_settings(src_lm, tgt_lm) == CloneSettings()
     assert _default_settings(detected, src_lm) == dataclasses.replace(  # a typed target's corners
-        CloneSettings(), smoothing=CloningOptions().detected_smoothing)
+        CloneSettings(), smoothing=CloningOptions().detected_smoothing,
+        outlier_scale=CloningOptions().detected_outlier_scale)
 
     def core(source_points, settings):
         return clone(

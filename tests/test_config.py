@@ -789,6 +789,7 @@ def test_schema_defaults_equal_the_dataclass_defaults():
     assert cloning.projection_ray_length == cloning.ray_length
     assert default("cloning", "smoothing") == cloning.smoothing
     assert default("cloning", "detected_smoothing") == cloning.detected_smoothing
+    assert default("cloning", "detected_outlier_scale") == cloning.detected_outlier_scale
     assert default("cloning", "detected_mouth_corners") == cloning.detected_mouth_corners
     assert default("cloning", "detect_both") == cloning.detect_both
     assert default("cloning", "slide_rounds") == cloning.slide_rounds
@@ -812,8 +813,9 @@ def test_every_cloning_option_is_in_the_schema_and_back():
     props = _schema_at("cloning")["properties"]
     assert set(props) == {"moving_threshold", "ray_length", "refine", "projection",
                           "normal_offsets", "contours", "smoothing", "detected_smoothing",
-                          "detected_mouth_corners", "detect_both", "slide_rounds", "register",
-                          "transport", "auto_residual", "interior", "contact"}
+                          "detected_outlier_scale", "detected_mouth_corners", "detect_both",
+                          "slide_rounds", "register", "transport", "auto_residual", "interior",
+                          "contact"}
     assert set(props["register"]["properties"]) == {f.name for f in
                                                     dataclasses.fields(RegisterOptions)}
     assert set(props["projection"]["properties"]) == {"ray_length", "closest_ratio"}
@@ -822,7 +824,8 @@ def test_every_cloning_option_is_in_the_schema_and_back():
     assert set(props["refine"]["properties"]) == {f.name for f in dataclasses.fields(RefineOptions)}
     assert {f.name for f in dataclasses.fields(CloningOptions)} == \
         {"moving_threshold", "ray_length", "refine", "projection_ray_length", "normal_offsets",
-         "contours", "smoothing", "detected_smoothing", "detected_mouth_corners", "detect_both",
+         "contours", "smoothing", "detected_smoothing", "detected_outlier_scale",
+         "detected_mouth_corners", "detect_both",
          "slide_rounds", "projection_closest_ratio", "register", "transport", "auto_residual",
          "interior", "contact"}
 

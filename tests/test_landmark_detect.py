@@ -330,7 +330,7 @@ def test_landmarks_auto_detects_writes_beside_the_report_and_repeats(workspace, 
     assert points.mesh == "mediapipe_face" and set(REQUIRED_FDPS) <= set(points.points)
     assert points.detected_by == DETECTED_BY  # the file says its points were detected ...
     assert report["smoothing"] == {
-        "value": 12.0, "setting": "detected_smoothing",
+        "value": 12.0, "setting": "detected_smoothing", "outlier_scale": 2.0,
         "why": "feature points detected on the target, and on the source to match them "
                "(cloning.detect_both)"}
     assert report["mouth_corners"]["from"] == "fit"  # the lip contours start where G says

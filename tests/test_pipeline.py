@@ -91,7 +91,8 @@ def test_every_cloning_option_reaches_the_core(workspace):
                "refine": {"enabled": True, "pairs_per_round": 7, "max_rounds": 3,
                           "min_spacing": 0.01},
                "contours": {"walk": "greedy", "pairs": True, "spacing": 0.1},
-               "smoothing": 0.5, "detected_smoothing": 7.0, "detected_mouth_corners": "fit",
+               "smoothing": 0.5, "detected_smoothing": 7.0, "detected_outlier_scale": 3.0,
+               "detected_mouth_corners": "fit",
                "transport": "rotation",
                "auto_residual": 0.02,
                "register": {"enabled": False, "stiffness": [10, 1], "iterations": 2,
@@ -101,10 +102,11 @@ def test_every_cloning_option_reaches_the_core(workspace):
                "contact": False}
     config = load_config(workspace.config(cloning=cloning))
     settings = settings_from(config)
-    # detected feature points on either face: the same, but detected_smoothing and the lip
-    # contours' corners from the fit
+    # detected feature points on either face: the same, but detected_smoothing, its outlier
+    # weights and the lip contours' corners from the fit
     detected = settings_from(config, detected=True)
-    assert detected == dataclasses.replace(settings, smoothing=7.0, mouth_corners="fit")
+    assert detected == dataclasses.replace(settings, smoothing=7.0, outlier_scale=3.0,
+                                           mouth_corners="fit")
     assert settings == CloneSettings(
         moving_threshold=0.002, ray_length=0.25, refine=True, pairs_per_round=7, max_rounds=3,
         min_spacing=0.01, projection_ray_length=0.5, normal_offsets=True, contour_pairs=True,

@@ -110,6 +110,9 @@ class CloneSettings:
     # feature points; "fit", the target vertex nearest where the fitted G puts the source's
     # corners (_corners_from_fit; a run uses it for a detected target, decision 017).
     mouth_corners: str = "points"
+    # Feature points G misses by over this x the median miss weigh less in its fit (rbf.py's
+    # outlier_scale; 0 = all alike; a run sets it for detected points, decision 017).
+    outlier_scale: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -344,13 +347,14 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
         _distinct_vertices(face, fdps)
     pairs = fitting.Correspondences(fixed={source.landmarks[f]: target.points[target.landmarks[f]]
                                            for f in fdps})
-    rbf = fitting.solve(source.points, pairs, settings.smoothing * source_fapu.ens0)
+    rbf = fitting.solve(source.points, pairs, settings.smoothing * source_fapu.ens0,
+                        settings.outlier_scale)
     slide = fitting.slide_feature_points(
         rbf, pairs, source.points, target.points, target_triangles,
         source_vertices=np.array([source.landmarks[f] for f in fdps]),
         target_vertices=np.array([target.landmarks[f] for f in fdps]),
         smoothing=settings.smoothing * source_fapu.ens0, max_rounds=settings.slide_rounds,
-        tolerance=_SLIDE_TOLERANCE * target_fapu.ens0)
+        tolerance=_SLIDE_TOLERANCE * target_fapu.ens0, outlier_scale=settings.outlier_scale)
     rbf = slide.rbf
     stages = {"feature_points": len(pairs)}
 
@@ -392,7 +396,8 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
                                         spacing=settings.contour_spacing * source_fapu.ens0)
     if contour:
         pairs.fixed.update(contour)
-        rbf = fitting.solve(source.points, pairs, settings.smoothing * source_fapu.ens0)
+        rbf = fitting.solve(source.points, pairs, settings.smoothing * source_fapu.ens0,
+                            settings.outlier_scale)
     stages["contours"] = len(pairs)
 
     # Stage 3: refinement along the normals of the vertices that move.

@@ -59,9 +59,9 @@ class Correspondences:
 
 
 def solve(source_points: np.ndarray, pairs: Correspondences,
-          smoothing: float = 0.0) -> HardyRBF:
+          smoothing: float = 0.0, outlier_scale: float = 0.0) -> HardyRBF:
     _, centres, targets = pairs.arrays(source_points)
-    return fit_hardy_rbf(centres, targets, smoothing=smoothing)
+    return fit_hardy_rbf(centres, targets, smoothing=smoothing, outlier_scale=outlier_scale)
 
 
 def vertex_fans(triangles: np.ndarray, vertices: np.ndarray) -> list[np.ndarray]:
@@ -105,7 +105,8 @@ class Slide:
 def slide_feature_points(rbf: HardyRBF, pairs: Correspondences, source_points: np.ndarray,
                          target_points: np.ndarray, target_triangles: np.ndarray, *,
                          source_vertices: np.ndarray, target_vertices: np.ndarray,
-                         smoothing: float, max_rounds: int, tolerance: float) -> Slide:
+                         smoothing: float, max_rounds: int, tolerance: float,
+                         outlier_scale: float = 0.0) -> Slide:
     """Let each target feature point slide over the triangles around its vertex (beyond the paper).
 
     A feature point given as a vertex index is only known to within the vertex's one-ring: on a
@@ -129,7 +130,7 @@ def slide_feature_points(rbf: HardyRBF, pairs: Correspondences, source_points: n
         if moved <= tolerance:
             break
         pairs.fixed.update(zip(source_vertices.tolist(), slid))
-        rbf = solve(source_points, pairs, smoothing)
+        rbf = solve(source_points, pairs, smoothing, outlier_scale)
         rounds += 1
     return Slide(rbf, rounds, moved)
 

@@ -82,8 +82,13 @@ class HardyRBF:
         return len(self.centres)
 
 
+# Rounds of reweighting for ``outlier_scale`` (set a priori; decision 017, twelfth round).
+OUTLIER_ROUNDS = 3
+
+
 def fit_hardy_rbf(centres: np.ndarray, targets: np.ndarray,
-                  radii: np.ndarray | None = None, smoothing: float = 0.0) -> HardyRBF:
+                  radii: np.ndarray | None = None, smoothing: float = 0.0,
+                  outlier_scale: float = 0.0) -> HardyRBF:
     """Solve for G with G(centres[i]) = targets[i] (eqs. 7-10).
 
     centres, targets : (n, 3) float64; radii : (n,) or None for the paper's nearest-centre rule.
@@ -94,6 +99,11 @@ def fit_hardy_rbf(centres: np.ndarray, targets: np.ndarray,
         (Micchelli), so the ridge term is subtracted from its diagonal; adding it would push the
         system towards singular. Targets an affine map explains are still met exactly (their
         kernel weights are zero either way), so self- and affine clones stay exact.
+    outlier_scale : > 0 (with smoothing): a point G misses by more than outlier_scale x the
+        median miss gets a ridge term that much larger, refitted OUTLIER_ROUNDS times (a Huber
+        weight, beyond the paper). Detected points miss by 1-2 % of the eye-corner distance, but
+        now and then one view-to-view misreading puts one 5 % off; the shared ridge bends G
+        towards it, this lets G pass it by. 0: every point weighs alike.
     Raises CloningError for coincident centres or a system that is singular (e.g. all centres on
     one plane, where the affine term is not determined).
     """
@@ -112,10 +122,27 @@ def fit_hardy_rbf(centres: np.ndarray, targets: np.ndarray,
         duplicate = int(np.flatnonzero(radii <= 0)[0])
         raise CloningError(f"correspondence {duplicate} coincides with another centre; "
                            "each feature point must be a distinct vertex")
+    kernel = _kernel(centres, centres, radii)
+    ridge = np.full(n, float(smoothing))
+    rbf = _solve(centres, targets, radii, kernel, ridge)
+    if outlier_scale > 0 and smoothing > 0:
+        for _ in range(OUTLIER_ROUNDS):
+            miss = np.linalg.norm(rbf(centres) - targets, axis=1)
+            typical = outlier_scale * float(np.median(miss))
+            if typical <= 0:
+                break
+            ridge = smoothing * np.maximum(1.0, miss / typical)
+            rbf = _solve(centres, targets, radii, kernel, ridge)
+    return rbf
+
+
+def _solve(centres: np.ndarray, targets: np.ndarray, radii: np.ndarray, kernel: np.ndarray,
+           ridge: np.ndarray) -> HardyRBF:
+    n = len(centres)
     homogeneous = np.hstack([centres, np.ones((n, 1))])
     system = np.zeros((n + 4, n + 4))
-    system[:n, :n] = _kernel(centres, centres, radii)
-    system[np.arange(n), np.arange(n)] -= smoothing
+    system[:n, :n] = kernel
+    system[np.arange(n), np.arange(n)] -= ridge
     system[:n, n:] = homogeneous
     system[n:, :n] = homogeneous.T
     rhs = np.zeros((n + 4, 3))

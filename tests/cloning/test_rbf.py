@@ -104,6 +104,41 @@ def test_smoothing_follows_the_trend_not_the_noise():
     assert np.abs(ridge(centres) - noisy).max() > 1e-3
 
 
+def test_outlier_weights_let_the_fit_pass_a_misread_point_by():
+    """Noisy samples of a smooth map with one target 1.5 units off (a misread detection): with
+    outlier weights G stays nearer the map around that point and at it, and passes it farther;
+    with none (outlier_scale 0) the fit is the plain ridge fit exactly."""
+    rng = np.random.default_rng(11)
+    centres = rng.uniform(-5, 5, size=(50, 3))
+
+    def smooth(p):
+        return p + 0.3 * np.sin(p[:, [1, 2, 0]] / 3)
+
+    noisy = smooth(centres) + rng.normal(scale=0.05, size=centres.shape)
+    noisy[0] += [1.5, 0.0, 0.0]
+    near = centres[0] + rng.normal(scale=1.0, size=(200, 3))
+    plain = fit_hardy_rbf(centres, noisy, smoothing=2.0)
+    robust = fit_hardy_rbf(centres, noisy, smoothing=2.0, outlier_scale=2.0)
+    error = lambda rbf, p: np.linalg.norm(rbf(p) - smooth(p), axis=1).mean()  # noqa: E731
+    assert error(robust, near) < 0.7 * error(plain, near)
+    assert error(robust, centres[:1]) < 0.5 * error(plain, centres[:1])
+    off = lambda rbf: np.linalg.norm(rbf(centres[:1]) - noisy[:1])  # noqa: E731
+    assert off(robust) > off(plain)
+    same = fit_hardy_rbf(centres, noisy, smoothing=2.0, outlier_scale=0.0)
+    np.testing.assert_array_equal(same.weights, plain.weights)
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), scale=st.floats(0.5, 5.0))
+def test_outlier_weights_keep_affine_maps_exact(seed, scale):
+    rng = np.random.default_rng(seed)
+    centres = rng.normal(size=(30, 3)) * 5
+    matrix = rng.normal(size=(3, 3)) + 3 * np.eye(3)
+    rbf = fit_hardy_rbf(centres, centres @ matrix.T + 1.0, smoothing=2.0, outlier_scale=scale)
+    probes = rng.normal(size=(50, 3)) * 10
+    np.testing.assert_allclose(rbf(probes), probes @ matrix.T + 1.0, atol=1e-8 * 50)
+
+
 @settings(max_examples=20, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1))
 def test_jacobian_matches_central_differences(seed):
