@@ -580,9 +580,9 @@ def detected_sides(job: Job) -> list[str]:
 def settings_from(config: Config, detected: bool = False,
                   target_detected: bool | None = None) -> CloneSettings:
     """The core's settings; ``detected``: either face's feature points were detected, so the
-    fit takes ``cloning.detected_smoothing`` and ``detected_outlier_scale``, and when the target's were (``target_detected``,
-    default ``detected``) its lip contours start at ``cloning.detected_mouth_corners``
-    (decision 017)."""
+    fit takes ``cloning.detected_smoothing`` and ``detected_outlier_scale``, and when the
+    target's were (``target_detected``, default ``detected``) its lip contours start at
+    ``cloning.detected_mouth_corners`` (decision 017)."""
     options = config.cloning
     return CloneSettings(
         moving_threshold=options.moving_threshold, ray_length=options.ray_length,

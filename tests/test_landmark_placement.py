@@ -254,11 +254,11 @@ def _lip_points(gap: bool = True):
 
 def test_the_inner_lip_mid_points_are_the_edges_of_the_slit_in_the_midline_profile():
     """MediaPipe's 13/14 rays land on the lips' front faces; 2.2/2.3 are where the lips part.
-    Through a gap they are its upper and lower edge rows, keeping their detected sideways
-    position; teeth (another mesh) in the gap change nothing; lips that meet are found at the
-    crease. Skin between the lips (two runs into the mouth), lips the wrong way round, a chord
-    whose end is off the lips, or a slit too deep or too shallow behind the chord leave the
-    points as detected."""
+    Through a gap they are its upper and lower edge rows, at the sideways place of the corners'
+    middle (without corners, each at its own detected one); teeth (another mesh) in the gap
+    change nothing; lips that meet are found at the crease. Skin between the lips (two runs into
+    the mouth), lips the wrong way round, a chord whose end is off the lips, or a slit too deep
+    or too shallow behind the chord leave the points as detected."""
     from fmc_pipeline.landmarks.render import Scene
 
     up, gaze = np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0])
@@ -281,6 +281,18 @@ def test_the_inner_lip_mid_points_are_the_edges_of_the_slit_in_the_midline_profi
     assert rules.lip_slit(inside_out, on_skin, combined, up, gaze, 1.0, outside=1.0) == {}
     placed = rules.lip_slit(inside_out, on_skin, combined, up, gaze, 1.0, outside=-1.0)
     assert np.allclose(placed["2.2"][0], [0.05, 0.01, 0.5])
+
+    # with the corners detected, both take the sideways place of their middle: here the
+    # midline, then 0.05 to the left (MPEG-4: the middle points of the inner lip contours)
+    corners = {**combined, "2.4": (np.array([0.25, 0.0, 0.5]), 9, 0.0, "nearest vertex", 308),
+               "2.5": (np.array([-0.25, 0.0, 0.5]), 9, 0.0, "nearest vertex", 78)}
+    placed = rules.lip_slit(scene, on_skin, corners, up, gaze, 1.0, outside=1.0)
+    assert np.allclose(placed["2.2"][0], [0.0, 0.01, 0.5])
+    assert np.allclose(placed["2.3"][0], [0.0, -0.01, 0.5])
+    corners["2.5"] = (np.array([-0.15, 0.0, 0.5]), *corners["2.5"][1:])
+    placed = rules.lip_slit(scene, on_skin, corners, up, gaze, 1.0, outside=1.0)
+    assert np.allclose(placed["2.2"][0], [0.05, 0.01, 0.5])
+    assert np.allclose(placed["2.3"][0], [0.05, -0.01, 0.5])
 
     vertices, faces, closed = _lips(gap=False)
     crease = Scene(vertices, faces)

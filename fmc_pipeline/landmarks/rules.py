@@ -175,19 +175,36 @@ def lip_slit(scene: Scene, on_skin: np.ndarray, combined: dict, up: np.ndarray,
     meet in the midline. MediaPipe's 13/14 lie on that line in the image, but a ray through
     them lands on the lip's front face, up to 4 % of the eye-corner distance in front of it
     (the identities). Rays from the front through the chord 8.1-8.2 find it (_slit_edges).
-    Each point keeps its detected sideways position (a coarse mesh has no vertex on the
-    midline) and takes the nearest skin vertex on its own side of the slit, within LIP_REACH
-    of the detected point. On lips welded along one crease row both cannot have it (each FDP
-    is its own vertex): one takes the next row."""
+    Both points take the sideways position of the middle of the detected inner-lip corners
+    2.4/2.5, the contours' ends (each its own detected one where a corner is missing): on a
+    remesh of ICT's person 1006 MediaPipe read 13/14 2.5 % of the eye-corner distance to the
+    side, and the clone followed (decision 017, twelfth round). Each takes the nearest skin
+    vertex on its own side of the slit (a coarse mesh has no vertex on the midline), within
+    LIP_REACH of that point. On lips welded along one crease row both cannot have it (each
+    FDP is its own vertex): one takes the next row."""
     found = _slit_edges(scene, on_skin, combined["8.1"][0], combined["8.2"][0], up, gaze,
                         scale, rays, outside=outside)
     if found is None:
         return {}
     edges, slit = found
     skin = np.unique(scene.faces[on_skin])
-    return _edge_vertices(scene, skin, float(slit @ up), combined, edges,
-                          {"2.2": 1.0, "2.3": -1.0}, up, gaze, scale, "lip slit",
+    return _edge_vertices(scene, skin, float(slit @ up), _at_corners_middle(combined, up, gaze),
+                          edges, {"2.2": 1.0, "2.3": -1.0}, up, gaze, scale, "lip slit",
                           keep_sideways=True)
+
+
+def _at_corners_middle(combined: dict, up: np.ndarray, gaze: np.ndarray) -> dict:
+    """``combined`` with 2.2/2.3 moved sideways to the middle of the corners 2.4/2.5."""
+    if "2.4" not in combined or "2.5" not in combined:
+        return combined
+    sideways = np.cross(up, gaze)
+    sideways /= np.linalg.norm(sideways)
+    middle = (combined["2.4"][0] + combined["2.5"][0]) / 2
+    moved = dict(combined)
+    for fdp in ("2.2", "2.3"):
+        point, *rest = combined[fdp]
+        moved[fdp] = (point + sideways * float((middle - point) @ sideways), *rest)
+    return moved
 
 
 def _edge_vertices(scene: Scene, skin: np.ndarray, cut: float, combined: dict, edges: dict,
