@@ -629,8 +629,8 @@ def _smoothing_report(config: Config, job: Job) -> dict:
     if matched:
         why += f", and on the {matched[0]} to match them (cloning.detect_both)"
     report = {"value": value, "setting": setting, "why": why}
-    if detected:
-        report["outlier_scale"] = config.cloning.detected_outlier_scale
+    if detected:  # the weights need a ridge to weigh (rbf.py)
+        report["outlier_scale"] = config.cloning.detected_outlier_scale if value > 0 else 0.0
     return report
 
 

@@ -111,7 +111,8 @@ class CloneSettings:
     # corners (_corners_from_fit; a run uses it for a detected target, decision 017).
     mouth_corners: str = "points"
     # Feature points G misses by over this x the median miss weigh less in its fit (rbf.py's
-    # outlier_scale; 0 = all alike; a run sets it for detected points, decision 017).
+    # outlier_scale; 0 = all alike; a run sets it for detected points, decision 017). The
+    # dense registration still takes every feature point at its landmark weight.
     outlier_scale: float = 0.0
 
 
@@ -394,7 +395,7 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
         contour = fitting.contour_pairs(rbf, source.points, source_openings, target.points,
                                         target_openings, skip=set(pairs.fixed),
                                         spacing=settings.contour_spacing * source_fapu.ens0)
-    if contour:
+    if contour:  # with outlier_scale the contour pairs are weighed as the feature points are
         pairs.fixed.update(contour)
         rbf = fitting.solve(source.points, pairs, settings.smoothing * source_fapu.ens0,
                             settings.outlier_scale)
@@ -412,7 +413,8 @@ def clone(source: Face, target: Face, shapes: Sequence[tuple[str, np.ndarray]],
         enabled=settings.refine, pairs_per_round=settings.pairs_per_round,
         max_rounds=settings.max_rounds, ray_length=settings.ray_length * target_fapu.ens0,
         min_spacing=settings.min_spacing * source_fapu.ens0,
-        tolerance=1e-6 * target_fapu.ens0, smoothing=settings.smoothing * source_fapu.ens0)
+        tolerance=1e-6 * target_fapu.ens0, smoothing=settings.smoothing * source_fapu.ens0,
+        outlier_scale=settings.outlier_scale)
     rbf, rounds = fitting.refine(
         rbf, pairs, source.points, source_triangles, movable, target_surface, refine_settings,
         source_labels, target_labels,

@@ -39,6 +39,7 @@ class RefineSettings:
     min_spacing: float = 0.0
     tolerance: float = 0.0
     smoothing: float = 0.0
+    outlier_scale: float = 0.0  # as the feature-point fit's (rbf.py), so a round keeps it
 
 
 @dataclass
@@ -218,7 +219,7 @@ def refine(rbf: HardyRBF, pairs: Correspondences, source_points: np.ndarray,
         if added == 0:
             break
         rounds += 1
-        rbf = solve(source_points, pairs, settings.smoothing)
+        rbf = solve(source_points, pairs, settings.smoothing, settings.outlier_scale)
         if progress is not None:
             progress(rounds, len(pairs))
     return rbf, rounds

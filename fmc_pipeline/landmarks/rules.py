@@ -211,9 +211,10 @@ def _edge_vertices(scene: Scene, skin: np.ndarray, cut: float, combined: dict, e
                    sides: dict, up: np.ndarray, gaze: np.ndarray, scale: float,
                    how: str, *, keep_sideways: bool) -> dict:
     """Each FDP of ``sides`` (+1: above the height ``cut``, -1: below it) takes the nearest skin
-    vertex on its own side to its edge point, within LIP_REACH of the detected point; a vertex
+    vertex on its own side to its edge point, within LIP_REACH of its point in ``combined``
+    (for the lips, the detected point moved to the corners' middle); a vertex
     on the cut (a crease row) belongs to both sides. ``keep_sideways``: the edge point moved to
-    the detected point's sideways position first (a coarse mesh has no vertex on the midline
+    that point's sideways position first (a coarse mesh has no vertex on the midline
     the slit's rays run down)."""
     sideways = np.cross(up, gaze)
     sideways /= np.linalg.norm(sideways)

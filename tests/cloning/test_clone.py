@@ -364,3 +364,28 @@ def test_an_unknown_mouth_corners_setting_is_refused_by_name():
     with pytest.raises(CloningError, match="detected_mouth_corners: unknown 'nearest'"):
         clone(face, face, [("none", np.zeros_like(points))], list(landmarks),
               CloneSettings(mouth_corners="nearest"))
+
+
+def test_outlier_weights_let_the_clone_pass_a_misread_feature_point_by():
+    """The warp case with one target feature point misread (5.1 on a vertex 8 % of the
+    eye-corner distance away), fitted as detected points are (smoothing 12): with the outlier
+    weights (outlier_scale 2) the clone follows the warp better than with every point alike.
+    Measured 1.37 -> 0.96, 1.40 -> 1.12, 1.33 -> 1.03 %."""
+    asset, landmarks, fdps = ict()
+    neutral = asset.mesh.points
+    warped = smooth_warp(neutral)
+    eye_corners = np.linalg.norm(warped[landmarks["3.7"]] - warped[landmarks["3.12"]])
+    away = np.linalg.norm(warped[:9409] - warped[landmarks["5.1"]], axis=1)
+    misread = {**landmarks, "5.1": int(np.argmin(np.abs(away - 0.08 * eye_corners)))}
+    target = Face(warped, asset.mesh.triangles(), misread, EYE_PARTS, "target")
+    picked = [s for s in shapes() if s[0] in ("jawOpen", "mouthSmile_L", "browInnerUp_R")]
+    skin = np.setdiff1d(np.arange(len(neutral)), EYES)
+
+    def error(outlier_scale):
+        settings = CloneSettings(smoothing=12.0, outlier_scale=outlier_scale)
+        result = clone(ict_face(label="source"), target, picked, fdps, settings,
+                       parts=[PartPair(name, "rigid") for name in EYE_PARTS])
+        return np.mean([motion_error((smooth_warp(neutral + deltas) - warped)[skin],
+                                     result.deltas[name][skin]) for name, deltas in picked])
+
+    assert error(2.0) < 0.85 * error(0.0)
