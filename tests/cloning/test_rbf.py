@@ -9,6 +9,11 @@ from fmc_pipeline.cloning.rbf import fit_hardy_rbf, nearest_other_distance
 from fmc_pipeline.errors import CloningError
 
 
+def _smooth(p):
+    """A known smooth, non-affine map for the ridge fits to follow."""
+    return p + 0.3 * np.sin(p[:, [1, 2, 0]] / 3)
+
+
 def _random_centres(seed, n=40):
     return np.random.default_rng(seed).normal(size=(n, 3)) * 5.0
 
@@ -74,13 +79,15 @@ def test_too_few_and_mismatched_inputs():
         fit_hardy_rbf(np.zeros((5, 3)), np.zeros((4, 3)))
 
 
-@settings(max_examples=20, deadline=None)
-@given(seed=st.integers(0, 2**32 - 1), smoothing=st.floats(0.01, 10.0))
-def test_smoothing_keeps_affine_maps_exact(seed, smoothing):
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), smoothing=st.floats(0.01, 10.0),
+       outlier_scale=st.one_of(st.just(0.0), st.floats(0.5, 5.0)))
+def test_smoothing_and_outlier_weights_keep_affine_maps_exact(seed, smoothing, outlier_scale):
     rng = np.random.default_rng(seed)
     centres = rng.normal(size=(30, 3)) * 5
     matrix = rng.normal(size=(3, 3)) + 3 * np.eye(3)
-    rbf = fit_hardy_rbf(centres, centres @ matrix.T + 1.0, smoothing=smoothing)
+    rbf = fit_hardy_rbf(centres, centres @ matrix.T + 1.0, smoothing=smoothing,
+                        outlier_scale=outlier_scale)
     probes = rng.normal(size=(50, 3)) * 10
     np.testing.assert_allclose(rbf(probes), probes @ matrix.T + 1.0, atol=1e-8 * 50)
 
@@ -91,14 +98,11 @@ def test_smoothing_follows_the_trend_not_the_noise():
     rng = np.random.default_rng(7)
     centres = rng.uniform(-5, 5, size=(60, 3))
 
-    def smooth(p):
-        return p + 0.3 * np.sin(p[:, [1, 2, 0]] / 3)
-
-    noisy = smooth(centres) + rng.normal(scale=0.05, size=centres.shape)
+    noisy = _smooth(centres) + rng.normal(scale=0.05, size=centres.shape)
     probes = rng.uniform(-4, 4, size=(400, 3))
     exact = fit_hardy_rbf(centres, noisy)
     ridge = fit_hardy_rbf(centres, noisy, smoothing=2.0)
-    error = lambda rbf: np.abs(rbf(probes) - smooth(probes)).mean()  # noqa: E731
+    error = lambda rbf: np.abs(rbf(probes) - _smooth(probes)).mean()  # noqa: E731
     assert error(ridge) < error(exact)
     np.testing.assert_allclose(exact(centres), noisy, atol=1e-8)
     assert np.abs(ridge(centres) - noisy).max() > 1e-3
@@ -111,15 +115,12 @@ def test_outlier_weights_let_the_fit_pass_a_misread_point_by():
     rng = np.random.default_rng(11)
     centres = rng.uniform(-5, 5, size=(50, 3))
 
-    def smooth(p):
-        return p + 0.3 * np.sin(p[:, [1, 2, 0]] / 3)
-
-    noisy = smooth(centres) + rng.normal(scale=0.05, size=centres.shape)
+    noisy = _smooth(centres) + rng.normal(scale=0.05, size=centres.shape)
     noisy[0] += [1.5, 0.0, 0.0]
     near = centres[0] + rng.normal(scale=1.0, size=(200, 3))
     plain = fit_hardy_rbf(centres, noisy, smoothing=2.0)
     robust = fit_hardy_rbf(centres, noisy, smoothing=2.0, outlier_scale=2.0)
-    error = lambda rbf, p: np.linalg.norm(rbf(p) - smooth(p), axis=1).mean()  # noqa: E731
+    error = lambda rbf, p: np.linalg.norm(rbf(p) - _smooth(p), axis=1).mean()  # noqa: E731
     assert error(robust, near) < 0.7 * error(plain, near)
     assert error(robust, centres[:1]) < 0.5 * error(plain, centres[:1])
     off = lambda rbf: np.linalg.norm(rbf(centres[:1]) - noisy[:1])  # noqa: E731
@@ -127,16 +128,6 @@ def test_outlier_weights_let_the_fit_pass_a_misread_point_by():
     same = fit_hardy_rbf(centres, noisy, smoothing=2.0, outlier_scale=0.0)
     np.testing.assert_array_equal(same.weights, plain.weights)
 
-
-@settings(max_examples=20, deadline=None)
-@given(seed=st.integers(0, 2**32 - 1), scale=st.floats(0.5, 5.0))
-def test_outlier_weights_keep_affine_maps_exact(seed, scale):
-    rng = np.random.default_rng(seed)
-    centres = rng.normal(size=(30, 3)) * 5
-    matrix = rng.normal(size=(3, 3)) + 3 * np.eye(3)
-    rbf = fit_hardy_rbf(centres, centres @ matrix.T + 1.0, smoothing=2.0, outlier_scale=scale)
-    probes = rng.normal(size=(50, 3)) * 10
-    np.testing.assert_allclose(rbf(probes), probes @ matrix.T + 1.0, atol=1e-8 * 50)
 
 
 @settings(max_examples=20, deadline=None)
